@@ -1,0 +1,67 @@
+"""Agents: the plug-in API, the built-in agents and their registry.
+
+Installed as ``agl_bench.agents`` (the repository folder ``agents/``). Built-ins are listed here
+as lazy targets; outside packages add agents through the entry-point group ``agl_bench.agents``::
+
+    [project.entry-points."agl_bench.agents"]
+    my-agent = "my_package.agent:MyAgent"
+"""
+
+from __future__ import annotations
+
+from importlib import metadata
+from typing import Any
+
+from agl_bench.errors import AglError
+from agl_bench.registry import Registry
+
+ENTRY_POINT_GROUP = "agl_bench.agents"
+
+AGENTS: Registry[Any] = Registry("agent")
+AGENTS.add("random", "agl_bench.agents.random_agent:RandomAgent", "uniform over valid actions")
+AGENTS.add(
+    "oracle",
+    "agl_bench.agents.oracle:OracleAgent",
+    "shortest path to the goal (privileged: reads the goal position)",
+)
+
+_plugins_loaded = False
+
+
+def load_plugins() -> list[str]:
+    """Add agents that installed packages declare under ``agl_bench.agents``; returns problems."""
+    global _plugins_loaded
+    problems: list[str] = []
+    if _plugins_loaded:
+        return problems
+    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        dist = ep.dist.name if ep.dist is not None else "unknown distribution"
+        try:
+            AGENTS.add(ep.name, ep.value, "", origin=dist)
+        except AglError as exc:
+            problems.append(str(exc))
+    _plugins_loaded = True
+    return problems
+
+
+def make_agent(name: str, **kwargs: Any) -> Any:
+    """Build the agent registered as ``name`` (built-in or plug-in)."""
+    load_plugins()
+    cls = AGENTS.get(name)
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise AglError(f"agent {name!r} cannot be built with {sorted(kwargs)}: {exc}") from None
+
+
+def describe(name: str) -> str:
+    """One line about an agent: its summary, or the first docstring line of its class."""
+    entry = AGENTS.entry(name)
+    if entry.summary:
+        return entry.summary
+    try:
+        cls = AGENTS.get(name)
+    except AglError as exc:
+        return f"(cannot load: {exc})"
+    text = getattr(cls, "summary", "") or (cls.__doc__ or "").strip().splitlines()[0:1]
+    return text if isinstance(text, str) else (text[0] if text else "")

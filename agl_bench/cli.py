@@ -1,0 +1,468 @@
+"""The ``agl-bench`` command line.
+
+Exit status: 0 success, 1 a user error (the message says what to fix), 2 a usage error.
+Heavy modules are imported inside each command, so ``agl-bench --help`` is quick.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from agl_bench import __version__
+from agl_bench.errors import AglError
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+def _examples(*lines: str) -> str:
+    return "examples:\n" + "\n".join(f"  {line}" for line in lines)
+
+
+def _parser(sub: Any, name: str, help: str, examples: Sequence[str]) -> argparse.ArgumentParser:
+    parser: argparse.ArgumentParser = sub.add_parser(
+        name,
+        help=help,
+        description=help.replace("%%", "%"),
+        epilog=_examples(*examples),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    return parser
+
+
+def _add_protocol(p: argparse.ArgumentParser, with_budget: bool = True) -> None:
+    g = p.add_argument_group("protocol")
+    g.add_argument(
+        "--manifest",
+        metavar="PATH|ID",
+        help="manifest folder or id (default: the synthetic world for --grid, built on first use)",
+    )
+    g.add_argument("--split", default="test", help="split to evaluate (default: test)")
+    g.add_argument(
+        "--grid", type=int, default=None, help="grid size (default: the manifest's, or 5)"
+    )
+    if with_budget:
+        g.add_argument(
+            "--budget", type=int, default=None, help="step budget B (default 2 x grid: 10 on 5x5)"
+        )
+    g.add_argument("--distances", default=None, help="distances C, e.g. 4-8 (default: manifest's)")
+    g.add_argument(
+        "--modality",
+        default="aerial",
+        help="goal modality: aerial, ground or text (default aerial)",
+    )
+
+
+# -- build / verify / datasets --------------------------------------------------------------------
+def cmd_build(args: argparse.Namespace) -> int:
+    from agl_bench.datasets import manifests_dir
+    from agl_bench.manifest import load_manifest
+
+    builder = args.builder_cls.from_args(args)
+    root = Path(args.out) if args.out else manifests_dir()
+    path, created = builder.build(root, progress=not args.quiet)
+    m = load_manifest(path)
+    state = "built" if created else "already up to date (same content)"
+    print(f"{m.id}: {state}\n  path   {path}\n  sha256 {m.sha256}")
+    for split, info in m.splits.items():
+        print(f"  {split:<5}  {info.n_areas:>4} areas  {info.n_episodes:>5} episodes")
+    return 0
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
+    from agl_bench.manifest import verify_manifest
+
+    report = verify_manifest(args.manifest)
+    if report.ok:
+        print(f"OK: {report.path} ({report.n_files} files, sha256 {report.sha256})")
+        return 0
+    print(f"FAILED: {report.path}: first difference: {report.problems[0]}", file=sys.stderr)
+    for problem in report.problems[1:]:
+        print(f"  also: {problem}", file=sys.stderr)
+    print("Rebuild the manifest with `agl-bench build` (same seed: same hash).", file=sys.stderr)
+    return 1
+
+
+def cmd_datasets(args: argparse.Namespace) -> int:
+    from agl_bench.datasets import DATASETS, manifests_dir
+    from agl_bench.tables import table
+
+    print(table(["dataset", "builder"], [[e.name, e.summary] for e in DATASETS.entries()]))
+    root = manifests_dir()
+    built = sorted(root.glob("*/manifest.json")) if root.exists() else []
+    print(f"\nbuilt manifests in {root}:" if built else f"\nno manifest built yet in {root}")
+    for p in built:
+        print(f"  {p.parent.name}")
+    return 0
+
+
+# -- run / show / render / plot -------------------------------------------------------------------
+def _manifest_and_protocol(args: argparse.Namespace) -> tuple[Any, int, tuple[int, ...] | None]:
+    from agl_bench.datasets import resolve_manifest
+    from agl_bench.protocol import Grid, check_budget, parse_distances
+
+    grid = Grid.square(args.grid) if args.grid is not None else None
+    manifest = resolve_manifest(args.manifest, grid, quiet=getattr(args, "quiet", False))
+    if grid is not None and manifest.grid != grid:
+        raise AglError(
+            f"--grid {args.grid} does not match manifest {manifest.id} (grid "
+            f"{manifest.grid.label()}); drop --grid or pass a {grid.label()} manifest"
+        )
+    budget = getattr(args, "budget", None)
+    if budget is None:
+        budget = 2 * max(manifest.grid.rows, manifest.grid.cols)
+    check_budget(budget)
+    distances = parse_distances(args.distances) if args.distances else None
+    for d in distances or ():
+        manifest.grid.check_distance(d)
+    return manifest, budget, distances
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from agl_bench.agents import make_agent
+    from agl_bench.results import write_results
+    from agl_bench.runner import run_agent
+    from agl_bench.tables import header_line, results_table, trials_line
+
+    agent = make_agent(args.agent)  # unknown names fail here, before any build
+    manifest, budget, distances = _manifest_and_protocol(args)
+    if args.out and Path(args.out).is_dir():
+        raise AglError(f"--out {args.out} is a folder; give a file name such as results.json")
+    doc = run_agent(
+        agent,
+        manifest,
+        split=args.split,
+        budget=budget,
+        distances=distances,
+        modality=args.modality,
+        trials=args.trials,
+        seed=args.seed,
+        mode=args.mode,
+        progress=not args.quiet,
+    )
+    print(header_line(doc))
+    print(results_table(doc))
+    print(trials_line(doc))
+    out = args.out or "results.json"
+    write_results(out, doc)
+    print(f"wrote {out} ({len(doc['episodes'])} episode records)")
+    return 0
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from agl_bench.results import load_results
+    from agl_bench.tables import header_line, results_table, trials_line
+
+    for path in args.results:
+        doc = load_results(path)
+        print(f"{path}\n{header_line(doc)}")
+        print(results_table(doc))
+        print(trials_line(doc))
+        prov = doc["provenance"]
+        print(
+            f"provenance: agl-bench {prov.get('agl_bench_version')}, commit "
+            f"{(prov.get('git_commit') or 'unknown')[:12]}, python {prov.get('python')}, torch "
+            f"{prov.get('torch') or '-'}, started {prov.get('started')}, "
+            f"{prov.get('duration_s')} s\n"
+        )
+    return 0
+
+
+def _load_run(path: str, manifest_spec: str | None) -> tuple[dict[str, Any], Any]:
+    from agl_bench.datasets import resolve_manifest
+    from agl_bench.results import load_results
+
+    doc = load_results(path)
+    spec = manifest_spec or doc["dataset"]["manifest_id"]
+    manifest = resolve_manifest(spec, quiet=True)
+    if manifest.sha256 != doc["dataset"]["manifest_sha256"]:
+        raise AglError(
+            f"{path} was made on manifest {doc['dataset']['manifest_sha256'][:12]}, but "
+            f"{manifest.path} has {manifest.sha256[:12]}; pass --manifest with the one it used"
+        )
+    return doc, manifest
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from agl_bench.areas import AreaStore
+    from agl_bench.render import save_episode_png
+
+    doc, manifest = _load_run(args.results, args.manifest)
+    matches = [
+        r for r in doc["episodes"] if r["episode_id"] == args.episode and r["trial"] == args.trial
+    ]
+    if not matches:
+        from agl_bench.errors import closest
+
+        ids = sorted({r["episode_id"] for r in doc["episodes"]})
+        raise AglError(
+            f"no episode {args.episode!r} (trial {args.trial}) in {args.results}."
+            f"{closest(args.episode, ids)} It holds {len(ids)} episodes, e.g. {ids[0]}"
+        )
+    record = matches[0]
+    episode = manifest.episode(doc["dataset"]["split"], record["episode_id"])
+    store = AreaStore(manifest)
+    title = f"{doc['agent']['name']} on {manifest.id} (trial {args.trial})"
+    cells = store.area(episode.area_id).cells
+    save_episode_png(
+        args.out, store.image(episode.area_id), manifest.grid, record, episode, title, cells
+    )
+    print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from agl_bench.render import plot_sr
+    from agl_bench.results import load_results
+
+    docs = [load_results(p) for p in args.results]
+    ref = docs[0].get("reference", {}).get("random_walk_sr") if not args.no_reference else None
+    plot_sr(args.out, docs, ref)
+    print(f"wrote {args.out}")
+    return 0
+
+
+# -- reference / agents / sweep -------------------------------------------------------------------
+def cmd_reference(args: argparse.Namespace) -> int:
+    from agl_bench.protocol import Grid, check_budget, default_distances, parse_distances
+    from agl_bench.reference import random_walk_sr
+    from agl_bench.tables import table
+
+    if args.agent != "random":
+        raise AglError(f"exact reference values exist for 'random' only, got {args.agent!r}")
+    grid = Grid.square(args.grid)
+    budget = args.budget if args.budget is not None else 2 * args.grid
+    check_budget(budget)
+    distances = parse_distances(args.distances) if args.distances else default_distances(grid.rows)
+    for d in distances:
+        grid.check_distance(d)
+    sr = random_walk_sr(grid, budget, distances)
+    rows = [[d, len(grid.pairs_at(d)), f"{v:.4f}"] for d, v in sr.items()]
+    rows.append(["mean", "", f"{sum(sr.values()) / len(sr):.4f}"])
+    print(f"exact SR of the uniform-valid-action random walk, {grid.label()}, B={budget}")
+    print("(dynamic programming, averaged over all ordered pairs at each C; no sampling)")
+    print(table(["C", "pairs", "SR"], rows))
+    return 0
+
+
+def cmd_agents(args: argparse.Namespace) -> int:
+    from agl_bench.agents import AGENTS, describe, load_plugins
+    from agl_bench.tables import table
+
+    problems = load_plugins()
+    rows = [[e.name, e.origin, describe(e.name)] for e in AGENTS.entries()]
+    print(table(["agent", "from", "what it is"], rows, "lll"))
+    for problem in problems:
+        print(f"warning: {problem}", file=sys.stderr)
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from agl_bench.agents import make_agent
+    from agl_bench.io import atomic_write_json
+    from agl_bench.runner import run_agent
+    from agl_bench.tables import f3, f4, table
+
+    agent = make_agent(args.agent)
+    manifest, _, _ = _manifest_and_protocol(args)
+    distance = args.distance
+    manifest.grid.check_distance(distance)
+    offsets = [int(x) for x in args.offsets.split(",")]
+    rows, out = [], []
+    for off in offsets:
+        budget = distance + off
+        doc = run_agent(
+            agent,
+            manifest,
+            split=args.split,
+            budget=budget,
+            distances=(distance,),
+            modality=args.modality,
+            trials=args.trials,
+            seed=args.seed,
+        )
+        m = doc["metrics"]["per_distance"][str(distance)]
+        ref = doc["reference"]["random_walk_sr"][str(distance)]
+        rows.append(
+            [budget, m["n"], f4(m["sr"]), f"[{f3(m['ci_low'])}, {f3(m['ci_high'])}]", f4(ref)]
+        )
+        out.append({"budget": budget, "metrics": m, "random_walk_sr": ref})
+    print(f"budget sweep: agent {agent.name}, {manifest.id} {args.split}, C={distance}")
+    print(table(["B", "n", "SR", "95% CI", "random walk (exact)"], rows))
+    if args.out:
+        atomic_write_json(args.out, {"agent": agent.name, "distance": distance, "sweep": out})
+        print(f"wrote {args.out}")
+    return 0
+
+
+# -- parser ---------------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="agl-bench",
+        description="Active geo-localization benchmark: build manifests, run agents, score them.",
+        epilog=_examples(
+            "agl-bench build                       # the synthetic world, 5x5",
+            "agl-bench run --agent random          # Random beside its exact SR",
+            "agl-bench run --agent oracle --out oracle.json",
+            "agl-bench reference random --grid 5 --budget 10",
+            "agl-bench agents",
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"agl-bench {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    p = _parser(
+        sub,
+        "build",
+        "build a dataset into a versioned episode manifest (default: synthetic)",
+        [
+            "agl-bench build                              # synthetic, 5x5, 300/50/50 areas",
+            "agl-bench build synthetic --grid 10          # the 10x10 variant",
+            "agl-bench build synthetic --areas 20,5,5 --out /tmp/m --version 2",
+            "agl-bench build DATASET --help               # a builder's own flags",
+        ],
+    )
+    builders = p.add_subparsers(dest="dataset", metavar="DATASET")
+    from agl_bench.datasets import DATASETS
+
+    for entry in DATASETS.entries():
+        builder_cls = DATASETS.get(entry.name)
+        bp = builders.add_parser(
+            entry.name,
+            help=entry.summary,
+            description=(builder_cls.__doc__ or entry.summary).strip().splitlines()[0],
+            epilog=_examples(*getattr(builder_cls, "examples", (f"agl-bench build {entry.name}",))),
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        builder_cls.add_arguments(bp)
+        bp.set_defaults(func=cmd_build, builder_cls=builder_cls)
+
+    p = _parser(
+        sub,
+        "verify",
+        "recompute a manifest's hashes and name the first file that differs",
+        ["agl-bench verify ~/.agl-bench/manifests/synthetic-5x5-v1"],
+    )
+    p.add_argument("manifest", help="manifest folder")
+    p.set_defaults(func=cmd_verify)
+
+    p = _parser(
+        sub, "datasets", "list dataset builders and built manifests", ["agl-bench datasets"]
+    )
+    p.set_defaults(func=cmd_datasets)
+
+    p = _parser(
+        sub,
+        "run",
+        "evaluate an agent on a manifest's fixed episodes and write a results file",
+        [
+            "agl-bench run --agent random",
+            "agl-bench run --agent oracle --distances 4-8 --out oracle.json",
+            "agl-bench run --agent random --grid 10 --budget 20 --trials 5",
+            "agl-bench run --agent random --modality text --split val",
+        ],
+    )
+    p.add_argument("--agent", required=True, help="agent name (see `agl-bench agents`)")
+    _add_protocol(p)
+    g = p.add_argument_group("run")
+    g.add_argument("--trials", type=int, default=None, help="trials (default 5 if stochastic)")
+    g.add_argument("--seed", type=int, default=0, help="seed of trial 0 (trial t: seed+t)")
+    g.add_argument(
+        "--mode",
+        default="auto",
+        choices=["auto", "batched", "gym"],
+        help="evaluator: batched when the agent can (auto), or the plain gym loop",
+    )
+    g.add_argument("--out", help="results file to write (default results.json)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_run)
+
+    p = _parser(sub, "show", "print results files as tables", ["agl-bench show results.json"])
+    p.add_argument("results", nargs="+", help="results files")
+    p.set_defaults(func=cmd_show)
+
+    p = _parser(
+        sub,
+        "render",
+        "draw one episode: the area, the path, the start and the goal",
+        ["agl-bench render results.json --episode test/syn5-0350/C6/0 --out path.png"],
+    )
+    p.add_argument("results", help="results file")
+    p.add_argument("--episode", required=True, help="episode id (as in the results file)")
+    p.add_argument("--trial", type=int, default=0, help="trial (default 0)")
+    p.add_argument("--manifest", help="manifest the run used (default: from the results file)")
+    p.add_argument("--out", required=True, help="PNG to write")
+    p.set_defaults(func=cmd_render)
+
+    p = _parser(
+        sub,
+        "plot",
+        "plot SR per distance with Wilson 95 %% intervals",
+        ["agl-bench plot results.json --out sr.png", "agl-bench plot a.json b.json --out ab.png"],
+    )
+    p.add_argument("results", nargs="+", help="results files (one line each)")
+    p.add_argument("--out", required=True, help="PNG to write")
+    p.add_argument("--no-reference", action="store_true", help="omit the exact random-walk line")
+    p.set_defaults(func=cmd_plot)
+
+    p = _parser(
+        sub,
+        "reference",
+        "print exact reference values (random walk, by dynamic programming)",
+        ["agl-bench reference random --grid 5 --budget 10", "agl-bench reference random --grid 10"],
+    )
+    p.add_argument("agent", help="random")
+    p.add_argument("--grid", type=int, default=5, help="cells per side (default 5)")
+    p.add_argument("--budget", type=int, default=None, help="step budget (default 2 x grid)")
+    p.add_argument("--distances", default=None, help="distances (default: the protocol's set)")
+    p.set_defaults(func=cmd_reference)
+
+    p = _parser(sub, "agents", "list the agents (built-in and plug-ins)", ["agl-bench agents"])
+    p.set_defaults(func=cmd_agents)
+
+    p = _parser(
+        sub,
+        "sweep",
+        "budget sweep: SR at fixed C for B in C, C+2, ..., C+8",
+        [
+            "agl-bench sweep --agent random --distance 5",
+            "agl-bench sweep --agent random --distance 6",
+        ],
+    )
+    p.add_argument("--agent", required=True, help="agent name")
+    p.add_argument("--distance", type=int, required=True, help="the fixed distance C")
+    p.add_argument(
+        "--offsets", default="0,2,4,6,8", help="budget offsets over C (default 0,2,4,6,8)"
+    )
+    _add_protocol(p, with_budget=False)
+    p.add_argument("--trials", type=int, default=None, help="trials (default 5 if stochastic)")
+    p.add_argument("--seed", type=int, default=0, help="seed of trial 0")
+    p.add_argument("--out", help="JSON file for the sweep")
+    p.set_defaults(func=cmd_sweep)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    wants_help = bool({"-h", "--help"} & set(argv))
+    if argv[:1] == ["build"] and (len(argv) == 1 or argv[1].startswith("-")) and not wants_help:
+        argv.insert(1, "synthetic")  # `agl-bench build` builds the default dataset
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except AglError as exc:
+        print(f"agl-bench {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("interrupted; nothing half-written was kept", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,87 @@
+"""Where manifests live, which datasets can be built, and how a ``--manifest`` is resolved.
+
+Manifests are kept under ``$AGL_BENCH_HOME/manifests`` (default ``~/.agl-bench/manifests``).
+``--manifest`` accepts a folder, a ``manifest.json``, or a manifest id such as
+``synthetic-5x5-v1``. With no ``--manifest``, commands use the embedded synthetic world for the
+grid asked for, and build it on first use.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from agl_bench.errors import ManifestError
+from agl_bench.manifest import Manifest, load_manifest, manifest_id, parse_id
+from agl_bench.protocol import Grid
+from agl_bench.registry import Registry
+
+#: Dataset builders, by dataset name. Targets are imported only when used.
+DATASETS: Registry[Any] = Registry("dataset")
+DATASETS.add(
+    "synthetic",
+    "agl_bench.dataset_builders.synthetic:SyntheticBuilder",
+    "procedural aerial world, built offline (the default)",
+)
+
+DEFAULT_DATASET = "synthetic"
+SYNTHETIC_VERSION = 1
+
+
+def data_home() -> Path:
+    """``$AGL_BENCH_HOME`` or ``~/.agl-bench``."""
+    return Path(os.environ.get("AGL_BENCH_HOME", Path.home() / ".agl-bench")).expanduser()
+
+
+def manifests_dir() -> Path:
+    return data_home() / "manifests"
+
+
+def default_manifest_path(grid: Grid) -> Path:
+    return manifests_dir() / manifest_id(DEFAULT_DATASET, grid, SYNTHETIC_VERSION)
+
+
+def ensure_default_manifest(grid: Grid, quiet: bool = False) -> Path:
+    """The synthetic manifest for ``grid``, built on first use."""
+    path = default_manifest_path(grid)
+    if not (path / "manifest.json").exists():
+        from agl_bench.dataset_builders.synthetic import SyntheticBuilder
+
+        if not quiet:
+            print(
+                f"Building the default synthetic world for {grid.label()} into {path} "
+                "(once; `agl-bench build` does the same)...",
+                file=sys.stderr,
+            )
+        SyntheticBuilder(grid=grid.rows).build(manifests_dir(), progress=not quiet)
+    return path
+
+
+def resolve_manifest(spec: str | None, grid: Grid | None = None, quiet: bool = False) -> Manifest:
+    """Turn a ``--manifest`` value (or None: the default) into a loaded manifest."""
+    if spec is None:
+        return load_manifest(ensure_default_manifest(grid or Grid.square(5), quiet=quiet))
+    path = Path(spec).expanduser()
+    if path.exists():
+        return load_manifest(path)
+    if os.sep not in spec and "/" not in spec.strip("/"):
+        candidate = manifests_dir() / spec
+        if candidate.exists():
+            return load_manifest(candidate)
+        try:
+            _, name, version = parse_id(spec)
+        except ManifestError:
+            version = None
+            name = spec
+        default_name = manifest_id(DEFAULT_DATASET, grid or Grid.square(5), SYNTHETIC_VERSION)
+        if spec == default_name or (name.startswith("synthetic-") and version == SYNTHETIC_VERSION):
+            g = Grid.square(int(name.split("-")[1].split("x")[0])) if "x" in name else grid
+            return load_manifest(ensure_default_manifest(g or Grid.square(5), quiet=quiet))
+    root = manifests_dir()
+    built = sorted(p.parent.name for p in root.glob("*/manifest.json")) if root.exists() else []
+    raise ManifestError(
+        f"no manifest at {spec!r}: not a folder, and no manifest of that id in {root} "
+        f"(built: {', '.join(built) or 'none yet'}); build one with `agl-bench build`"
+    )

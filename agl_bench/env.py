@@ -1,0 +1,314 @@
+"""The gymnasium environment ``agl_bench/AGL-v0``.
+
+Observation (a ``Dict``):
+
+* ``patch``: the ``(h, w, 3)`` uint8 patch of the cell the agent stands on;
+* ``goal``: the goal description: the goal cell's aerial patch (``modality="aerial"``; for xBD the
+  pre-disaster patch), a ground-level photo resized to the patch size (``"ground"``), or a string
+  (``"text"``, a ``Text`` space);
+* ``position``: ``(row, col)`` of the agent;
+* ``step``: the number of steps taken so far.
+
+``info`` holds ``action_mask`` (bool, 4), ``episode_id``, ``area_id``, ``step``, ``position`` and,
+after a step, ``valid_action`` and ``success``. The goal position is in ``info`` only when the
+environment is made with ``privileged=True`` (for the oracle), and results mark such runs.
+
+Actions: ``0 up``, ``1 right``, ``2 down``, ``3 left``. Rewards and termination follow
+``agl_bench.protocol``: the episode terminates on reaching the goal and is truncated after
+``budget`` steps.
+"""
+
+from __future__ import annotations
+
+import string
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from agl_bench.areas import AreaStore
+from agl_bench.episodes import TaskSampler
+from agl_bench.errors import ManifestError, ProtocolError
+from agl_bench.manifest import Manifest, load_manifest
+from agl_bench.protocol import (
+    Grid,
+    RewardKind,
+    check_budget,
+    check_modality,
+    dense_reward,
+    sparse_reward,
+    squared_distance,
+)
+from agl_bench.specs import Episode
+
+ENV_ID = "agl_bench/AGL-v0"
+TEXT_MAX_LENGTH = 4096
+
+
+class AGLEnv(gym.Env[dict[str, Any], int]):
+    """Active geo-localization over one manifest split.
+
+    Args:
+        manifest: A manifest folder, or a loaded :class:`~agl_bench.manifest.Manifest`.
+        split: ``train``, ``val`` or ``test``.
+        budget: Step budget B.
+        modality: Goal modality: ``aerial``, ``ground`` or ``text``.
+        reward: ``dense`` (default) or ``sparse``.
+        distances: Restrict fixed episodes to these distances (evaluation splits).
+        task_sampling: ``"episodes"`` draws one of the split's fixed episodes on a plain reset;
+            ``"distance-uniform"`` draws a fresh distance-uniform task on a random area of the
+            split (the training default; the only choice on ``train``).
+        privileged: Put the goal position in ``info`` (for privileged agents such as the oracle).
+        render_mode: ``None`` or ``"rgb_array"``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}  # noqa: RUF012 (gymnasium API)
+
+    def __init__(
+        self,
+        manifest: str | Manifest,
+        split: str = "test",
+        budget: int = 10,
+        modality: str = "aerial",
+        reward: RewardKind = "dense",
+        distances: tuple[int, ...] | list[int] | None = None,
+        task_sampling: str | None = None,
+        privileged: bool = False,
+        render_mode: str | None = None,
+    ) -> None:
+        self.manifest = manifest if isinstance(manifest, Manifest) else load_manifest(manifest)
+        info = self.manifest.check_split(split)
+        check_budget(budget)
+        check_modality(modality)
+        if modality not in self.manifest.modalities:
+            raise ProtocolError(
+                f"manifest {self.manifest.id} has no {modality!r} goals; it has: "
+                f"{', '.join(self.manifest.modalities)}"
+            )
+        if reward not in ("dense", "sparse"):
+            raise ProtocolError(f"reward must be 'dense' or 'sparse', got reward={reward!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ProtocolError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.split, self.budget, self.modality, self.reward_kind = split, budget, modality, reward
+        self.privileged, self.render_mode = privileged, render_mode
+        self.grid: Grid = self.manifest.grid
+        self.store = AreaStore(self.manifest)
+        self.area_ids = list(self.manifest.areas(split))
+        if not self.area_ids:
+            raise ManifestError(f"split {split!r} of manifest {self.manifest.id} has no areas")
+        if task_sampling is None:
+            task_sampling = "episodes" if info.episodes else "distance-uniform"
+        if task_sampling not in ("episodes", "distance-uniform"):
+            raise ProtocolError(
+                f"task_sampling must be 'episodes' or 'distance-uniform', got {task_sampling!r}"
+            )
+        self.task_sampling = task_sampling
+        self.episode_list: list[Episode] = []
+        if info.episodes:
+            self.episode_list = self.manifest.episodes(split)
+            if distances is not None:
+                wanted = {int(d) for d in distances}
+                missing = wanted - set(self.manifest.distances)
+                if missing:
+                    raise ProtocolError(
+                        f"manifest {self.manifest.id} has no episodes at C={sorted(missing)}; its "
+                        f"distances are {list(self.manifest.distances)}"
+                    )
+                self.episode_list = [e for e in self.episode_list if e.distance in wanted]
+        elif task_sampling == "episodes":
+            raise ProtocolError(f"split {split!r} has no fixed episodes; use distance-uniform")
+        self._episode_index = {e.episode_id: i for i, e in enumerate(self.episode_list)}
+        self.sampler = TaskSampler(self.grid)
+
+        first = self.manifest.areas(split)[self.area_ids[0]]
+        self.patch_shape = (first.cell_px[0], first.cell_px[1], 3)
+        patch_space = spaces.Box(0, 255, self.patch_shape, dtype=np.uint8)
+        goal_space: spaces.Space[Any]
+        if modality == "text":
+            goal_space = spaces.Text(TEXT_MAX_LENGTH, min_length=0, charset=self._charset())
+        else:
+            goal_space = spaces.Box(0, 255, self.patch_shape, dtype=np.uint8)
+        self.observation_space = spaces.Dict(
+            {
+                "patch": patch_space,
+                "goal": goal_space,
+                "position": spaces.MultiDiscrete([self.grid.rows, self.grid.cols]),
+                "step": spaces.Discrete(budget + 1),
+            }
+        )
+        self.action_space: spaces.Discrete = spaces.Discrete(4)  # type: ignore[assignment]
+        self._task: Episode | None = None
+
+    # -- gymnasium API -----------------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Start an episode.
+
+        ``options`` may hold ``episode_id`` or ``episode_index`` (a fixed episode of the split),
+        or ``task`` (a dict with ``area_id``, ``start``, ``goal``), to choose the episode.
+        """
+        super().reset(seed=seed)
+        self._task = self._choose(options or {})
+        task = self._task
+        self._cells = self.store.cells(task.area_id)
+        self._pos = task.start
+        self._step = 0
+        self._visited = {task.start}
+        self._path = [self._cell_index(task.start)]
+        self._done = False
+        self._goal_obs = self._make_goal(task)
+        return self._obs(), self._info()
+
+    def step(self, action: int) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
+        if self._task is None or self._done:
+            raise gym.error.ResetNeeded("call reset() before step() (the episode has ended)")
+        if not self.action_space.contains(action) and not (
+            isinstance(action, int | np.integer) and 0 <= int(action) < 4
+        ):
+            raise ProtocolError(f"action must be 0..3 (up, right, down, left), got {action!r}")
+        task = self._task
+        old = self._pos
+        row, col, valid = self.grid.move(old[0], old[1], int(action))
+        new = (row, col)
+        self._step += 1
+        reached = new == task.goal
+        revisit = new in self._visited
+        if self.reward_kind == "dense":
+            reward = dense_reward(
+                reached,
+                valid,
+                revisit,
+                squared_distance(old, task.goal),
+                squared_distance(new, task.goal),
+            )
+        else:
+            reward = sparse_reward(reached)
+        self._pos = new
+        self._visited.add(new)
+        self._path.append(self._cell_index(new))
+        terminated = reached
+        truncated = not reached and self._step >= self.budget
+        self._done = terminated or truncated
+        info = self._info()
+        info["valid_action"] = valid
+        info["success"] = reached
+        return self._obs(), float(reward), terminated, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array" or self._task is None:
+            return None
+        from agl_bench.render import draw_path
+
+        image = self.store.image(self._task.area_id)
+        cells = self.store.area(self._task.area_id).cells
+        return draw_path(image, self.grid, self._path, self._task, self._task.window, cells)
+
+    # -- helpers -----------------------------------------------------------------------------------
+    @property
+    def task(self) -> Episode:
+        if self._task is None:
+            raise gym.error.ResetNeeded("call reset() first")
+        return self._task
+
+    @property
+    def path(self) -> list[int]:
+        """Visited cells (indices on the agent's grid), start first."""
+        return list(self._path)
+
+    def _cell_index(self, pos: tuple[int, int]) -> int:
+        return pos[0] * self.grid.cols + pos[1]
+
+    def _choose(self, options: dict[str, Any]) -> Episode:
+        if "episode_id" in options:
+            eid = options["episode_id"]
+            if eid not in self._episode_index:
+                return self.manifest.episode(self.split, str(eid))  # raises a clear error
+            return self.episode_list[self._episode_index[eid]]
+        if "episode_index" in options:
+            i = int(options["episode_index"])
+            if not 0 <= i < len(self.episode_list):
+                raise ProtocolError(
+                    f"episode_index={i} is outside 0..{len(self.episode_list) - 1} for split "
+                    f"{self.split!r}"
+                )
+            return self.episode_list[i]
+        if "task" in options:
+            return self._custom_task(options["task"])
+        if self.task_sampling == "episodes":
+            return self.episode_list[int(self.np_random.integers(len(self.episode_list)))]
+        area_id = self.area_ids[int(self.np_random.integers(len(self.area_ids)))]
+        start, goal, distance = self.sampler.sample(self.np_random)
+        return Episode(f"{self.split}/{area_id}/task", area_id, start, goal, distance)
+
+    def _custom_task(self, task: dict[str, Any]) -> Episode:
+        area_id = str(task.get("area_id", self.area_ids[0]))
+        if area_id not in self.manifest.areas(self.split):
+            raise ProtocolError(f"area {area_id!r} is not in split {self.split!r}")
+        start = tuple(int(v) for v in task["start"])
+        goal = tuple(int(v) for v in task["goal"])
+        self.grid.index(*start)
+        self.grid.index(*goal)
+        distance = Grid.manhattan(start, goal)  # type: ignore[arg-type]
+        if distance == 0:
+            raise ProtocolError(f"task start and goal are the same cell {start}; goal != start")
+        window = tuple(int(v) for v in task.get("window", (0, 0)))
+        return Episode(
+            str(task.get("episode_id", f"{self.split}/{area_id}/custom")),
+            area_id,
+            start,  # type: ignore[arg-type]
+            goal,  # type: ignore[arg-type]
+            distance,
+            window=window,  # type: ignore[arg-type]
+        )
+
+    def _make_goal(self, task: Episode) -> Any:
+        gr, gc = task.goal[0] + task.window[0], task.goal[1] + task.window[1]
+        if self.modality == "aerial":
+            return self.store.cells(task.area_id, "goal")[gr, gc]
+        if self.modality == "text":
+            return task.text if task.text is not None else self.store.text(task.area_id, gr, gc)
+        if task.ground is None:
+            raise ManifestError(f"episode {task.episode_id} has no ground-level photo")
+        return self.store.ground(task.ground, self.patch_shape[:2])
+
+    def _obs(self) -> dict[str, Any]:
+        r, c = self._pos
+        wr, wc = self._task.window if self._task is not None else (0, 0)
+        goal = self._goal_obs
+        return {  # fresh arrays each call: users keep what the env returns
+            "patch": self._cells[r + wr, c + wc].copy(),
+            "goal": goal.copy() if isinstance(goal, np.ndarray) else goal,
+            "position": np.array(self._pos, dtype=np.int64),
+            "step": self._step,
+        }
+
+    def _info(self) -> dict[str, Any]:
+        task = self.task
+        info: dict[str, Any] = {
+            "action_mask": self.grid.action_mask(*self._pos),
+            "episode_id": task.episode_id,
+            "area_id": task.area_id,
+            "step": self._step,
+            "position": self._pos,
+        }
+        if self.privileged:
+            info["goal_position"] = task.goal
+            info["distance"] = task.distance
+        return info
+
+    def _charset(self) -> str:
+        chars = set(string.printable)
+        for area in self.manifest.areas(self.split).values():
+            for text in area.cell_text or ():
+                chars.update(text)
+        for episode in self.episode_list:
+            chars.update(episode.text or "")
+        return "".join(sorted(chars))
+
+
+def register() -> None:
+    """Register ``agl_bench/AGL-v0`` with gymnasium (done on ``import agl_bench``)."""
+    if ENV_ID not in gym.registry:
+        gym.register(id=ENV_ID, entry_point="agl_bench.env:AGLEnv")

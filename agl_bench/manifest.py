@@ -1,0 +1,419 @@
+"""Versioned episode manifests (schema v1): write once, read many, verify any time.
+
+A manifest is a folder::
+
+    <dataset>-<rows>x<cols>-v<version>/
+        manifest.json            # keys below; "files" lists the sha256 of every other file
+        areas/<split>.jsonl      # one Area record per line
+        episodes/<split>.jsonl   # one Episode record per line (evaluation splits)
+        images/...               # area images (or per-cell patches) written by the builder
+
+``manifest.json`` holds ``schema_version``, ``dataset``, ``version``, ``id``, ``grid``,
+``protocol`` (seed, K, distances), ``modalities``, ``splits``, ``builder`` (name and parameters),
+``sources`` (checksums of the source files), ``files`` (sha256 per file) and ``sha256``: the hash of
+the canonical JSON of everything else, so it changes whenever anything that can change a result
+(source checksums, cell geometry, episodes, pixels) changes.
+
+Builds are deterministic and atomic: the writer fills a temporary sibling folder, then renames it.
+A version that exists with other content is never overwritten.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import tempfile
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+from agl_bench.errors import ManifestError, ManifestExistsError, NotFoundError, unknown
+from agl_bench.io import atomic_write_bytes, canonical_json, read_json, sha256_bytes, sha256_file
+from agl_bench.protocol import Grid
+from agl_bench.specs import SPLITS, Area, Episode
+
+MANIFEST_SCHEMA_VERSION = 1
+MANIFEST_FILE = "manifest.json"
+REQUIRED_KEYS = ("schema_version", "dataset", "version", "grid", "splits", "sha256")
+
+#: ``[namespace/]name[-vN]``, the gymnasium / Minari ID grammar.
+ID_RE = re.compile(r"^(?:(?P<namespace>[\w.-]+)/)?(?P<name>[\w.-]+?)(?:-v(?P<version>\d+))?$")
+
+
+def manifest_id(dataset: str, grid: Grid, version: int) -> str:
+    """``<dataset>-<rows>x<cols>-v<version>``, the folder name of a manifest."""
+    return f"{dataset}-{grid.label()}-v{version}"
+
+
+def parse_id(text: str) -> tuple[str | None, str, int | None]:
+    """Split an ID into ``(namespace, name, version)``; the exact inverse of :func:`manifest_id`."""
+    match = ID_RE.match(text)
+    if not match:
+        raise ManifestError(
+            f"{text!r} is not a manifest id; ids look like synthetic-5x5-v1 (name-vN)"
+        )
+    version = match.group("version")
+    return match.group("namespace"), match.group("name"), int(version) if version else None
+
+
+def _content_hash(doc: dict[str, Any]) -> str:
+    return sha256_bytes(canonical_json({k: v for k, v in doc.items() if k != "sha256"}).encode())
+
+
+@dataclass(frozen=True)
+class SplitInfo:
+    areas: str
+    episodes: str | None
+    n_areas: int
+    n_episodes: int
+
+
+@dataclass(frozen=True)
+class Manifest:
+    """A loaded manifest. Use :func:`load_manifest` to make one."""
+
+    path: Path
+    doc: dict[str, Any] = field(repr=False)
+
+    # -- header ------------------------------------------------------------------------------------
+    @property
+    def id(self) -> str:
+        return str(self.doc.get("id", self.path.name))
+
+    @property
+    def dataset(self) -> str:
+        return str(self.doc["dataset"])
+
+    @property
+    def version(self) -> int:
+        return int(self.doc["version"])
+
+    @property
+    def sha256(self) -> str:
+        return str(self.doc["sha256"])
+
+    @property
+    def grid(self) -> Grid:
+        g = self.doc["grid"]
+        return Grid(int(g["rows"]), int(g["cols"]))
+
+    @property
+    def distances(self) -> tuple[int, ...]:
+        return tuple(int(d) for d in self.doc["protocol"]["distances"])
+
+    @property
+    def modalities(self) -> tuple[str, ...]:
+        return tuple(self.doc.get("modalities", ("aerial",)))
+
+    @property
+    def splits(self) -> dict[str, SplitInfo]:
+        return {name: SplitInfo(**info) for name, info in self.doc["splits"].items()}
+
+    def check_split(self, split: str) -> SplitInfo:
+        splits = self.splits
+        if split not in splits:
+            raise unknown("split", split, splits)
+        return splits[split]
+
+    # -- records -----------------------------------------------------------------------------------
+    def areas(self, split: str) -> dict[str, Area]:
+        """The split's areas by id, in file order."""
+        return self._areas(split)
+
+    def episodes(self, split: str) -> list[Episode]:
+        """The split's fixed evaluation episodes, in file order."""
+        return list(self._episodes(split))
+
+    def all_areas(self) -> dict[str, Area]:
+        out: dict[str, Area] = {}
+        for split in self.splits:
+            out.update(self._areas(split))
+        return out
+
+    def episode(self, split: str, episode_id: str) -> Episode:
+        for ep in self._episodes(split):
+            if ep.episode_id == episode_id:
+                return ep
+        raise NotFoundError(
+            f"episode {episode_id!r} is not in split {split!r} of manifest {self.id}; "
+            f"ids look like {self._episodes(split)[0].episode_id if self._episodes(split) else '-'}"
+        )
+
+    def file(self, relpath: str) -> Path:
+        """Absolute path of a file listed in the manifest."""
+        return self.path / relpath
+
+    def expected_sha256(self, relpath: str) -> str | None:
+        return self.doc.get("files", {}).get(relpath)
+
+    @cached_property
+    def _area_cache(self) -> dict[str, dict[str, Area]]:
+        return {}
+
+    @cached_property
+    def _episode_cache(self) -> dict[str, tuple[Episode, ...]]:
+        return {}
+
+    def _areas(self, split: str) -> dict[str, Area]:
+        if split not in self._area_cache:
+            info = self.check_split(split)
+            records = [Area.from_json(r) for r in self._read_jsonl(info.areas)]
+            self._area_cache[split] = {a.area_id: a for a in records}
+        return self._area_cache[split]
+
+    def _episodes(self, split: str) -> tuple[Episode, ...]:
+        if split not in self._episode_cache:
+            info = self.check_split(split)
+            if info.episodes is None:
+                raise ManifestError(
+                    f"split {split!r} of manifest {self.id} has no fixed episodes (training "
+                    f"splits draw tasks at run time); evaluate on one of: "
+                    f"{', '.join(s for s, i in self.splits.items() if i.episodes)}"
+                )
+            self._episode_cache[split] = tuple(
+                Episode.from_json(r) for r in self._read_jsonl(info.episodes)
+            )
+        return self._episode_cache[split]
+
+    def _read_jsonl(self, relpath: str) -> Iterator[dict[str, Any]]:
+        path = self.file(relpath)
+        try:
+            data = path.read_bytes()
+        except FileNotFoundError:
+            raise ManifestError(
+                f"manifest {self.path} lists {relpath} but the file is missing; rebuild it with "
+                f"`agl-bench build`"
+            ) from None
+        expected = self.expected_sha256(relpath)
+        if expected is not None and sha256_bytes(data) != expected:
+            raise ManifestError(
+                f"{path} does not match the sha256 in {self.path / MANIFEST_FILE}: the manifest "
+                f"was modified after it was built; rebuild it with `agl-bench build`"
+            )
+        for number, line in enumerate(data.decode("utf-8").splitlines(), 1):
+            if not line.strip():
+                continue
+            try:
+                yield json.loads(line)
+            except json.JSONDecodeError as exc:
+                raise ManifestError(f"{path}:{number} is not valid JSON ({exc})") from None
+
+
+def load_manifest(path: str | os.PathLike[str]) -> Manifest:
+    """Load and check a manifest folder (or its ``manifest.json``).
+
+    Checks the schema version, the required keys and the top-level hash; record files are
+    checked against their hashes when first read. :func:`verify_manifest` checks every file.
+    """
+    p = Path(path)
+    if p.name == MANIFEST_FILE:
+        p = p.parent
+    if not p.exists():
+        raise ManifestError(
+            f"no manifest at {p}; build one with `agl-bench build` (or pass --manifest PATH)"
+        )
+    doc = read_json(p / MANIFEST_FILE, "manifest", ManifestError)
+    if not isinstance(doc, dict):
+        raise ManifestError(f"{p / MANIFEST_FILE} must hold a JSON object")
+    missing = [k for k in REQUIRED_KEYS if k not in doc]
+    if missing:
+        raise ManifestError(f"{p / MANIFEST_FILE} lacks the keys {missing}; rebuild it")
+    if doc["schema_version"] != MANIFEST_SCHEMA_VERSION:
+        raise ManifestError(
+            f"{p / MANIFEST_FILE} has schema_version={doc['schema_version']!r}; this agl-bench "
+            f"reads version {MANIFEST_SCHEMA_VERSION}; rebuild it with this version"
+        )
+    if _content_hash(doc) != doc["sha256"]:
+        raise ManifestError(
+            f"{p / MANIFEST_FILE} does not match its own sha256: it was edited after the build; "
+            f"rebuild it with `agl-bench build` or run `agl-bench verify {p}`"
+        )
+    return Manifest(path=p, doc=doc)
+
+
+@dataclass(frozen=True)
+class VerifyReport:
+    path: Path
+    sha256: str
+    n_files: int
+    problems: tuple[str, ...]
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def verify_manifest(path: str | os.PathLike[str]) -> VerifyReport:
+    """Recompute every hash; the report names the first file that differs first."""
+    p = Path(path)
+    if p.name == MANIFEST_FILE:
+        p = p.parent
+    doc = read_json(p / MANIFEST_FILE, "manifest", ManifestError)
+    if not isinstance(doc, dict) or "files" not in doc or "sha256" not in doc:
+        raise ManifestError(f"{p / MANIFEST_FILE} is not an agl-bench manifest (no files/sha256)")
+    problems: list[str] = []
+    for relpath, expected in sorted(doc["files"].items()):
+        file = p / relpath
+        if not file.is_file():
+            problems.append(f"{relpath}: missing")
+        elif sha256_file(file) != expected:
+            problems.append(f"{relpath}: sha256 differs from the manifest")
+    listed = set(doc["files"]) | {MANIFEST_FILE}
+    for file in sorted(p.rglob("*")):
+        rel = file.relative_to(p).as_posix()
+        if file.is_file() and rel not in listed:
+            problems.append(f"{rel}: not listed in the manifest")
+    if _content_hash(doc) != doc["sha256"]:
+        problems.append(f"{MANIFEST_FILE}: content does not match its sha256")
+    return VerifyReport(p, str(doc["sha256"]), len(doc["files"]), tuple(problems))
+
+
+def _jsonl(records: Iterable[dict[str, Any]]) -> bytes:
+    return "".join(canonical_json(r) + "\n" for r in records).encode("utf-8")
+
+
+class ManifestWriter:
+    """Write a manifest atomically.
+
+    Use as a context manager; files go to a temporary sibling folder and the folder is renamed
+    into place by :meth:`finish`. Leaving the block with an exception removes the temporary folder.
+
+    Args:
+        root: Folder that will hold the manifest folder.
+        dataset: Dataset name (``synthetic``, ``masa``...).
+        version: Integer version; bump it whenever the content changes.
+        grid: The agent's grid.
+        distances: The protocol's distance set for this grid.
+        k: Episodes per area and distance.
+        seed: Protocol seed of the per-(area, C) streams.
+        modalities: Goal modalities the manifest supports.
+        builder: Builder name and parameters (recorded, and part of the hash).
+    """
+
+    def __init__(
+        self,
+        root: str | os.PathLike[str],
+        dataset: str,
+        version: int,
+        grid: Grid,
+        distances: Iterable[int],
+        k: int,
+        seed: int,
+        modalities: Iterable[str],
+        builder: dict[str, Any],
+    ) -> None:
+        if not re.fullmatch(r"[a-z][a-z0-9_.]*", dataset):
+            raise ManifestError(f"dataset name {dataset!r} must be lower-case letters/digits")
+        if int(version) < 1:
+            raise ManifestError(f"manifest version must be >= 1, got version={version}")
+        self.root = Path(root)
+        self.grid = grid
+        self.id = manifest_id(dataset, grid, int(version))
+        self.target = self.root / self.id
+        self.doc: dict[str, Any] = {
+            "schema_version": MANIFEST_SCHEMA_VERSION,
+            "id": self.id,
+            "dataset": dataset,
+            "version": int(version),
+            "grid": {"rows": grid.rows, "cols": grid.cols},
+            "protocol": {
+                "version": 1,
+                "seed": int(seed),
+                "k": int(k),
+                "distances": [int(d) for d in distances],
+            },
+            "modalities": list(modalities),
+            "builder": builder,
+            "sources": {},
+            "splits": {},
+        }
+        self._files: dict[str, str] = {}
+        self._tmp: Path | None = None
+
+    def __enter__(self) -> ManifestWriter:
+        self.root.mkdir(parents=True, exist_ok=True)
+        self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.id}.", suffix=".partial", dir=self.root))
+        return self
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if self._tmp is not None and self._tmp.exists():
+            shutil.rmtree(self._tmp, ignore_errors=True)
+
+    @property
+    def tmp(self) -> Path:
+        if self._tmp is None:
+            raise RuntimeError("use ManifestWriter as a context manager")
+        return self._tmp
+
+    def add_file(self, relpath: str, data: bytes) -> str:
+        """Store a file (image, patch) in the manifest; returns ``relpath``."""
+        if relpath in self._files:
+            raise ManifestError(f"two files of the manifest would both be named {relpath}")
+        path = self.tmp / relpath
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
+        self._files[relpath] = sha256_bytes(data)
+        return relpath
+
+    def add_source(self, name: str, sha256: str) -> None:
+        """Record the checksum of a source file the manifest was built from."""
+        self.doc["sources"][name] = sha256
+
+    def add_split(self, split: str, areas: list[Area], episodes: list[Episode] | None) -> None:
+        """Write a split's area records and (for evaluation splits) its episodes."""
+        if split not in SPLITS:
+            raise unknown("split", split, SPLITS)
+        ids = [a.area_id for a in areas]
+        if len(set(ids)) != len(ids):
+            raise ManifestError(f"split {split}: area ids repeat")
+        areas_rel = self.add_file(f"areas/{split}.jsonl", _jsonl(a.to_json() for a in areas))
+        episodes_rel = None
+        if episodes is not None:
+            episodes_rel = self.add_file(
+                f"episodes/{split}.jsonl", _jsonl(e.to_json() for e in episodes)
+            )
+        self.doc["splits"][split] = {
+            "areas": areas_rel,
+            "episodes": episodes_rel,
+            "n_areas": len(areas),
+            "n_episodes": len(episodes) if episodes is not None else 0,
+        }
+
+    def finish(self) -> tuple[Path, bool]:
+        """Seal and move into place. Returns ``(path, created)``; ``created`` is False when the
+        same content existed already. Raises :class:`ManifestExistsError` for other content."""
+        self._check_scenes()
+        self.doc["files"] = dict(sorted(self._files.items()))
+        self.doc["sha256"] = _content_hash(self.doc)
+        text = json.dumps(self.doc, indent=2, sort_keys=True, ensure_ascii=False) + "\n"
+        atomic_write_bytes(self.tmp / MANIFEST_FILE, text.encode("utf-8"))
+        if self.target.exists():
+            try:
+                existing = load_manifest(self.target).sha256
+            except ManifestError:
+                existing = None
+            if existing == self.doc["sha256"]:
+                return self.target, False
+            raise ManifestExistsError(
+                f"{self.target} exists with other content (sha256 {existing or 'unreadable'}, "
+                f"new {self.doc['sha256']}); versions are immutable: pass --version "
+                f"{self.doc['version'] + 1} or remove the old folder"
+            )
+        os.replace(self.tmp, self.target)
+        self._tmp = None
+        return self.target, True
+
+    def _check_scenes(self) -> None:
+        """A scene never feeds two splits."""
+        seen: dict[str, str] = {}
+        for split, info in self.doc["splits"].items():
+            for line in (self.tmp / info["areas"]).read_text().splitlines():
+                scene = json.loads(line)["scene"]
+                if seen.setdefault(scene, split) != split:
+                    raise ManifestError(
+                        f"scene {scene!r} feeds both {seen[scene]} and {split}; splits are by scene"
+                    )

@@ -1,0 +1,234 @@
+"""The benchmark protocol v1: grid geometry, actions, action mask, moves and rewards.
+
+Everything here is plain integer arithmetic so that the gymnasium environment, the batched
+evaluator and the exact random-walk reference share one definition of the rules.
+
+Rules (see ``docs/protocol.md``):
+
+* A search area is a ``rows x cols`` grid; row 0 is the top (north); cell ``k = row * cols + col``.
+* Actions: ``0 up (row-1)``, ``1 right (col+1)``, ``2 down (row+1)``, ``3 left (col-1)``; no STOP.
+* An action that would leave the grid is invalid: the agent stays, the step counts, reward -1.
+* Dense reward, evaluated in order after each step: goal reached ``+2``; stayed in place or the new
+  cell was visited before (the start counts) ``-1``; squared Euclidean distance to the goal strictly
+  decreased ``+1``; otherwise ``-1``. Sparse reward: ``+1`` on reaching the goal, else ``0``.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Literal
+
+import numpy as np
+
+from agl_bench.errors import ProtocolError
+
+PROTOCOL_VERSION = 1
+
+UP, RIGHT, DOWN, LEFT = 0, 1, 2, 3
+ACTION_NAMES = ("up", "right", "down", "left")
+#: (d_row, d_col) per action, in action order.
+ACTION_DELTAS = np.array([[-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.int64)
+N_ACTIONS = 4
+
+MODALITIES = ("aerial", "ground", "text")
+RewardKind = Literal["dense", "sparse"]
+
+# Reward values of the dense rule list, in the order they are checked.
+REWARD_GOAL = 2.0
+REWARD_STAY_OR_REVISIT = -1.0
+REWARD_CLOSER = 1.0
+REWARD_OTHER = -1.0
+
+
+def default_distances(rows: int, cols: int | None = None) -> tuple[int, ...]:
+    """Distance set of the protocol: 5x5 -> 4..8, 10x10 -> 12..16.
+
+    For other square grids the set is the five largest distances that leave at least a few pairs,
+    following the same rule as the two published grids (``max_C - 4 .. max_C``).
+    """
+    cols = rows if cols is None else cols
+    if (rows, cols) == (5, 5):
+        return (4, 5, 6, 7, 8)
+    if (rows, cols) == (10, 10):
+        return (12, 13, 14, 15, 16)
+    top = rows + cols - 2
+    return tuple(range(max(1, top - 4), top + 1))
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A ``rows x cols`` grid of cells with the protocol's moves.
+
+    Args:
+        rows: Number of rows (>= 2).
+        cols: Number of columns (>= 2).
+    """
+
+    rows: int
+    cols: int
+
+    def __post_init__(self) -> None:
+        for name, value in (("rows", self.rows), ("cols", self.cols)):
+            if not isinstance(value, int | np.integer) or value < 2:
+                raise ProtocolError(f"grid needs {name} >= 2, got {name}={value!r}")
+
+    @classmethod
+    def square(cls, n: int) -> Grid:
+        """An ``n x n`` grid."""
+        return cls(int(n), int(n))
+
+    @property
+    def n_cells(self) -> int:
+        return self.rows * self.cols
+
+    @property
+    def max_distance(self) -> int:
+        return self.rows + self.cols - 2
+
+    def label(self) -> str:
+        return f"{self.rows}x{self.cols}"
+
+    # -- coordinates ---------------------------------------------------------------------------
+    def index(self, row: int, col: int) -> int:
+        """Cell index ``row * cols + col``."""
+        if not (0 <= row < self.rows and 0 <= col < self.cols):
+            raise ProtocolError(
+                f"cell (row={row}, col={col}) is outside the {self.label()} grid; "
+                f"rows are 0..{self.rows - 1}, cols 0..{self.cols - 1}"
+            )
+        return row * self.cols + col
+
+    def coords(self, index: int) -> tuple[int, int]:
+        """``(row, col)`` of a cell index."""
+        if not 0 <= index < self.n_cells:
+            raise ProtocolError(f"cell index {index} is outside 0..{self.n_cells - 1}")
+        return divmod(int(index), self.cols)
+
+    @staticmethod
+    def manhattan(a: tuple[int, int], b: tuple[int, int]) -> int:
+        return abs(a[0] - b[0]) + abs(a[1] - b[1])
+
+    # -- moves -----------------------------------------------------------------------------------
+    def action_mask(self, row: int, col: int) -> np.ndarray:
+        """Valid actions at ``(row, col)`` as a bool array of length 4 (action order)."""
+        return np.array(
+            [row > 0, col < self.cols - 1, row < self.rows - 1, col > 0],
+            dtype=bool,
+        )
+
+    def move(self, row: int, col: int, action: int) -> tuple[int, int, bool]:
+        """Apply ``action``; returns ``(new_row, new_col, valid)``. Invalid moves stay put."""
+        if not 0 <= int(action) < N_ACTIONS:
+            raise ProtocolError(f"action must be 0..3 (up, right, down, left), got action={action}")
+        d_row, d_col = ACTION_DELTAS[int(action)]
+        new_row, new_col = row + int(d_row), col + int(d_col)
+        if 0 <= new_row < self.rows and 0 <= new_col < self.cols:
+            return new_row, new_col, True
+        return row, col, False
+
+    # -- pairs -------------------------------------------------------------------------------------
+    def check_distance(self, distance: int) -> None:
+        """Raise :class:`ProtocolError` when no ordered pair of this grid has ``distance``."""
+        if not 1 <= int(distance) <= self.max_distance:
+            raise ProtocolError(
+                f"distance C={distance} is impossible on a {self.label()} grid: Manhattan "
+                f"distances between two different cells are 1..{self.max_distance}"
+            )
+
+    @cached_property
+    def _pairs_by_distance(self) -> dict[int, np.ndarray]:
+        cells = list(itertools.product(range(self.rows), range(self.cols)))
+        by_distance: dict[int, list[tuple[int, int, int, int]]] = {}
+        for s, g in itertools.product(cells, cells):
+            d = self.manhattan(s, g)
+            if d > 0:
+                by_distance.setdefault(d, []).append((s[0], s[1], g[0], g[1]))
+        return {d: np.array(v, dtype=np.int64) for d, v in sorted(by_distance.items())}
+
+    def pairs_at(self, distance: int) -> np.ndarray:
+        """All ordered pairs at exactly ``distance``, as ``(n, 4)`` rows of
+        ``(start_row, start_col, goal_row, goal_col)`` in row-major order of start then goal."""
+        self.check_distance(distance)
+        return self._pairs_by_distance[int(distance)]
+
+    def distances(self) -> tuple[int, ...]:
+        """Every distance that exists on the grid (1 .. rows + cols - 2)."""
+        return tuple(self._pairs_by_distance)
+
+
+def dense_reward(
+    reached_goal: bool,
+    moved: bool,
+    revisit: bool,
+    old_sq_dist: int,
+    new_sq_dist: int,
+) -> float:
+    """The dense reward of one step, rules checked in the protocol's order.
+
+    Args:
+        reached_goal: The new cell is the goal.
+        moved: The action was valid (False means the agent stayed in place).
+        revisit: The new cell was visited before in this episode (the start counts).
+        old_sq_dist: Squared Euclidean distance (in cells) to the goal before the step.
+        new_sq_dist: Squared Euclidean distance after the step.
+    """
+    if reached_goal:
+        return REWARD_GOAL
+    if not moved or revisit:
+        return REWARD_STAY_OR_REVISIT
+    if new_sq_dist < old_sq_dist:
+        return REWARD_CLOSER
+    return REWARD_OTHER
+
+
+def sparse_reward(reached_goal: bool) -> float:
+    """The sparse reward: +1 on reaching the goal, else 0."""
+    return 1.0 if reached_goal else 0.0
+
+
+def squared_distance(a: tuple[int, int], b: tuple[int, int]) -> int:
+    """Squared Euclidean distance between two cells, in cells."""
+    return (a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2
+
+
+def parse_distances(text: str) -> tuple[int, ...]:
+    """Parse ``"4-8"``, ``"4,6,8"`` or ``"5"`` into a sorted tuple of distances."""
+    values: set[int] = set()
+    try:
+        for part in str(text).split(","):
+            part = part.strip()
+            if not part:
+                continue
+            if "-" in part:
+                lo, hi = (int(x) for x in part.split("-", 1))
+                if hi < lo:
+                    raise ValueError
+                values.update(range(lo, hi + 1))
+            else:
+                values.add(int(part))
+    except ValueError:
+        raise ProtocolError(
+            f"cannot read distances={text!r}; write a range like 4-8 or a list like 4,6,8"
+        ) from None
+    if not values:
+        raise ProtocolError(f"distances={text!r} names no distance; write e.g. 4-8")
+    return tuple(sorted(values))
+
+
+def check_budget(budget: int) -> None:
+    """Raise :class:`ProtocolError` for a budget no episode can have."""
+    if not isinstance(budget, int | np.integer) or budget < 1:
+        raise ProtocolError(f"budget B must be a whole number of steps >= 1, got budget={budget!r}")
+
+
+def check_modality(modality: str) -> None:
+    """Raise :class:`ProtocolError` for a modality outside ``aerial``, ``ground``, ``text``."""
+    if modality not in MODALITIES:
+        from agl_bench.errors import closest
+
+        raise ProtocolError(
+            f"unknown goal modality={modality!r}.{closest(modality, MODALITIES)} "
+            f"Choose one of: {', '.join(MODALITIES)}"
+        )

@@ -1,0 +1,114 @@
+"""The results file (schema v1): what a run wrote, enough to re-score and verify it.
+
+Top-level keys (``ResultsDoc``):
+
+* ``schema_version``: 1.
+* ``agent``: ``name``, ``privileged``, ``stochastic``, ``config``.
+* ``dataset``: ``name``, ``version``, ``manifest_id``, ``manifest_sha256``, ``split``.
+* ``protocol``: ``grid`` (rows, cols), ``budget``, ``distances``, ``modality``, ``reward``,
+  ``trials``, ``seeds``, ``protocol_version``.
+* ``metrics``: see :func:`agl_bench.scoring.score`: ``per_distance`` {"<C>": {``sr``, ``n``,
+  ``ci_low``, ``ci_high``, ``spl``, ...}}, ``sr``, per-trial numbers.
+* ``reference``: exact random-walk SR per C for this grid and budget (for comparison).
+* ``episodes``: one record per episode and trial (``episode_id``, ``distance``, ``success``,
+  ``steps``, ``path``, ``trial``, ...).
+* ``provenance``: package version, git commit when known, python / numpy / gymnasium / torch
+  versions, platform, command, seeds, start time, duration.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+import sys
+from importlib import metadata
+from pathlib import Path
+from typing import Any, TypedDict
+
+from agl_bench import __version__
+from agl_bench.errors import ResultsError
+from agl_bench.io import atomic_write_json, canonical_json, read_json, sha256_bytes
+
+RESULTS_SCHEMA_VERSION = 1
+REQUIRED = ("schema_version", "agent", "dataset", "protocol", "metrics", "episodes", "provenance")
+
+
+class ResultsDoc(TypedDict):
+    schema_version: int
+    agent: dict[str, Any]  # name, privileged, stochastic, config
+    dataset: dict[str, Any]  # name, version, manifest_id, manifest_sha256, split
+    protocol: dict[str, Any]  # grid, budget, distances, modality, reward, trials, seeds
+    metrics: dict[str, Any]  # per_distance, sr, spl, trials, trial_sr_mean, trial_sr_std
+    reference: dict[str, Any]  # random_walk_sr per C (exact)
+    episodes: list[dict[str, Any]]  # one record per episode and trial
+    provenance: dict[str, Any]  # versions, git commit, command, start time, duration
+
+
+def _version(dist: str) -> str | None:
+    try:
+        return metadata.version(dist)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def git_commit() -> str | None:
+    """The commit of the agl-bench source tree, when it is a git checkout."""
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    commit = out.stdout.strip()
+    return commit if out.returncode == 0 and len(commit) == 40 else None
+
+
+def provenance(started: str, duration_s: float, seeds: list[int]) -> dict[str, Any]:
+    return {
+        "agl_bench_version": __version__,
+        "git_commit": git_commit(),
+        "python": platform.python_version(),
+        "numpy": _version("numpy"),
+        "gymnasium": _version("gymnasium"),
+        "torch": _version("torch"),
+        "platform": platform.platform(),
+        "command": " ".join(os.path.basename(a) if i == 0 else a for i, a in enumerate(sys.argv)),
+        "seeds": seeds,
+        "started": started,
+        "duration_s": round(duration_s, 3),
+    }
+
+
+def results_hash(doc: dict[str, Any]) -> str:
+    """Hash of what a result claims (agent, dataset, protocol, episodes), not of when it ran."""
+    keep = {k: doc[k] for k in ("agent", "dataset", "protocol", "episodes") if k in doc}
+    return sha256_bytes(canonical_json(keep).encode("utf-8"))
+
+
+def write_results(path: str | os.PathLike[str], doc: ResultsDoc | dict[str, Any]) -> None:
+    """Write atomically (temp file, then rename)."""
+    atomic_write_json(path, doc, indent=1)
+
+
+def load_results(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read a results file and check its schema version and top-level keys."""
+    doc = read_json(path, "results file", ResultsError)
+    if not isinstance(doc, dict):
+        raise ResultsError(f"{path} must hold a JSON object (an agl-bench results file)")
+    version = doc.get("schema_version")
+    if version != RESULTS_SCHEMA_VERSION:
+        raise ResultsError(
+            f"{path} has schema_version={version!r}; this agl-bench reads results schema "
+            f"{RESULTS_SCHEMA_VERSION}. Re-run `agl-bench run` with this version to regenerate it"
+        )
+    missing = [k for k in REQUIRED if k not in doc]
+    if missing:
+        raise ResultsError(f"{path} lacks the keys {missing}; it is not a complete results file")
+    return doc

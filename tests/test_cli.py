@@ -1,0 +1,181 @@
+"""The command line end to end on the synthetic world, and its error messages."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from agl_bench.cli import build_parser, main
+
+
+def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_end_to_end_on_the_default_dataset(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, _data_home: Path
+) -> None:
+    code, out, _ = run(capsys, "build", "--areas", "3,2,3", "--cell-px", "24", "--quiet")
+    assert code == 0 and "synthetic-5x5-v1: built" in out
+    assert (_data_home / "manifests" / "synthetic-5x5-v1" / "manifest.json").exists()
+
+    results = tmp_path / "random.json"
+    code, out, _ = run(capsys, "run", "--agent", "random", "--out", str(results), "--quiet")
+    assert code == 0
+    assert "random walk (exact)" in out and "0.1446" in out and "SR per trial" in out
+    doc = json.loads(results.read_text())
+    for key in (
+        "schema_version",
+        "agent",
+        "dataset",
+        "protocol",
+        "metrics",
+        "episodes",
+        "provenance",
+    ):
+        assert key in doc
+    assert doc["protocol"]["trials"] == 5 and doc["protocol"]["seeds"] == [0, 1, 2, 3, 4]
+    assert len(doc["episodes"]) == 5 * 3 * 25
+    assert {"episode_id", "distance", "success", "steps", "path", "trial"} <= set(
+        doc["episodes"][0]
+    )
+    for c in "45678":
+        assert {"sr", "n", "ci_low", "ci_high", "spl"} <= set(doc["metrics"]["per_distance"][c])
+    prov = doc["provenance"]
+    assert prov["agl_bench_version"] and prov["python"] and prov["started"]
+
+    code, out, _ = run(capsys, "show", str(results))
+    assert code == 0 and "agent random" in out
+
+    episode = doc["episodes"][0]["episode_id"]
+    png = tmp_path / "path.png"
+    code, _, _ = run(capsys, "render", str(results), "--episode", episode, "--out", str(png))
+    assert code == 0 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    oracle = tmp_path / "oracle.json"
+    assert run(capsys, "run", "--agent", "oracle", "--out", str(oracle), "--quiet")[0] == 0
+    assert json.loads(oracle.read_text())["agent"]["privileged"] is True
+    plot = tmp_path / "sr.png"
+    assert run(capsys, "plot", str(results), str(oracle), "--out", str(plot))[0] == 0
+    assert plot.stat().st_size > 1000
+
+    code, out, _ = run(capsys, "sweep", "--agent", "oracle", "--distance", "5")
+    assert code == 0 and "budget sweep" in out
+
+
+def test_run_on_a_given_manifest_with_options(
+    capsys: pytest.CaptureFixture[str], manifest_path: Path, tmp_path: Path
+) -> None:
+    out_file = tmp_path / "r.json"
+    code, _, _ = run(
+        capsys,
+        *("run", "--agent", "random", "--manifest", str(manifest_path), "--split", "val"),
+        *("--distances", "5-6", "--trials", "2", "--seed", "3", "--modality", "text"),
+        *("--out", str(out_file), "--quiet"),
+    )
+    assert code == 0
+    doc = json.loads(out_file.read_text())
+    assert doc["protocol"]["distances"] == [5, 6] and doc["protocol"]["seeds"] == [3, 4]
+    assert doc["dataset"]["split"] == "val" and doc["protocol"]["modality"] == "text"
+
+
+def test_reference_prints_the_exact_values(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run(capsys, "reference", "random", "--grid", "5", "--budget", "10")
+    assert code == 0
+    for value in ("0.1446", "0.0736", "0.0544", "0.0220", "0.0177"):
+        assert value in out
+
+
+def test_agents_lists_the_built_ins(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run(capsys, "agents")
+    assert code == 0 and "random" in out and "oracle" in out and "privileged" in out
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (("run", "--agent", "randon"), "Did you mean 'random'"),
+        (("build", "synthetik"), None),  # argparse: usage error, exit 2
+        (("run", "--agent", "random", "--distances", "9"), "C=9 is impossible"),
+        (("run", "--agent", "random", "--budget", "0"), "budget"),
+        (("run", "--agent", "random", "--grid", "7"), "does not match manifest"),
+        (("reference", "random", "--grid", "5", "--distances", "12"), "impossible"),
+    ],
+)
+def test_user_errors_are_messages_not_tracebacks(
+    capsys: pytest.CaptureFixture[str],
+    manifest_path: Path,
+    argv: tuple[str, ...],
+    message: str | None,
+) -> None:
+    argv = (*argv, "--manifest", str(manifest_path)) if argv[0] == "run" else argv
+    if message is None:
+        with pytest.raises(SystemExit) as exc:
+            main(list(argv))
+        assert exc.value.code == 2
+        return
+    code, _, err = run(capsys, *argv)
+    assert code == 1 and message in err and "Traceback" not in err
+
+
+def test_unknown_manifest_id(capsys: pytest.CaptureFixture[str]) -> None:
+    code, _, err = run(capsys, "run", "--agent", "random", "--manifest", "masa-5x5-v9")
+    assert code == 1 and "agl-bench build" in err
+
+
+def test_tampered_manifest_is_refused_and_nothing_is_written(
+    capsys: pytest.CaptureFixture[str], manifest_path: Path, tmp_path: Path
+) -> None:
+    copy = tmp_path / "m"
+    shutil.copytree(manifest_path, copy)
+    episodes = copy / "episodes" / "test.jsonl"
+    episodes.write_text(episodes.read_text().replace('"distance":4', '"distance":4 ', 1))
+    out_file = tmp_path / "r.json"
+    out_file.write_text("keep me")
+    code, _, err = run(
+        capsys, "run", "--agent", "random", "--manifest", str(copy), "--out", str(out_file)
+    )
+    assert code == 1 and "modified after it was built" in err
+    assert out_file.read_text() == "keep me"
+    code, _, err = run(capsys, "verify", str(copy))
+    assert code == 1 and "episodes/test.jsonl: sha256 differs" in err
+    assert run(capsys, "verify", str(manifest_path))[0] == 0
+
+
+def test_results_of_another_schema_are_refused(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    bad = tmp_path / "old.json"
+    bad.write_text(json.dumps({"schema_version": 0, "agent": {}}))
+    code, _, err = run(capsys, "show", str(bad))
+    assert code == 1 and "schema_version=0" in err
+    broken = tmp_path / "broken.json"
+    broken.write_text("{not json")
+    code, _, err = run(capsys, "show", str(broken))
+    assert code == 1 and "not valid JSON" in err
+
+
+def test_every_command_has_help_with_examples(capsys: pytest.CaptureFixture[str]) -> None:
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    for name in sub.choices:  # type: ignore[union-attr]
+        with pytest.raises(SystemExit) as exc:
+            main([name, "--help"])
+        assert exc.value.code == 0
+        assert "examples:" in capsys.readouterr().out, name
+    with pytest.raises(SystemExit):
+        main(["build", "synthetic", "--help"])
+    assert "examples:" in capsys.readouterr().out
+
+
+def test_console_script_runs() -> None:
+    exe = shutil.which("agl-bench") or f"{sys.executable} -m agl_bench.cli"
+    out = subprocess.run([*exe.split(), "--help"], capture_output=True, text=True, check=False)
+    assert out.returncode == 0 and "examples:" in out.stdout

@@ -1,0 +1,146 @@
+"""Every rule of the protocol's grid, moves and rewards."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agl_bench.errors import ProtocolError
+from agl_bench.protocol import (
+    DOWN,
+    LEFT,
+    REWARD_CLOSER,
+    REWARD_GOAL,
+    REWARD_OTHER,
+    REWARD_STAY_OR_REVISIT,
+    RIGHT,
+    UP,
+    Grid,
+    check_budget,
+    check_modality,
+    default_distances,
+    dense_reward,
+    parse_distances,
+    sparse_reward,
+)
+
+G = Grid.square(5)
+
+
+def test_cell_index_is_row_major_and_invertible() -> None:
+    assert G.index(0, 0) == 0
+    assert G.index(1, 0) == 5
+    assert G.index(4, 4) == 24
+    for k in range(G.n_cells):
+        assert G.index(*G.coords(k)) == k
+
+
+def test_action_numbering_matches_the_public_code() -> None:
+    assert (UP, RIGHT, DOWN, LEFT) == (0, 1, 2, 3)
+    assert G.move(2, 2, UP)[:2] == (1, 2)
+    assert G.move(2, 2, RIGHT)[:2] == (2, 3)
+    assert G.move(2, 2, DOWN)[:2] == (3, 2)
+    assert G.move(2, 2, LEFT)[:2] == (2, 1)
+
+
+@pytest.mark.parametrize(
+    ("cell", "mask"),
+    [
+        ((0, 0), [False, True, True, False]),
+        ((0, 4), [False, False, True, True]),
+        ((4, 0), [True, True, False, False]),
+        ((4, 4), [True, False, False, True]),
+        ((2, 2), [True, True, True, True]),
+        ((0, 2), [False, True, True, True]),
+    ],
+)
+def test_action_mask(cell: tuple[int, int], mask: list[bool]) -> None:
+    assert G.action_mask(*cell).tolist() == mask
+
+
+def test_invalid_move_stays_in_place() -> None:
+    assert G.move(0, 0, UP) == (0, 0, False)
+    assert G.move(0, 0, LEFT) == (0, 0, False)
+    assert G.move(4, 4, DOWN) == (4, 4, False)
+    assert G.move(4, 4, RIGHT) == (4, 4, False)
+    assert G.move(0, 0, DOWN) == (1, 0, True)
+
+
+def test_bad_action_and_cells_are_refused() -> None:
+    with pytest.raises(ProtocolError, match="action"):
+        G.move(0, 0, 4)
+    with pytest.raises(ProtocolError, match="outside"):
+        G.index(5, 0)
+    with pytest.raises(ProtocolError, match="grid needs rows >= 2"):
+        Grid(1, 5)
+
+
+def test_pairs_at_distance_are_complete_and_exact() -> None:
+    total = 0
+    for d in G.distances():
+        pairs = G.pairs_at(d)
+        assert (np.abs(pairs[:, 0] - pairs[:, 2]) + np.abs(pairs[:, 1] - pairs[:, 3]) == d).all()
+        total += len(pairs)
+    assert total == 25 * 24  # every ordered pair of distinct cells, once
+    assert G.distances() == tuple(range(1, 9))
+    assert len(G.pairs_at(8)) == 4  # the four corner-to-corner pairs
+
+
+@pytest.mark.parametrize("distance", [0, 9, -1])
+def test_impossible_distance(distance: int) -> None:
+    with pytest.raises(ProtocolError, match=r"impossible on a 5x5 grid.*1\.\.8"):
+        G.check_distance(distance)
+
+
+def test_distance_sets() -> None:
+    assert default_distances(5) == (4, 5, 6, 7, 8)
+    assert default_distances(10) == (12, 13, 14, 15, 16)
+    assert parse_distances("4-8") == (4, 5, 6, 7, 8)
+    assert parse_distances("8,4, 6") == (4, 6, 8)
+    with pytest.raises(ProtocolError, match="4-8"):
+        parse_distances("four")
+    with pytest.raises(ProtocolError):
+        parse_distances("8-4")
+
+
+def test_budget_and_modality_checks() -> None:
+    check_budget(1)
+    for bad in (0, -3):
+        with pytest.raises(ProtocolError, match="budget"):
+            check_budget(bad)
+    with pytest.raises(ProtocolError, match="Did you mean 'aerial'"):
+        check_modality("areal")
+
+
+class TestDenseRewardOrder:
+    """Rules in order: goal +2; stay or revisit -1; closer +1; otherwise -1."""
+
+    def test_goal(self) -> None:
+        assert dense_reward(True, True, False, 1, 0) == REWARD_GOAL == 2.0
+
+    def test_goal_on_a_revisited_cell_still_pays_goal(self) -> None:
+        # The goal rule is checked before the revisit rule.
+        assert dense_reward(True, True, True, 1, 0) == 2.0
+
+    def test_invalid_move(self) -> None:
+        assert dense_reward(False, False, True, 4, 4) == REWARD_STAY_OR_REVISIT == -1.0
+
+    def test_closer_move_onto_a_visited_cell_is_punished(self) -> None:
+        # Closer (+1) would apply, but the revisit rule comes first.
+        assert dense_reward(False, True, True, 5, 2) == -1.0
+
+    def test_closer(self) -> None:
+        assert dense_reward(False, True, False, 5, 2) == REWARD_CLOSER == 1.0
+
+    def test_farther_or_equal(self) -> None:
+        assert dense_reward(False, True, False, 2, 5) == REWARD_OTHER == -1.0
+        assert dense_reward(False, True, False, 2, 2) == -1.0
+
+    def test_euclidean_not_manhattan(self) -> None:
+        # (0,0)->(0,1) with goal (3,3): squared distance 18 -> 13, closer.
+        assert dense_reward(False, True, False, 18, 13) == 1.0
+
+
+def test_sparse_reward() -> None:
+    assert sparse_reward(True) == 1.0
+    assert sparse_reward(False) == 0.0
