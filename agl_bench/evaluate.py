@@ -14,7 +14,9 @@ Both record, per episode and trial: ``episode_id``, ``area_id``, ``distance``, `
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import gc
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,6 +33,23 @@ from agl_bench.protocol import ACTION_DELTAS, Grid, check_budget, check_modality
 from agl_bench.specs import Episode
 
 Record = dict[str, Any]
+
+
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """Pause the cyclic garbage collector while many acyclic records are built.
+
+    Episode records hold no reference cycles, yet allocating hundreds of thousands of them makes
+    the collector scan every young object again and again (most of the batched evaluator's time).
+    Reference counting still frees everything; the collector is restored afterwards.
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 @dataclass
@@ -208,25 +227,26 @@ def evaluate(
     seeds = [seed + t for t in range(n_trials)]
     records: list[Record] = []
     bar = tqdm(total=len(episodes) * n_trials, unit="ep", disable=not progress, desc=agent.name)
-    for trial, trial_seed in enumerate(seeds):
-        if mode == "batched":
-            for start in range(0, len(episodes), batch_size):
-                chunk = episodes[start : start + batch_size]
-                chunk_seed = int(stream(trial_seed, "chunk", start).integers(2**62))
-                records.extend(_run_batched(agent, chunk, store, spec, trial, chunk_seed))
-                bar.update(len(chunk))
-        else:
-            env = AGLEnv(
-                manifest,
-                split=split,
-                budget=budget,
-                modality=modality,
-                privileged=agent.privileged,
-            )
-            env.store = store
-            for episode in episodes:
-                records.append(_run_gym(agent, env, episode, trial, trial_seed))
-                bar.update(1)
+    with gc_paused():
+        for trial, trial_seed in enumerate(seeds):
+            if mode == "batched":
+                for start in range(0, len(episodes), batch_size):
+                    chunk = episodes[start : start + batch_size]
+                    chunk_seed = int(stream(trial_seed, "chunk", start).integers(2**62))
+                    records.extend(_run_batched(agent, chunk, store, spec, trial, chunk_seed))
+                    bar.update(len(chunk))
+            else:
+                env = AGLEnv(
+                    manifest,
+                    split=split,
+                    budget=budget,
+                    modality=modality,
+                    privileged=agent.privileged,
+                )
+                env.store = store
+                for episode in episodes:
+                    records.append(_run_gym(agent, env, episode, trial, trial_seed))
+                    bar.update(1)
     bar.close()
     return Run(records, n_trials, seeds, mode, spec)
 
@@ -363,10 +383,29 @@ def _run_batched(
     success, steps, paths = run_batched_arrays(
         agent, grid, spec.budget, starts, goals, factory, seed
     )
+    # Build the records from whole-array conversions: one tolist() per array, not per episode.
+    n = len(episodes)
+    final = paths[np.arange(n), steps]
+    final_distance = np.abs(final // grid.cols - goals[:, 0]) + np.abs(
+        final % grid.cols - goals[:, 1]
+    )
+    rows, wins = paths.tolist(), success.tolist()
     out = []
-    for i, episode in enumerate(episodes):
-        n_steps = int(steps[i])
-        path = paths[i, : n_steps + 1].tolist()
-        final = divmod(path[-1], grid.cols)
-        out.append(_record(episode, trial, bool(success[i]), n_steps, path, final))
+    for episode, row, n_steps, win, dist in zip(
+        episodes, rows, steps.tolist(), wins, final_distance.tolist(), strict=True
+    ):
+        out.append(
+            {
+                "episode_id": episode.episode_id,
+                "area_id": episode.area_id,
+                "distance": episode.distance,
+                "start": list(episode.start),
+                "goal": list(episode.goal),
+                "success": win,
+                "steps": n_steps,
+                "path": row[: n_steps + 1],
+                "final_distance": dist,
+                "trial": trial,
+            }
+        )
     return out
