@@ -67,9 +67,14 @@ def cmd_build(args: argparse.Namespace) -> int:
     m = load_manifest(path)
     state = "built" if created else "already up to date (same content)"
     print(f"{m.id}: {state}\n  path   {path}\n  sha256 {m.sha256}")
-    for split, info in m.splits.items():
+    order = {"train": 0, "val": 1, "test": 2}
+    for split, info in sorted(m.splits.items(), key=lambda kv: order.get(kv[0], 9)):
         print(f"  {split:<5}  {info.n_areas:>4} areas  {info.n_episodes:>5} episodes")
     return 0
+
+
+def _unavailable(args: argparse.Namespace) -> int:
+    raise AglError(args.reason)
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
@@ -331,7 +336,12 @@ def build_parser() -> argparse.ArgumentParser:
     from agl_bench.datasets import DATASETS
 
     for entry in DATASETS.entries():
-        builder_cls = DATASETS.get(entry.name)
+        try:
+            builder_cls = DATASETS.get(entry.name)
+        except AglError as exc:  # one broken builder must not take the whole CLI down
+            bp = builders.add_parser(entry.name, help=f"{entry.summary} (unavailable)")
+            bp.set_defaults(func=_unavailable, reason=str(exc))
+            continue
         bp = builders.add_parser(
             entry.name,
             help=entry.summary,
@@ -453,6 +463,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     wants_help = bool({"-h", "--help"} & set(argv))
     if argv[:1] == ["build"] and (len(argv) == 1 or argv[1].startswith("-")) and not wants_help:
         argv.insert(1, "synthetic")  # `agl-bench build` builds the default dataset
+    if argv[:1] == ["build"] and len(argv) > 1 and not argv[1].startswith("-"):
+        from agl_bench.datasets import DATASETS
+        from agl_bench.errors import unknown
+
+        if argv[1] not in DATASETS:
+            print(
+                f"agl-bench build: error: {unknown('dataset', argv[1], DATASETS)}", file=sys.stderr
+            )
+            return 1
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))

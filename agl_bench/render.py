@@ -137,6 +137,8 @@ def plot_sr(
     if reference:
         cs = sorted(int(c) for c in reference)
         ax.plot(cs, [reference[str(c)] for c in cs], "k--", lw=1, label="exact random walk")
+    all_cs = sorted({int(c) for doc in runs for c in doc["metrics"]["per_distance"]})
+    ax.set_xticks(all_cs)
     ax.set_xlabel("start-to-goal distance C")
     ax.set_ylabel("success ratio (Wilson 95 % CI)")
     ax.set_ylim(0, 1.02)

@@ -15,7 +15,7 @@ import io
 import os
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -79,7 +79,7 @@ class SyntheticBuilder:
     protocol_seed: int = DEFAULT_PROTOCOL_SEED
     k: int = DEFAULT_K
     version: int = 1
-    workers: int = 1
+    workers: int = field(default_factory=lambda: min(4, os.cpu_count() or 1))
 
     name: ClassVar[str] = "synthetic"
     summary: ClassVar[str] = "procedural aerial world, built offline (the default)"
@@ -95,7 +95,9 @@ class SyntheticBuilder:
         parser.add_argument("--areas", help="TRAIN,VAL,TEST area counts (default 300,50,50)")
         parser.add_argument("--cell-px", type=int, default=64, help="cell size in px (default 64)")
         parser.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
-        parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+        parser.add_argument(
+            "--workers", type=int, default=None, help="processes (default: cores, at most 4)"
+        )
         add_common_arguments(parser)
 
     @classmethod
@@ -115,7 +117,7 @@ class SyntheticBuilder:
             world_seed=args.seed,
             protocol_seed=args.protocol_seed,
             version=args.version,
-            workers=args.workers,
+            **({"workers": args.workers} if args.workers else {}),
             **counts,
         )
 
@@ -136,7 +138,7 @@ class SyntheticBuilder:
         return jobs
 
     def _rendered(self, jobs: list[tuple[int, int, int, int]]) -> Iterator[Any]:
-        if self.workers <= 1:
+        if self.workers <= 1 or len(jobs) < 16:  # a pool costs more than it saves here
             yield from map(_render, jobs)
             return
         with ProcessPoolExecutor(max_workers=self.workers) as pool:

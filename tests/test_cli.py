@@ -102,7 +102,8 @@ def test_agents_lists_the_built_ins(capsys: pytest.CaptureFixture[str]) -> None:
     ("argv", "message"),
     [
         (("run", "--agent", "randon"), "Did you mean 'random'"),
-        (("build", "synthetik"), None),  # argparse: usage error, exit 2
+        (("build", "synthetik"), "Did you mean 'synthetic'"),
+        (("run", "--agent", "random", "--trials"), None),  # argparse: usage error, exit 2
         (("run", "--agent", "random", "--distances", "9"), "C=9 is impossible"),
         (("run", "--agent", "random", "--budget", "0"), "budget"),
         (("run", "--agent", "random", "--grid", "7"), "does not match manifest"),
