@@ -202,3 +202,10 @@ def test_copy_of_a_manifest_loads_anywhere(tmp_path: Path, manifest_path: Path) 
     shutil.copytree(manifest_path, copy)
     assert load_manifest(copy).sha256 == load_manifest(manifest_path).sha256
     assert verify_manifest(copy).ok
+
+
+def test_parallel_and_serial_builds_are_identical(tmp_path: Path) -> None:
+    params = {"grid": 5, "n_train": 14, "n_val": 1, "n_test": 2, "cell_px": 16}
+    serial, _ = SyntheticBuilder(**params, workers=1).build(tmp_path / "s", progress=False)
+    parallel, _ = SyntheticBuilder(**params, workers=2).build(tmp_path / "p", progress=False)
+    assert _tree(serial) == _tree(parallel)
