@@ -454,6 +454,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of trial 0")
     p.add_argument("--out", help="JSON file for the sweep")
     p.set_defaults(func=cmd_sweep)
+    from agl_bench.leaderboard.commands import add_subcommands as add_leaderboard
+    add_leaderboard(sub, _parser)
     return parser
 
 

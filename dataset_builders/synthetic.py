@@ -4,7 +4,8 @@ Format: each area is a PNG of ``grid * cell_px`` pixels square with a text descr
 see ``docs/synthetic_world.md`` for how it is generated. Licence: the generated images are
 released with agl-bench (MIT). Citation: cite agl-bench.
 
-Defaults: 300 / 50 / 50 areas for train / val / test, cells of 64 px, protocol seed 0, K = 5.
+Defaults: 300 / 50 / 50 areas for train / val / test on 5 x 5 (100 / 50 / 50 on 10 x 10), cells of
+64 px, protocol seed 0, K = 5.
 On 5 x 5 the distance set is 4..8, on 10 x 10 it is 12..16.
 """
 
@@ -59,7 +60,8 @@ class SyntheticBuilder:
 
     Args:
         grid: Cells per side (5 or 10 are the protocol's grids; any >= 2 works).
-        n_train: Training areas.
+        n_train: Training areas (default 300 on 5 x 5; 100 on other grids, which serve the
+            grid-generalisation evaluation of models trained on 5 x 5).
         n_val: Validation areas.
         n_test: Test areas.
         cell_px: Cell size in pixels.
@@ -71,7 +73,7 @@ class SyntheticBuilder:
     """
 
     grid: int = 5
-    n_train: int = 300
+    n_train: int = -1  # -1: the default for the grid (300 on 5x5, 100 otherwise)
     n_val: int = 50
     n_test: int = 50
     cell_px: int = 64
@@ -92,7 +94,9 @@ class SyntheticBuilder:
     @classmethod
     def add_arguments(cls, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("--grid", type=int, default=5, help="cells per side (default 5)")
-        parser.add_argument("--areas", help="TRAIN,VAL,TEST area counts (default 300,50,50)")
+        parser.add_argument(
+            "--areas", help="TRAIN,VAL,TEST area counts (default 300,50,50; 100,50,50 if not 5x5)"
+        )
         parser.add_argument("--cell-px", type=int, default=64, help="cell size in px (default 64)")
         parser.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
         parser.add_argument(
@@ -120,6 +124,10 @@ class SyntheticBuilder:
             **({"workers": args.workers} if args.workers else {}),
             **counts,
         )
+
+    def __post_init__(self) -> None:
+        if self.n_train == -1:
+            object.__setattr__(self, "n_train", 300 if self.grid == 5 else 100)
 
     def params(self) -> dict[str, Any]:
         out = asdict(self)

@@ -1,0 +1,150 @@
+"""The ``submit`` and ``leaderboard`` subcommands of ``agl-bench``.
+
+Handlers raise :class:`~agl_bench.errors.AglError` subclasses for user mistakes; the CLI prints
+the message and exits with status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from agl_bench.errors import LeaderboardError
+
+MakeParser = Callable[[Any, str, str, Sequence[str]], argparse.ArgumentParser]
+
+
+def cmd_submit(args: argparse.Namespace) -> int:
+    from agl_bench.leaderboard.submit import register_manifest, submit
+
+    if args.register_manifest is not None:
+        if args.results is not None or args.name is not None:
+            raise LeaderboardError(
+                "--register-manifest adds a dataset version and takes no RESULTS or --name; "
+                "run `agl-bench submit RESULTS.json` separately"
+            )
+        manifest, board, added = register_manifest(args.register_manifest, args.leaderboard)
+        state = "registered" if added else "already known (nothing changed)"
+        print(f"{manifest.id} ({manifest.sha256[:12]}): {state}\n  leaderboard {board}")
+        return 0
+    if args.results is None:
+        raise LeaderboardError(
+            "give a results file to submit (agl-bench submit RESULTS.json), or "
+            "--register-manifest PATH to add a dataset version"
+        )
+    outcome = submit(
+        args.results,
+        leaderboard=args.leaderboard,
+        name=args.name,
+        manifest=args.manifest,
+        dry_run=args.dry_run,
+    )
+    e = outcome.entry
+    where = (
+        f"{e['track']['manifest_id']} {e['track']['split']}, B={e['track']['budget']}, "
+        f"{e['track']['modality']} goals"
+    )
+    if outcome.rank is None:
+        place = (
+            f"privileged section (not ranked), {outcome.of} entr{'y' if outcome.of == 1 else 'ies'}"
+        )
+    else:
+        place = f"rank {outcome.rank} of {outcome.of}"
+    verb = "checked (dry run, nothing written)" if not outcome.written else "accepted"
+    print(
+        f"{verb}: {e['name']!r}, SR {e['sr']:.4f}, {place} on {where}\n"
+        f"  entry {e['id']}, results {e['results_sha256'][:12]}\n  leaderboard {outcome.board}"
+    )
+    return 0
+
+
+def cmd_leaderboard(args: argparse.Namespace) -> int:
+    from agl_bench.io import atomic_write_text
+    from agl_bench.leaderboard.board import board_for_reading
+    from agl_bench.leaderboard.views import build_view, render
+
+    board, _ = board_for_reading(args.leaderboard)
+    view = build_view(board, dataset=args.dataset, modality=args.modality)
+    text = render(view, args.format)
+    if args.out:
+        out = Path(args.out)
+        if out.is_dir():
+            raise LeaderboardError(f"--out {out} is a folder; give a file such as board.html")
+        atomic_write_text(out, text)
+        print(f"wrote {out}")
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def add_subcommands(sub: Any, make_parser: MakeParser) -> None:
+    """Add ``submit`` and ``leaderboard`` to the ``agl-bench`` subparsers."""
+    p = make_parser(
+        sub,
+        "submit",
+        "check a results file (schema, dataset version, episodes, metrics) and add it to a "
+        "leaderboard",
+        [
+            "agl-bench submit results.json             # to $AGL_BENCH_HOME/leaderboard.json",
+            "agl-bench submit results.json --name 'my-agent v2' --leaderboard board.json",
+            "agl-bench submit results.json --dry-run   # check only, write nothing",
+            "agl-bench submit results.json --manifest ~/manifests/synthetic-5x5-v1",
+            "agl-bench submit --register-manifest synthetic-10x10-v1   # maintainers",
+        ],
+    )
+    p.add_argument("results", nargs="?", help="results file written by `agl-bench run`")
+    p.add_argument(
+        "--leaderboard",
+        metavar="PATH",
+        help="leaderboard file to add to (default $AGL_BENCH_HOME/leaderboard.json, created from "
+        "the packaged board on first use)",
+    )
+    p.add_argument(
+        "--name",
+        help="display name (default: the agent's name); no path separators or control characters",
+    )
+    p.add_argument(
+        "--manifest",
+        metavar="PATH|ID",
+        help="manifest the run used (default: the results file's dataset.manifest_id)",
+    )
+    p.add_argument("--dry-run", action="store_true", help="run every check but write nothing")
+    p.add_argument(
+        "--register-manifest",
+        metavar="PATH|ID",
+        help="instead of submitting: verify a manifest and add it to the known dataset versions",
+    )
+    p.set_defaults(func=cmd_submit)
+
+    from agl_bench.leaderboard.views import FORMATS
+
+    p = make_parser(
+        sub,
+        "leaderboard",
+        "show a leaderboard: verified, privileged and reported entries, ranked by mean SR",
+        [
+            "agl-bench leaderboard",
+            "agl-bench leaderboard --dataset masa --modality aerial",
+            "agl-bench leaderboard --format md --out LEADERBOARD.md",
+            "agl-bench leaderboard --format html --out leaderboard.html",
+            "agl-bench leaderboard --leaderboard board.json --format json",
+        ],
+    )
+    p.add_argument(
+        "--leaderboard",
+        metavar="PATH",
+        help="leaderboard file (default $AGL_BENCH_HOME/leaderboard.json if it exists, else the "
+        "packaged board)",
+    )
+    p.add_argument(
+        "--dataset", help="only this dataset or manifest id (e.g. masa, synthetic-5x5-v1)"
+    )
+    p.add_argument("--modality", help="only this goal modality: aerial, ground or text")
+    p.add_argument(
+        "--format", default="table", choices=FORMATS, help="table (default), md, json or html"
+    )
+    p.add_argument("--out", metavar="PATH", help="write to a file instead of stdout")
+    p.set_defaults(func=cmd_leaderboard)

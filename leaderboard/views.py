@@ -1,0 +1,343 @@
+"""Views of a leaderboard: ranked sections, as a text table, Markdown or JSON (HTML: ``html.py``).
+
+Entries fall into three sections that are never mixed, in every view:
+
+* ``verified``: recomputed by ``agl-bench submit`` from per-episode records;
+* ``privileged``: verified, but the agent reads the goal position (the oracle); an upper bound,
+  shown apart and not ranked;
+* ``reported``: numbers copied from a paper, with the citation; not recomputed.
+
+Within a section, entries are grouped by *track* (dataset or manifest, split, grid, budget, goal
+modality, distance set): only entries of one track are comparable. Each track is ranked by mean
+SR over its distance set, best first; equal SRs share a rank.
+"""
+
+from __future__ import annotations
+
+import json
+import unicodedata
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from agl_bench.errors import LeaderboardError, closest, unknown
+from agl_bench.leaderboard.schema import LEADERBOARD_SCHEMA_VERSION
+from agl_bench.protocol import MODALITIES
+from agl_bench.tables import f3, f4, table
+
+FORMATS = ("table", "md", "json", "html")
+
+#: (kind, title, what it means), in display order.
+SECTIONS: tuple[tuple[str, str, str], ...] = (
+    ("verified", "Verified", "recomputed by agl-bench from the per-episode records"),
+    (
+        "privileged",
+        "Privileged (not ranked)",
+        "verified, but the agent reads the goal position: an upper bound, not a method",
+    ),
+    (
+        "reported",
+        "Reported",
+        "numbers copied from papers, not recomputed here (no intervals: papers give no episode "
+        "counts)",
+    ),
+)
+SECTION_KINDS = tuple(kind for kind, _, _ in SECTIONS)
+
+_DATASET_ORDER = ("masa", "mm-gag", "xbd-pre", "xbd-disaster")
+
+
+@dataclass(frozen=True)
+class Track:
+    """What makes two entries comparable.
+
+    Attributes:
+        dataset: The manifest id for verified entries, the dataset name for reported ones.
+        split: Evaluation split.
+        rows: Grid rows.
+        cols: Grid columns.
+        budget: Step budget B.
+        modality: Goal modality.
+        distances: The distance set the mean SR is taken over.
+    """
+
+    dataset: str
+    split: str
+    rows: int
+    cols: int
+    budget: int
+    modality: str
+    distances: tuple[int, ...]
+
+    @classmethod
+    def of(cls, entry: dict[str, Any]) -> Track:
+        t = entry["track"]
+        return cls(
+            dataset=str(t.get("manifest_id") or t["dataset"]),
+            split=str(t["split"]),
+            rows=int(t["grid"]["rows"]),
+            cols=int(t["grid"]["cols"]),
+            budget=int(t["budget"]),
+            modality=str(t["modality"]),
+            distances=tuple(int(d) for d in t["distances"]),
+        )
+
+    def label(self) -> str:
+        return (
+            f"{self.dataset}, {self.split} split, {self.rows}x{self.cols} grid, B={self.budget}, "
+            f"{self.modality} goals"
+        )
+
+    def sort_key(self) -> tuple[Any, ...]:
+        name = self.dataset.lower()
+        order = _DATASET_ORDER.index(name) if name in _DATASET_ORDER else len(_DATASET_ORDER)
+        modality = MODALITIES.index(self.modality) if self.modality in MODALITIES else 99
+        return (self.rows * self.cols, order, name, modality, self.budget, self.split)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "dataset": self.dataset,
+            "split": self.split,
+            "grid": {"rows": self.rows, "cols": self.cols},
+            "budget": self.budget,
+            "modality": self.modality,
+            "distances": list(self.distances),
+        }
+
+
+def section_of(entry: dict[str, Any]) -> str:
+    """``verified``, ``privileged`` or ``reported``."""
+    if entry["kind"] == "reported":
+        return "reported"
+    return "privileged" if entry["agent"].get("privileged") else "verified"
+
+
+def ranked(entries: Iterable[dict[str, Any]], with_rank: bool = True) -> list[dict[str, Any]]:
+    """Entries best first (mean SR, then name), each a copy with ``rank`` (ties share a rank)."""
+    ordered = sorted(entries, key=lambda e: (-round(e["sr"], 6), e["name"].casefold(), e["id"]))
+    out: list[dict[str, Any]] = []
+    for i, entry in enumerate(ordered):
+        rank: int | None = None
+        if with_rank:
+            same = out and round(out[-1]["sr"], 6) == round(entry["sr"], 6)
+            rank = out[-1]["rank"] if same else i + 1
+        out.append({"rank": rank, **entry})
+    return out
+
+
+def rank_of(entries: Sequence[dict[str, Any]], entry_id: str) -> tuple[int | None, int]:
+    """``(rank, entries in its section and track)`` of one entry of a board."""
+    target = next(e for e in entries if e["id"] == entry_id)
+    track, section = Track.of(target), section_of(target)
+    peers = [e for e in entries if section_of(e) == section and Track.of(e) == track]
+    rows = ranked(peers, with_rank=section != "privileged")
+    return next(r["rank"] for r in rows if r["id"] == entry_id), len(rows)
+
+
+def _matches_dataset(entry: dict[str, Any], dataset: str) -> bool:
+    t = entry["track"]
+    names = {str(t["dataset"]).casefold(), str(t.get("manifest_id", "")).casefold()}
+    return dataset.casefold() in names
+
+
+def build_view(
+    board: dict[str, Any], dataset: str | None = None, modality: str | None = None
+) -> dict[str, Any]:
+    """The filtered, ranked board as plain JSON: what every format renders."""
+    entries: list[dict[str, Any]] = list(board["entries"])
+    if dataset is not None:
+        choices = sorted(
+            {str(e["track"]["dataset"]) for e in entries}
+            | {str(e["track"]["manifest_id"]) for e in entries if "manifest_id" in e["track"]}
+        )
+        if not any(_matches_dataset(e, dataset) for e in entries):
+            raise LeaderboardError(
+                f"no entry of the leaderboard has dataset={dataset!r}.{closest(dataset, choices)} "
+                f"Datasets on it: {', '.join(choices) or '(none)'}"
+            )
+        entries = [e for e in entries if _matches_dataset(e, dataset)]
+    if modality is not None:
+        if modality not in MODALITIES:
+            raise unknown("modality", modality, MODALITIES)
+        entries = [e for e in entries if e["track"]["modality"] == modality]
+    sections = []
+    for kind, title, description in SECTIONS:
+        mine = [e for e in entries if section_of(e) == kind]
+        tracks = sorted({Track.of(e) for e in mine}, key=Track.sort_key)
+        sections.append(
+            {
+                "kind": kind,
+                "title": title,
+                "description": description,
+                "tracks": [
+                    {
+                        "label": track.label(),
+                        "track": track.to_json(),
+                        "entries": ranked(
+                            (e for e in mine if Track.of(e) == track),
+                            with_rank=kind != "privileged",
+                        ),
+                    }
+                    for track in tracks
+                ],
+            }
+        )
+    citations: dict[str, str] = {}
+    for e in entries:
+        if "citation" in e:
+            citations.setdefault(e["citation"]["key"], e["citation"]["text"])
+    return {
+        "leaderboard_schema_version": LEADERBOARD_SCHEMA_VERSION,
+        "title": board.get("title", "agl-bench leaderboard"),
+        "ranking": "mean SR over the track's distance set, best first; equal SRs share a rank",
+        "filters": {"dataset": dataset, "modality": modality},
+        "sections": sections,
+        "citations": [{"key": k, "text": v} for k, v in citations.items()],
+    }
+
+
+# -- cells shared by the text and Markdown tables ------------------------------------------------
+def plain(text: object) -> str:
+    """A string safe to print on a terminal: control and format characters become ``\\uXXXX``."""
+    out = []
+    for ch in str(text):
+        if unicodedata.category(ch) in ("Cc", "Cf", "Zl", "Zp"):
+            out.append(f"\\u{ord(ch):04x}")
+        else:
+            out.append(ch)
+    return "".join(out)
+
+
+def _per_c(entry: dict[str, Any], c: int) -> str:
+    m = entry["per_distance"].get(str(c))
+    if m is None:
+        return "-"
+    if "ci_low" in m:
+        return f"{f3(m['sr'])} [{f3(m['ci_low'])}, {f3(m['ci_high'])}]"
+    return f4(m["sr"])
+
+
+def _mean_sr(entry: dict[str, Any]) -> str:
+    std = entry.get("trial_sr_std")
+    if entry.get("trials", 1) > 1 and std is not None:
+        return f"{f4(entry['sr'])} ± {f3(std)}"
+    return f4(entry["sr"])
+
+
+def _citation_numbers(view: dict[str, Any]) -> dict[str, int]:
+    return {c["key"]: i + 1 for i, c in enumerate(view["citations"])}
+
+
+def _rows(
+    kind: str, track: dict[str, Any], cites: dict[str, int]
+) -> tuple[list[str], list[list[str]], str]:
+    distances = track["track"]["distances"]
+    per_c = [f"C={c}" for c in distances]
+    rows: list[list[str]] = []
+    if kind == "reported":
+        headers = ["rank", "name", "SR", *per_c, "source"]
+        for e in track["entries"]:
+            cite = e["citation"]
+            source = f"[{cites.get(cite['key'], '?')}] {cite['source']}"
+            rows.append(
+                [str(e["rank"]), e["name"], f4(e["sr"])]
+                + [_per_c(e, c) for c in distances]
+                + [source]
+            )
+        return headers, rows, "rl" + "r" * (len(per_c) + 1) + "l"
+    headers = ["rank", "name", "agent", "SR", *per_c, "trials", "n", "results"]
+    for e in track["entries"]:
+        rows.append(
+            ["-" if e["rank"] is None else str(e["rank"]), e["name"], e["agent"]["name"]]
+            + [_mean_sr(e)]
+            + [_per_c(e, c) for c in distances]
+            + [str(e["trials"]), str(e.get("n", "")), e["results_sha256"][:12]]
+        )
+    return headers, rows, "rll" + "r" * (len(per_c) + 3) + "l"
+
+
+_INTRO = (
+    "Ranked by mean SR over each track's distance set (SR per C, Wilson 95 % intervals; "
+    "± is the std over trials)."
+)
+_EMPTY = "no entries yet; add one with `agl-bench submit RESULTS.json`"
+
+
+def render_table(view: dict[str, Any]) -> str:
+    """The terminal view."""
+    cites = _citation_numbers(view)
+    lines = [plain(view["title"]), _INTRO]
+    for section in view["sections"]:
+        lines += ["", f"== {section['title'].upper()}: {section['description']} =="]
+        if not section["tracks"]:
+            lines.append(f"({_EMPTY if section['kind'] == 'verified' else 'no entries'})")
+        for track in section["tracks"]:
+            headers, rows, align = _rows(section["kind"], track, cites)
+            safe = [[plain(cell) for cell in row] for row in rows]
+            lines += ["", plain(track["label"]), table(headers, safe, align)]
+    if view["citations"]:
+        lines.append("")
+        lines += [f"[{cites[c['key']]}] {plain(c['text'])}" for c in view["citations"]]
+    return "\n".join(lines) + "\n"
+
+
+_MD_SPECIAL = set("\\`*_[]|~")
+
+
+def md_escape(text: object) -> str:
+    """A string that Markdown shows as itself inside a table cell (``|`` and markup escaped,
+    ``<``, ``>`` and ``&`` as entities, control characters as ``\\uXXXX``)."""
+    out = []
+    for ch in plain(text):
+        if ch in _MD_SPECIAL:
+            out.append("\\" + ch)
+        elif ch == "<":
+            out.append("&lt;")
+        elif ch == ">":
+            out.append("&gt;")
+        elif ch == "&":
+            out.append("&amp;")
+        else:
+            out.append(ch)
+    return "".join(out)
+
+
+def render_markdown(view: dict[str, Any]) -> str:
+    """The Markdown view (GitHub tables)."""
+    cites = _citation_numbers(view)
+    lines = [f"# {md_escape(view['title'])}", "", _INTRO]
+    for section in view["sections"]:
+        lines += ["", f"## {section['title']}", "", f"_{section['description']}_"]
+        if not section["tracks"]:
+            lines += ["", _EMPTY if section["kind"] == "verified" else "no entries"]
+        for track in section["tracks"]:
+            headers, rows, align = _rows(section["kind"], track, cites)
+            rule = ["---:" if a == "r" else "---" for a in align]
+            lines += ["", f"### {md_escape(track['label'])}", ""]
+            lines.append("| " + " | ".join(headers) + " |")
+            lines.append("|" + "|".join(rule) + "|")
+            lines += ["| " + " | ".join(md_escape(c) for c in row) + " |" for row in rows]
+    if view["citations"]:
+        lines += ["", "## References", ""]
+        lines += [f"{cites[c['key']]}. {md_escape(c['text'])}" for c in view["citations"]]
+    return "\n".join(lines) + "\n"
+
+
+def render_json(view: dict[str, Any]) -> str:
+    """The JSON view: the ranked, filtered sections (deterministic)."""
+    return json.dumps(view, indent=2, ensure_ascii=False, allow_nan=False) + "\n"
+
+
+def render(view: dict[str, Any], fmt: str) -> str:
+    """Render ``view`` in one of :data:`FORMATS`."""
+    if fmt == "table":
+        return render_table(view)
+    if fmt == "md":
+        return render_markdown(view)
+    if fmt == "json":
+        return render_json(view)
+    if fmt == "html":
+        from agl_bench.leaderboard.html import render_html
+
+        return render_html(view)
+    raise unknown("format", fmt, FORMATS)
