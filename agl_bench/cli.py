@@ -7,6 +7,7 @@ Heavy modules are imported inside each command, so ``agl-bench --help`` is quick
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -16,6 +17,13 @@ from agl_bench import __version__
 from agl_bench.errors import AglError
 
 Handler = Callable[[argparse.Namespace], int]
+
+#: Modules that add subcommands with ``add_subcommands(sub, make_parser)``; each imports nothing
+#: heavy at module level.
+PLUGGED_COMMANDS = (
+    "agl_bench.leaderboard.commands",
+    "agl_bench.dataset_builders.commands",
+)
 
 
 def _examples(*lines: str) -> str:
@@ -454,8 +462,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of trial 0")
     p.add_argument("--out", help="JSON file for the sweep")
     p.set_defaults(func=cmd_sweep)
-    from agl_bench.leaderboard.commands import add_subcommands as add_leaderboard
-    add_leaderboard(sub, _parser)
+    # Commands contributed by the leaderboard, dataset and encoder packages.
+    for module in PLUGGED_COMMANDS:
+        importlib.import_module(module).add_subcommands(sub, _parser)
     return parser
 
 

@@ -25,6 +25,9 @@ DATASETS.add(
     "agl_bench.dataset_builders.synthetic:SyntheticBuilder",
     "procedural aerial world, built offline (the default)",
 )
+DATASETS.add("masa", "agl_bench.dataset_builders.masa:MasaBuilder", "Massachusetts Buildings")
+DATASETS.add("xbd", "agl_bench.dataset_builders.xbd:XbdBuilder", "xBD pre/post-disaster pairs")
+DATASETS.add("mmgag", "agl_bench.dataset_builders.mmgag:MmgagBuilder", "MM-GAG ground/text/aerial")
 
 DEFAULT_DATASET = "synthetic"
 SYNTHETIC_VERSION = 1

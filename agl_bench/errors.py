@@ -57,3 +57,19 @@ def unknown(kind: str, name: str, choices: Iterable[str]) -> NotFoundError:
     known = sorted(choices)
     listed = ", ".join(known) if known else "(none)"
     return NotFoundError(f"unknown {kind} {name!r}.{closest(name, known)} Known {kind}s: {listed}.")
+
+
+class DatasetFormatError(AglError):
+    """Source files of a dataset that exist but are not in the format the builder reads."""
+
+
+class DownloadError(AglError):
+    """A download that failed after its retries, or whose size or sha256 does not match."""
+
+
+class EncoderError(AglError, ValueError):
+    """An encoder spec, checkpoint or input the encoders cannot use."""
+
+
+class CacheError(AglError):
+    """An embedding cache that cannot be read or written."""

@@ -1,0 +1,378 @@
+"""Per-file HTTP(S) downloads with resume, size and sha256 checks, and bounded retries.
+
+A file is fetched into ``<name>.part``; an interrupted transfer resumes with an HTTP ``Range``
+request; the ``.part`` file is renamed to its final name only after its size and sha256 match.
+So a final file on disk is always complete: running the same command again resumes the rest.
+
+Masa's official distribution (Mnih 2013) is one file per scene and map under
+:attr:`MasaDownload.base_url`, listed by an ``index.html`` per folder. Checksums come from a file
+list (``--checksums``: JSON ``{"files": [{"path", "size", "sha256"}]}`` or ``sha256sum`` lines);
+without one, sizes are checked against ``Content-Length`` and the sha256 of every file is
+recorded in ``files.json`` beside the data, to pass as ``--checksums`` on later downloads.
+"""
+
+from __future__ import annotations
+
+import http.client
+import json
+import re
+import socket
+import sys
+import time
+import urllib.error
+import urllib.parse
+import urllib.request
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+from agl_bench.errors import AglError, DownloadError
+from agl_bench.io import atomic_write_json, sha256_file
+
+USER_AGENT = "agl-bench-downloader"
+CHUNK = 1 << 20
+
+
+@dataclass(frozen=True)
+class RemoteFile:
+    """One file to fetch: ``path`` relative to the base URL and to the target folder."""
+
+    path: str
+    size: int | None = None
+    sha256: str | None = None
+
+
+class _Retry(Exception):
+    """A failure worth another attempt; ``restart`` drops the partial file first."""
+
+    def __init__(self, message: str, restart: bool = False) -> None:
+        super().__init__(message)
+        self.restart = restart
+
+
+def load_file_list(path: str | Path) -> list[RemoteFile]:
+    """Read a checksum list: JSON ``{"files": [...]}`` or ``sha256sum`` lines (``HASH  PATH``)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise AglError(f"cannot read the checksum list {p}: {exc}") from None
+    if text.lstrip().startswith("{"):
+        try:
+            rows = json.loads(text)["files"]
+            return [
+                RemoteFile(
+                    str(r["path"]),
+                    int(r["size"]) if r.get("size") is not None else None,
+                    str(r["sha256"]).lower() if r.get("sha256") else None,
+                )
+                for r in rows
+            ]
+        except (ValueError, KeyError, TypeError) as exc:
+            raise AglError(
+                f'{p} is not a file list: expected JSON {{"files": [{{"path", "size", '
+                f'"sha256"}}]}} ({exc})'
+            ) from None
+    files = []
+    for number, line in enumerate(text.splitlines(), 1):
+        if not line.strip() or line.startswith("#"):
+            continue
+        match = re.fullmatch(r"([0-9a-fA-F]{64})\s+\*?(\S.*)", line.strip())
+        if not match:
+            raise AglError(f"{p}:{number} is not a sha256sum line (HASH  PATH): {line!r}")
+        files.append(RemoteFile(match[2].strip(), None, match[1].lower()))
+    return files
+
+
+class Downloader:
+    """Fetch files from ``base_url`` into ``to``.
+
+    Args:
+        base_url: URL the file paths are relative to.
+        to: Target folder.
+        retries: Extra attempts per file after the first (HTTP 5xx, timeouts, short reads,
+            checksum mismatches).
+        backoff: Seconds before the first retry; doubles at each retry.
+        timeout: Socket timeout per request, in seconds.
+        progress: Print one line per file on stderr.
+    """
+
+    def __init__(
+        self,
+        base_url: str,
+        to: str | Path,
+        retries: int = 3,
+        backoff: float = 1.0,
+        timeout: float = 60.0,
+        progress: bool = True,
+    ) -> None:
+        if retries < 0:
+            raise AglError(f"--retries must be >= 0, got retries={retries}")
+        self.base_url = base_url.rstrip("/") + "/"
+        self.to = Path(to).expanduser()
+        self.retries = retries
+        self.backoff = backoff
+        self.timeout = timeout
+        self.progress = progress
+
+    def url(self, path: str) -> str:
+        return urllib.parse.urljoin(self.base_url, urllib.parse.quote(path))
+
+    def _log(self, text: str) -> None:
+        if self.progress:
+            print(text, file=sys.stderr)
+
+    def _open(self, url: str, offset: int = 0) -> Any:
+        headers = {"User-Agent": USER_AGENT}
+        if offset:
+            headers["Range"] = f"bytes={offset}-"
+        return urllib.request.urlopen(
+            urllib.request.Request(url, headers=headers), timeout=self.timeout
+        )
+
+    def get_text(self, path: str) -> str:
+        """GET a small text resource (an index page), with the same retries."""
+        url = self.url(path)
+        last = ""
+        for attempt in range(self.retries + 1):
+            try:
+                with self._open(url) as response:
+                    return str(response.read().decode("utf-8", errors="replace"))
+            except urllib.error.HTTPError as exc:
+                if not _retryable(exc.code):
+                    raise DownloadError(f"{url}: HTTP {exc.code} {exc.reason}") from None
+                last = f"HTTP {exc.code}"
+            except (urllib.error.URLError, OSError, http.client.HTTPException) as exc:
+                last = _describe(exc)
+            self._sleep(attempt)
+        raise DownloadError(f"{url}: {last} after {self.retries + 1} attempts")
+
+    def _sleep(self, attempt: int) -> None:
+        if attempt < self.retries and self.backoff > 0:
+            time.sleep(self.backoff * 2**attempt)
+
+    # -- one file ----------------------------------------------------------------------------------
+    def fetch(self, item: RemoteFile) -> str:
+        """Fetch one file; returns ``"present"``, ``"downloaded"`` or ``"resumed"``.
+
+        Raises:
+            DownloadError: It still fails after the retries; a partial ``.part`` file is kept for
+                a later resume unless its content was wrong.
+        """
+        final = self.to / item.path
+        part = final.with_name(final.name + ".part")
+        if final.is_file():
+            if self._matches(final, item):
+                return "present"
+            self._log(f"{item.path}: the file on disk does not match its checksum; fetching again")
+            final.unlink()
+        final.parent.mkdir(parents=True, exist_ok=True)
+        resumed = part.is_file() and part.stat().st_size > 0
+        last = ""
+        for attempt in range(self.retries + 1):
+            try:
+                self._transfer(item, part)
+                self._verify(item, part)
+                part.replace(final)
+                return "resumed" if resumed else "downloaded"
+            except _Retry as exc:
+                last = str(exc)
+                if exc.restart:
+                    part.unlink(missing_ok=True)
+                self._log(f"{item.path}: {last} (attempt {attempt + 1} of {self.retries + 1})")
+            self._sleep(attempt)
+        raise DownloadError(
+            f"{item.path}: {last} after {self.retries + 1} attempts from {self.url(item.path)}; "
+            f"run the same command again to resume (finished files are kept)"
+        )
+
+    def _matches(self, path: Path, item: RemoteFile) -> bool:
+        if item.size is not None and path.stat().st_size != item.size:
+            return False
+        return item.sha256 is None or sha256_file(path) == item.sha256
+
+    def _transfer(self, item: RemoteFile, part: Path) -> None:
+        offset = part.stat().st_size if part.is_file() else 0
+        if item.size is not None and offset > item.size:
+            part.unlink()
+            offset = 0
+        if item.size is not None and offset == item.size:
+            return  # complete already; verified next
+        url = self.url(item.path)
+        try:
+            with self._open(url, offset) as response:
+                status = getattr(response, "status", 200)
+                if offset and status == 206:
+                    start = _range_start(response.headers.get("Content-Range", ""))
+                    if start != offset:
+                        raise _Retry(f"server resumed at byte {start}, not {offset}", restart=True)
+                    mode = "ab"
+                else:
+                    offset, mode = 0, "wb"
+                length = response.headers.get("Content-Length")
+                expected = offset + int(length) if length is not None else item.size
+                with open(part, mode) as handle:
+                    while True:
+                        try:
+                            block = response.read(CHUNK)
+                        except http.client.IncompleteRead as exc:
+                            handle.write(exc.partial)
+                            raise _Retry(
+                                f"connection closed after {offset + len(exc.partial)} bytes"
+                            ) from None
+                        if not block:
+                            break
+                        handle.write(block)
+                        offset += len(block)
+        except urllib.error.HTTPError as exc:
+            if exc.code == 416 and offset:
+                return  # nothing left to send: verify what we have
+            if not _retryable(exc.code):
+                raise DownloadError(
+                    f"{item.path}: HTTP {exc.code} {exc.reason} from {url}; check --base-url "
+                    f"and the file list"
+                ) from None
+            raise _Retry(f"HTTP {exc.code} {exc.reason}") from None
+        except (urllib.error.URLError, OSError, http.client.HTTPException) as exc:
+            raise _Retry(_describe(exc)) from None
+        got = part.stat().st_size
+        if expected is not None and got < expected:
+            raise _Retry(f"truncated transfer: {got} of {expected} bytes")
+
+    def _verify(self, item: RemoteFile, part: Path) -> None:
+        got = part.stat().st_size
+        if item.size is not None and got != item.size:
+            if got < item.size:
+                raise _Retry(f"truncated: {got} of {item.size} bytes")
+            raise _Retry(f"size {got} bytes, expected {item.size}", restart=True)
+        if item.sha256 is not None:
+            digest = sha256_file(part)
+            if digest != item.sha256:
+                raise _Retry(
+                    f"sha256 {digest[:16]}... does not match the expected {item.sha256[:16]}... "
+                    f"(corrupt copy)",
+                    restart=True,
+                )
+
+    # -- many files --------------------------------------------------------------------------------
+    def fetch_all(self, items: Iterable[RemoteFile]) -> dict[str, int]:
+        """Fetch every file (going on past failures) and raise one error naming all failures."""
+        counts = {"present": 0, "downloaded": 0, "resumed": 0}
+        failures: list[str] = []
+        items = list(items)
+        for number, item in enumerate(items, 1):
+            try:
+                state = self.fetch(item)
+            except DownloadError as exc:
+                failures.append(str(exc))
+                continue
+            counts[state] += 1
+            self._log(f"[{number}/{len(items)}] {item.path}: {state}")
+        if failures:
+            raise DownloadError(
+                f"{len(failures)} of {len(items)} files failed: "
+                + " | ".join(failures[:5])
+                + (" | ..." if len(failures) > 5 else "")
+            )
+        return counts
+
+
+def _retryable(code: int) -> bool:
+    return code >= 500 or code in (408, 425, 429)
+
+
+def _range_start(header: str) -> int | None:
+    match = re.match(r"bytes\s+(\d+)-", header)
+    return int(match[1]) if match else None
+
+
+def _describe(exc: BaseException) -> str:
+    if isinstance(exc, urllib.error.URLError) and not isinstance(exc, urllib.error.HTTPError):
+        return f"cannot connect ({exc.reason})"
+    if isinstance(exc, socket.timeout | TimeoutError):
+        return "timed out"
+    return f"{type(exc).__name__}: {exc}"
+
+
+def index_links(html: str, suffixes: tuple[str, ...]) -> list[str]:
+    """File names linked from an index page, by suffix, sorted."""
+    names = set()
+    for href in re.findall(r"""href\s*=\s*["']([^"'#?]+)["']""", html, flags=re.IGNORECASE):
+        name = urllib.parse.unquote(href.rsplit("/", 1)[-1])
+        if name.lower().endswith(suffixes):
+            names.add(name)
+    return sorted(names)
+
+
+@dataclass(frozen=True)
+class MasaDownload:
+    """The official Masa distribution: one file per scene and per map.
+
+    Args:
+        to: Target folder (it gets the official layout the Masa builder reads).
+        base_url: Overrides :attr:`base_url` (tests point it at a local server).
+        checksums: A file list with sizes and sha256 (see :func:`load_file_list`).
+        splits: Official folders to fetch (``train``, ``valid``, ``test``).
+        maps: Also fetch the building maps.
+    """
+
+    to: str
+    base_url: str | None = None
+    checksums: str | None = None
+    splits: tuple[str, ...] = ("train", "valid", "test")
+    maps: bool = True
+
+    #: Where Mnih's data page serves the files (one ``index.html`` per folder).
+    BASE_URL: ClassVar[str] = "https://www.cs.toronto.edu/~vmnih/data/mass_buildings/"
+    SPLITS: ClassVar[tuple[str, ...]] = ("train", "valid", "test")
+    INDEX: ClassVar[str] = "index.html"
+    LIST_NAME: ClassVar[str] = "files.json"
+
+    def folders(self) -> list[str]:
+        for split in self.splits:
+            if split not in self.SPLITS:
+                from agl_bench.errors import unknown
+
+                raise unknown("Masa split", split, self.SPLITS)
+        kinds = ("sat", "map") if self.maps else ("sat",)
+        return [f"{split}/{kind}" for split in self.splits for kind in kinds]
+
+    def files(self, downloader: Downloader) -> list[RemoteFile]:
+        """The files to fetch: from ``checksums`` when given, else from the index pages."""
+        folders = self.folders()
+        if self.checksums:
+            listed = load_file_list(self.checksums)
+            return [f for f in listed if f.path.rsplit("/", 1)[0] in folders]
+        files: list[RemoteFile] = []
+        for folder in folders:
+            html = downloader.get_text(f"{folder}/{self.INDEX}")
+            names = index_links(html, (".tif", ".tiff"))
+            if not names:
+                raise DownloadError(
+                    f"{downloader.url(folder + '/' + self.INDEX)} lists no .tif/.tiff file; "
+                    f"check --base-url"
+                )
+            files.extend(RemoteFile(f"{folder}/{name}") for name in names)
+        return files
+
+    def run(
+        self, retries: int = 3, backoff: float = 1.0, timeout: float = 60.0, progress: bool = True
+    ) -> dict[str, int]:
+        """Download everything; writes ``files.json`` (sizes and sha256) next to the data."""
+        downloader = Downloader(
+            self.base_url or self.BASE_URL, self.to, retries, backoff, timeout, progress
+        )
+        files = self.files(downloader)
+        if not files:
+            raise DownloadError(
+                f"the checksum list {self.checksums} names no file of {self.folders()}"
+            )
+        counts = downloader.fetch_all(files)
+        rows = []
+        for item in files:
+            path = downloader.to / item.path
+            digest = item.sha256 or sha256_file(path)
+            rows.append({"path": item.path, "size": path.stat().st_size, "sha256": digest})
+        atomic_write_json(downloader.to / self.LIST_NAME, {"files": rows})
+        return counts
