@@ -7,10 +7,12 @@ from collections.abc import Sequence
 from datetime import datetime, timezone
 from typing import Any
 
+import numpy as np
+
 from agl_bench.agents import make_agent
 from agl_bench.evaluate import evaluate, select_episodes
 from agl_bench.manifest import Manifest
-from agl_bench.reference import random_walk_sr
+from agl_bench.reference import random_walk_episode_sr, random_walk_sr
 from agl_bench.results import RESULTS_SCHEMA_VERSION, ResultsDoc, provenance
 from agl_bench.scoring import score
 
@@ -79,7 +81,24 @@ def run_agent(
             "random_walk_sr": {
                 str(k): round(v, 6) for k, v in random_walk_sr(grid, budget, wanted).items()
             },
-            "note": "exact SR of the uniform-valid-action random walk, averaged over all pairs",
+            "random_walk_sr_episodes": {
+                str(c): round(
+                    random_walk_episode_sr(
+                        grid,
+                        budget,
+                        np.array([e.start[0] * grid.cols + e.start[1] for e in eps]),
+                        np.array([e.goal[0] * grid.cols + e.goal[1] for e in eps]),
+                    ),
+                    6,
+                )
+                for c in wanted
+                if (eps := [e for e in episodes if e.distance == c])
+            },
+            "note": (
+                "exact SR of the uniform-valid-action random walk: random_walk_sr averages all "
+                "ordered pairs at each C (the protocol's reference); random_walk_sr_episodes "
+                "averages the evaluated episodes (the expected SR of random on them)"
+            ),
         },
         "episodes": run.records,
         "provenance": provenance(started, duration, run.seeds),

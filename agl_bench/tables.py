@@ -36,6 +36,7 @@ def results_table(doc: Mapping[str, Any]) -> str:
     """Per-C table of a results document, with the exact random-walk SR beside it."""
     metrics = doc["metrics"]
     ref = doc.get("reference", {}).get("random_walk_sr", {})
+    ref_eps = doc.get("reference", {}).get("random_walk_sr_episodes", {})
     rows = []
     for c in doc["protocol"]["distances"]:
         m = metrics["per_distance"][str(c)]
@@ -49,11 +50,14 @@ def results_table(doc: Mapping[str, Any]) -> str:
                 f3(m["mean_steps_success"]),
                 f3(m["mean_final_distance_failure"]),
                 f4(ref.get(str(c))),
+                f4(ref_eps.get(str(c))),
             ]
         )
-    rows.append(["mean", metrics["n"], f4(metrics["sr"]), "", f3(metrics["spl"]), "", "", ""])
+    rows.append(["mean", metrics["n"], f4(metrics["sr"]), "", f3(metrics["spl"]), "", "", "", ""])
     if ref:
-        rows[-1][-1] = f4(sum(ref.values()) / len(ref))
+        rows[-1][-2] = f4(sum(ref.values()) / len(ref))
+    if ref_eps:
+        rows[-1][-1] = f4(sum(ref_eps.values()) / len(ref_eps))
     headers = [
         "C",
         "n",
@@ -62,7 +66,8 @@ def results_table(doc: Mapping[str, Any]) -> str:
         "SPL",
         "steps|success",
         "dist|failure",
-        "random walk (exact)",
+        "random exact (all pairs)",
+        "(these episodes)",
     ]
     return table(headers, rows)
 

@@ -29,7 +29,7 @@ def test_end_to_end_on_the_default_dataset(
     results = tmp_path / "random.json"
     code, out, _ = run(capsys, "run", "--agent", "random", "--out", str(results), "--quiet")
     assert code == 0
-    assert "random walk (exact)" in out and "0.1446" in out and "SR per trial" in out
+    assert "random exact (all pairs)" in out and "0.1446" in out and "SR per trial" in out
     doc = json.loads(results.read_text())
     for key in (
         "schema_version",
