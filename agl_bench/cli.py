@@ -23,6 +23,7 @@ Handler = Callable[[argparse.Namespace], int]
 PLUGGED_COMMANDS = (
     "agl_bench.leaderboard.commands",
     "agl_bench.dataset_builders.commands",
+    "agl_bench.encoders.commands",
 )
 
 

@@ -73,3 +73,11 @@ class EncoderError(AglError, ValueError):
 
 class CacheError(AglError):
     """An embedding cache that cannot be read or written."""
+
+
+class CheckpointError(AglError):
+    """An agent checkpoint that is missing, malformed, or made for another encoder or grid."""
+
+
+class TrainingError(AglError):
+    """Training settings an agent cannot train with (unknown agent, bad steps, other manifest)."""
