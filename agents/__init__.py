@@ -25,6 +25,22 @@ AGENTS.add(
     "shortest path to the goal (privileged: reads the goal position)",
 )
 
+AGENTS.add(
+    "ppo",
+    "agl_bench.agents.ppo:PPOAgent",
+    "PPO baseline (MaskablePPO) on the current observation only; trained checkpoint",
+)
+AGENTS.add(
+    "airloc",
+    "agl_bench.agents.airloc:AirLocAgent",
+    "AiRLoc baseline (Pirinen et al. 2022): LSTM over the history, aerial goals only",
+)
+AGENTS.add(
+    "dit",
+    "agl_bench.agents.dit:DecisionTransformerAgent",
+    "Decision Transformer baseline (Chen et al. 2021) on offline shortest paths",
+)
+
 _plugins_loaded = False
 
 

@@ -24,6 +24,7 @@ PLUGGED_COMMANDS = (
     "agl_bench.leaderboard.commands",
     "agl_bench.dataset_builders.commands",
     "agl_bench.encoders.commands",
+    "agl_bench.agents.commands",
 )
 
 
@@ -141,7 +142,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from agl_bench.runner import run_agent
     from agl_bench.tables import header_line, results_table, trials_line
 
-    agent = make_agent(args.agent)  # unknown names fail here, before any build
+    kwargs = {"checkpoint": args.checkpoint} if args.checkpoint else {}
+    agent = make_agent(args.agent, **kwargs)  # unknown names fail here, before any build
     manifest, budget, distances = _manifest_and_protocol(args)
     if args.out and Path(args.out).is_dir():
         raise AglError(f"--out {args.out} is a folder; give a file name such as results.json")
@@ -399,6 +401,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     g.add_argument("--out", help="results file to write (default results.json)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.add_argument(
+        "--checkpoint", metavar="DIR", help="checkpoint of a learned agent (default: the shipped)"
+    )
     p.set_defaults(func=cmd_run)
 
     p = _parser(sub, "show", "print results files as tables", ["agl-bench show results.json"])

@@ -1,0 +1,119 @@
+"""``agl-bench train``: train a learned baseline into a checkpoint folder.
+
+Nothing heavy is imported here: torch, stable-baselines3 and transformers load inside the command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from agl_bench.errors import AglError
+
+ParserFactory = Callable[..., argparse.ArgumentParser]
+
+#: Default training length per agent (what the shipped checkpoints used).
+DEFAULT_STEPS = {"ppo": 172_032, "airloc": 100_000, "dit": 160}
+
+
+def _options(text: str | None) -> dict[str, Any]:
+    if not text:
+        return {}
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise AglError(
+            f"--options must be a JSON object such as '{{\"learning_rate\": 1e-4}}', got "
+            f"{text!r} ({exc})"
+        ) from None
+    if not isinstance(doc, dict):
+        raise AglError(f"--options must be a JSON object, got {type(doc).__name__}")
+    return doc
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    import resource
+
+    from agl_bench.agents.training import TRAINERS, TrainJob, train_agent
+    from agl_bench.datasets import resolve_manifest
+
+    if args.agent not in TRAINERS:
+        from agl_bench.errors import unknown
+
+        raise unknown("trainable agent", args.agent, TRAINERS)
+    manifest = resolve_manifest(args.manifest, quiet=args.quiet)
+    budget = (
+        args.budget if args.budget is not None else 2 * max(manifest.grid.rows, manifest.grid.cols)
+    )
+    out = Path(args.out) if args.out else Path("checkpoints") / args.agent
+    steps = args.steps if args.steps is not None else DEFAULT_STEPS.get(args.agent, 100_000)
+    job = TrainJob(
+        agent=args.agent,
+        manifest=manifest,
+        out=out,
+        steps=steps,
+        seed=args.seed,
+        encoder=args.encoder,
+        budget=budget,
+        eval_every=args.eval_every,
+        resume=not args.no_resume,
+        progress=not args.quiet,
+        options=_options(args.options),
+    )
+    t0 = time.perf_counter()
+    record = train_agent(job)
+    seconds = time.perf_counter() - t0
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(
+        f"{args.agent}: trained {record['steps']} steps on {manifest.id} (train split) in "
+        f"{seconds:.0f} s this run, {record['seconds']:.0f} s in all; "
+        f"peak memory {peak_mb:.0f} MB\n"
+        f"  selected on val: step {record['selected_step']}, val SR {record['val_sr']:.4f}\n"
+        f"  wrote {out}/model.safetensors and {out}/config.json\n"
+        f"  evaluate: agl-bench run --agent {args.agent} --checkpoint {out}"
+    )
+    return 0
+
+
+def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
+    p = make_parser(
+        sub,
+        "train",
+        "train a learned baseline (ppo, airloc, dit) on the train split; select on val",
+        [
+            "agl-bench train --agent ppo                      # default world, default steps",
+            "agl-bench train --agent airloc --steps 100000 --seed 0 --out ckpt/airloc",
+            "agl-bench train --agent dit --manifest synthetic-5x5-v1 --steps 160",
+            "agl-bench run --agent ppo --checkpoint ckpt/ppo  # evaluate what was trained",
+            "agl-bench train --agent ppo --out ckpt/ppo       # again: resumes from ckpt/ppo/last",
+        ],
+    )
+    p.add_argument("--agent", required=True, help="ppo, airloc or dit")
+    p.add_argument(
+        "--manifest", metavar="PATH|ID", help="manifest (default: the synthetic world, 5x5)"
+    )
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="environment steps (ppo, airloc) or gradient steps (dit); default: "
+        + ", ".join(f"{k} {v}" for k, v in DEFAULT_STEPS.items()),
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    p.add_argument("--out", help="checkpoint folder (default checkpoints/AGENT)")
+    p.add_argument("--encoder", default="default", help="encoder spec (default: default)")
+    p.add_argument("--budget", type=int, default=None, help="step budget B (default 2 x grid)")
+    p.add_argument(
+        "--eval-every",
+        type=int,
+        default=0,
+        help="steps between val evaluations (default: 10 per run)",
+    )
+    p.add_argument("--options", help="agent settings as JSON, e.g. '{\"learning_rate\": 1e-4}'")
+    p.add_argument("--no-resume", action="store_true", help="start afresh even if OUT/last exists")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=cmd_train)

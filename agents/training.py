@@ -1,0 +1,366 @@
+"""Training the learned baselines: the ``train`` driver, a vectorised training world, selection on
+val, resuming, and the registry of trainable agents.
+
+A trainable agent is a function ``train(job: TrainJob) -> dict`` registered in :data:`TRAINERS`
+by a lazy ``"module:function"`` target, so a later agent (GOMAA-Geo) plugs in with one line::
+
+    TRAINERS.add("gomaa", "my_package.gomaa:train", "GOMAA-Geo planner")
+
+Every trainer follows the protocol (PROTOCOL.md): tasks on the **train** split with
+distance-uniform sampling, the dense reward, and checkpoints selected on **val** only, by the
+official evaluator (:func:`agl_bench.evaluate.evaluate`, one trial). The test split is never read.
+
+:class:`VectorWorld` runs ``n`` training episodes at once as numpy arrays over the cached encoder
+vectors of a split: the same moves, masks, rewards and termination as ``agl_bench/AGL-v0`` (a test
+checks them step by step against the environment), without rendering pixels.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agl_bench.agents._features import assemble
+from agl_bench.agents.checkpoint import CheckpointConfig, load_last, save_last, save_weights
+from agl_bench.episodes import TaskSampler
+from agl_bench.errors import TrainingError
+from agl_bench.manifest import Manifest
+from agl_bench.protocol import (
+    ACTION_DELTAS,
+    REWARD_CLOSER,
+    REWARD_GOAL,
+    REWARD_OTHER,
+    REWARD_STAY_OR_REVISIT,
+    Grid,
+)
+from agl_bench.registry import Registry
+
+#: Trainable agents: name -> ``"module:function"`` taking a :class:`TrainJob`.
+TRAINERS: Registry[Any] = Registry("trainable agent")
+TRAINERS.add("ppo", "agl_bench.agents.ppo:train", "MaskablePPO on the current observation")
+TRAINERS.add("airloc", "agl_bench.agents.airloc:train", "AiRLoc: LSTM policy, REINFORCE")
+TRAINERS.add("dit", "agl_bench.agents.dit:train", "Decision Transformer on shortest paths")
+
+
+@dataclass(frozen=True)
+class TrainJob:
+    """One training run.
+
+    Attributes:
+        agent: Trainable agent name.
+        manifest: The manifest (its train split trains, its val split selects).
+        out: Checkpoint folder.
+        steps: Training length: environment steps (PPO, AiRLoc) or gradient steps (DT).
+        seed: Seed of everything random in the run.
+        encoder: Encoder spec (default ``default``), or an encoder object (tests, notebooks).
+        budget: Step budget B.
+        eval_every: Steps between val evaluations (0: the agent's default).
+        resume: Continue from ``out/last`` when it exists.
+        progress: Show progress bars and log lines.
+        options: Agent-specific settings (hyperparameters), recorded in the config.
+    """
+
+    agent: str
+    manifest: Manifest
+    out: Path
+    steps: int
+    seed: int = 0
+    encoder: Any = "default"
+    budget: int = 10
+    eval_every: int = 0
+    resume: bool = True
+    progress: bool = True
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def log(self, message: str) -> None:
+        if self.progress:
+            print(message, file=sys.stderr, flush=True)
+
+
+def make_encoder_for(job: TrainJob) -> Any:
+    """The job's encoder: built from its spec on CPU, or the object given."""
+    if not isinstance(job.encoder, str):
+        return job.encoder
+    from agl_bench.encoders.base import make_encoder
+
+    return make_encoder(job.encoder, device="cpu")
+
+
+class VectorWorld:
+    """``n`` training episodes on one split's cached vectors, advanced together.
+
+    Args:
+        cells: ``(areas, rows, cols, dim)`` float32 observed-cell vectors.
+        goal_cells: Same shape: the vectors goals are described by (aerial goals).
+        grid: The grid.
+        budget: Step budget B.
+        n: Episodes run at once.
+        rng: Random generator for tasks (distance-uniform) and areas.
+    """
+
+    def __init__(
+        self,
+        cells: np.ndarray,
+        goal_cells: np.ndarray,
+        grid: Grid,
+        budget: int,
+        n: int,
+        rng: np.random.Generator,
+    ) -> None:
+        self.cells, self.goal_cells, self.grid, self.budget, self.n = (
+            cells,
+            goal_cells,
+            grid,
+            budget,
+            n,
+        )
+        self.rng = rng
+        self.sampler = TaskSampler(grid)
+        self.area = np.zeros(n, dtype=np.int64)
+        self.pos = np.zeros((n, 2), dtype=np.int64)
+        self.goal = np.zeros((n, 2), dtype=np.int64)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.visited = np.zeros((n, grid.rows * grid.cols), dtype=bool)
+        self.goal_vec = np.zeros((n, cells.shape[-1]), dtype=np.float32)
+        self.reset(np.ones(n, dtype=bool))
+
+    @classmethod
+    def from_split(
+        cls,
+        encoder: Any,
+        manifest: Manifest,
+        split: str,
+        budget: int,
+        n: int,
+        rng: np.random.Generator,
+    ) -> VectorWorld:
+        from agl_bench.cache import EmbeddingCache, SplitEmbeddings
+
+        emb = SplitEmbeddings(EmbeddingCache(encoder), manifest, split, "aerial")
+        ids = list(manifest.areas(split))
+        cells = np.stack([np.asarray(emb.cells.area(a), dtype=np.float32) for a in ids])
+        assert emb.goal_cells is not None
+        goals = np.stack([np.asarray(emb.goal_cells.area(a), dtype=np.float32) for a in ids])
+        return cls(cells, goals, manifest.grid, budget, n, rng)
+
+    def reset(self, which: np.ndarray) -> None:
+        """Draw fresh distance-uniform tasks on random areas for the episodes in ``which``."""
+        idx = np.flatnonzero(which)
+        if not len(idx):
+            return
+        starts, goals = self.sampler.sample_batch(self.rng, len(idx))
+        self.area[idx] = self.rng.integers(len(self.cells), size=len(idx))
+        self.pos[idx], self.goal[idx] = starts, goals
+        self.steps[idx] = 0
+        self.visited[idx] = False
+        self.visited[idx, starts[:, 0] * self.grid.cols + starts[:, 1]] = True
+        a, g = self.area[idx], self.goal[idx]
+        self.goal_vec[idx] = self.goal_cells[a, g[:, 0], g[:, 1]]
+
+    def action_mask(self) -> np.ndarray:
+        r, c = self.pos[:, 0], self.pos[:, 1]
+        g = self.grid
+        return np.stack([r > 0, c < g.cols - 1, r < g.rows - 1, c > 0], axis=1)
+
+    def features(self) -> np.ndarray:
+        patch = self.cells[self.area, self.pos[:, 0], self.pos[:, 1]]
+        return assemble(patch, self.goal_vec, self.pos, self.steps, self.grid, self.budget)
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Apply ``actions``; returns ``(reward, terminated, truncated)`` (no automatic reset)."""
+        g = self.grid
+        moved = self.pos + ACTION_DELTAS[np.asarray(actions, dtype=np.int64)]
+        inside = (
+            (moved[:, 0] >= 0)
+            & (moved[:, 0] < g.rows)
+            & (moved[:, 1] >= 0)
+            & (moved[:, 1] < g.cols)
+        )
+        new = np.where(inside[:, None], moved, self.pos)
+        old_d = ((self.pos - self.goal) ** 2).sum(axis=1)
+        new_d = ((new - self.goal) ** 2).sum(axis=1)
+        flat = new[:, 0] * g.cols + new[:, 1]
+        revisit = self.visited[np.arange(self.n), flat]
+        reached = (new == self.goal).all(axis=1)
+        reward = np.where(
+            reached,
+            REWARD_GOAL,
+            np.where(
+                ~inside | revisit,
+                REWARD_STAY_OR_REVISIT,
+                np.where(new_d < old_d, REWARD_CLOSER, REWARD_OTHER),
+            ),
+        ).astype(np.float32)
+        self.pos = new
+        self.visited[np.arange(self.n), flat] = True
+        self.steps += 1
+        truncated = ~reached & (self.steps >= self.budget)
+        return reward, reached, truncated
+
+
+def val_sr(agent: Any, manifest: Manifest, budget: int) -> dict[str, Any]:
+    """Mean SR and SR per C of ``agent`` on the val split (one trial, seed 0)."""
+    from agl_bench.evaluate import evaluate
+    from agl_bench.scoring import score
+
+    run = evaluate(agent, manifest, split="val", budget=budget, trials=1, seed=0)
+    metrics = score(run.records, manifest.distances)
+    per = {c: m["sr"] for c, m in metrics["per_distance"].items()}
+    return {"sr": metrics["sr"], "per_distance": per}
+
+
+class Selector:
+    """Val-based checkpoint selection, periodic saving and resuming for one :class:`TrainJob`.
+
+    Args:
+        job: The run.
+        base: The checkpoint config without training outcome (``train`` is filled in here).
+        make_agent: Builds an evaluable agent from the in-memory model and a config.
+    """
+
+    def __init__(
+        self,
+        job: TrainJob,
+        base: CheckpointConfig,
+        make_agent: Callable[[CheckpointConfig], Any],
+    ) -> None:
+        self.job, self.base, self.make_agent = job, base, make_agent
+        self.best = -1.0
+        self.best_step = 0
+        self.history: list[dict[str, Any]] = []
+        self.seconds = 0.0
+        self.t0 = time.perf_counter()
+        self.resumed_from = 0
+
+    def identity(self) -> dict[str, Any]:
+        b = self.base
+        return {
+            "agent": b.agent,
+            "encoder_id": b.encoder_id,
+            "manifest_sha256": b.manifest_sha256,
+            "grid": list(b.grid),
+            "budget": b.budget,
+            "model": b.model,
+            "seed": self.job.seed,
+        }
+
+    def resume(self) -> dict[str, Any] | None:
+        """The saved state to continue from (None: start afresh)."""
+        if not self.job.resume:
+            return None
+        found = load_last(self.job.out)
+        if found is None:
+            return None
+        state, progress = found
+        if progress.get("identity") != self.identity():
+            raise TrainingError(
+                f"{self.job.out}/last holds a run with other settings "
+                f"({progress.get('identity')}); pass another --out, or --no-resume to overwrite"
+            )
+        self.best = float(progress["best"])
+        self.best_step = int(progress["best_step"])
+        self.history = list(progress["history"])
+        self.seconds = float(progress["seconds"])
+        self.resumed_from = int(progress["step"])
+        self.job.log(f"resuming {self.base.agent} from step {self.resumed_from} ({self.job.out})")
+        return dict(state, step=self.resumed_from)
+
+    def config(self, step: int) -> CheckpointConfig:
+        train = {
+            "steps": step,
+            "seed": self.job.seed,
+            "selected_step": self.best_step,
+            "val_sr": self.best,
+            "val_history": self.history,
+            "seconds": round(self.elapsed(), 1),
+            "options": self.job.options,
+            "split_trained": "train",
+            "split_selected": "val",
+            "task_sampling": "distance-uniform",
+        }
+        return CheckpointConfig(**{**self.base.to_json(), "grid": self.base.grid, "train": train})
+
+    def elapsed(self) -> float:
+        return self.seconds + time.perf_counter() - self.t0
+
+    def checkpoint(self, step: int, model: Any, extra_state: dict[str, Any]) -> float:
+        """Score ``model`` on val, keep it when best, save the resumable state; returns val SR."""
+        was_training = getattr(model, "training", False)
+        model.eval()
+        agent = self.make_agent(self.config(step))
+        scores = val_sr(agent, self.job.manifest, self.job.budget)
+        if was_training:
+            model.train()
+        self.history.append({"step": step, **scores})
+        improved = scores["sr"] > self.best
+        if improved:
+            self.best, self.best_step = float(scores["sr"]), step
+        state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        if improved:
+            save_weights(self.job.out, state, self.config(step))
+        progress = {
+            "identity": self.identity(),
+            "step": step,
+            "best": self.best,
+            "best_step": self.best_step,
+            "history": self.history,
+            "seconds": self.elapsed(),
+        }
+        save_last(self.job.out, {"model": state, **extra_state}, progress)
+        self.job.log(
+            f"[{self.base.agent}] step {step:>8}  val SR {scores['sr']:.4f}  best "
+            f"{self.best:.4f} @ {self.best_step}  ({self.elapsed():.0f} s)"
+        )
+        return float(scores["sr"])
+
+    def finish(self, step: int) -> dict[str, Any]:
+        """Rewrite config.json with the final training record; returns it."""
+        from agl_bench.agents.checkpoint import load_weights
+
+        _, state = load_weights(self.job.out)
+        config = self.config(step)
+        save_weights(self.job.out, state, config)
+        return config.train
+
+
+def base_config(job: TrainJob, encoder: Any, model: dict[str, Any]) -> CheckpointConfig:
+    grid = job.manifest.grid
+    return CheckpointConfig(
+        agent=job.agent,
+        encoder=job.encoder if isinstance(job.encoder, str) else str(encoder.name),
+        encoder_id=encoder.encoder_id,
+        embed_dim=int(encoder.dim),
+        manifest_id=job.manifest.id,
+        manifest_sha256=job.manifest.sha256,
+        grid=(grid.rows, grid.cols),
+        budget=job.budget,
+        model=model,
+    )
+
+
+def train_agent(job: TrainJob) -> dict[str, Any]:
+    """Run the trainer registered for ``job.agent``; returns its training record."""
+    if job.agent not in TRAINERS:
+        from agl_bench.errors import unknown
+
+        raise unknown("trainable agent", job.agent, TRAINERS)
+    if job.steps < 1:
+        raise TrainingError(f"--steps must be >= 1, got steps={job.steps}")
+    for split in ("train", "val"):
+        if split not in job.manifest.splits:
+            raise TrainingError(
+                f"manifest {job.manifest.id} has no {split!r} split; training needs train (tasks) "
+                f"and val (checkpoint selection); build one with `agl-bench build`"
+            )
+    import torch
+
+    torch.set_num_threads(min(2, torch.get_num_threads()))
+    job.out.mkdir(parents=True, exist_ok=True)
+    trainer = TRAINERS.get(job.agent)
+    return dict(trainer(job))
