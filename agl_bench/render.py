@@ -59,6 +59,17 @@ def draw_path(
     points = [centre(c) for c in path]
     if len(points) > 1:
         draw.line(points, fill=(*PATH_COLOUR, 230), width=max(2, w // 12), joint="curve")
+    if w >= 40:  # step numbers where they fit: "0" at the start, "3,7" on a cell visited twice
+        steps_at: dict[int, list[int]] = {}
+        for t, cell in enumerate(path):
+            steps_at.setdefault(int(cell), []).append(t)
+        for cell, ts in steps_at.items():
+            cx, cy = centre(cell)
+            label = ",".join(str(t) for t in ts)
+            box = draw.textbbox((0, 0), label)
+            x, y = cx + w * 0.12, cy - h * 0.38
+            draw.rectangle([x - 2, y - 1, x + box[2] + 2, y + box[3] + 2], fill=(0, 0, 0, 150))
+            draw.text((x, y), label, fill=(255, 255, 255))
     radius = max(3, w // 8)
     sx, sy = centre(path[0]) if path else centre(episode.start[0] * grid.cols + episode.start[1])
     draw.ellipse([sx - radius, sy - radius, sx + radius, sy + radius], fill=START_COLOUR)
