@@ -62,10 +62,47 @@ def ensure_default_manifest(grid: Grid, quiet: bool = False) -> Path:
     return path
 
 
+def reference_hashes() -> dict[str, str]:
+    """Manifest id -> sha256 of the default manifests as this release builds them (from the
+    packaged leaderboard's known dataset versions)."""
+    import json
+    from importlib import resources
+
+    try:
+        text = resources.files("agl_bench.leaderboard").joinpath("leaderboard.json").read_text()
+        known = json.loads(text).get("known_manifests", {})
+    except (OSError, ValueError, ModuleNotFoundError):
+        return {}
+    return {str(rec.get("id")): sha for sha, rec in known.items() if isinstance(rec, dict)}
+
+
+_warned: set[str] = set()
+
+
+def warn_if_stale(manifest: Manifest) -> None:
+    """Say once when a default manifest differs from the one this release builds.
+
+    A manifest built by an older world generator keeps its id; results on it are not comparable
+    with the leaderboard's. (Other numpy / Pillow builds can also change the bytes.)
+    """
+    expected = reference_hashes().get(manifest.id)
+    if expected and expected != manifest.sha256 and manifest.id not in _warned:
+        _warned.add(manifest.id)
+        print(
+            f"warning: {manifest.path} (sha256 {manifest.sha256[:12]}) is not the {manifest.id} "
+            f"this release builds ({expected[:12]}); it may come from an older agl-bench. "
+            f"Results on it are not comparable with the leaderboard's: move it away and run "
+            f"`agl-bench build` to rebuild it.",
+            file=sys.stderr,
+        )
+
+
 def resolve_manifest(spec: str | None, grid: Grid | None = None, quiet: bool = False) -> Manifest:
     """Turn a ``--manifest`` value (or None: the default) into a loaded manifest."""
     if spec is None:
-        return load_manifest(ensure_default_manifest(grid or Grid.square(5), quiet=quiet))
+        manifest = load_manifest(ensure_default_manifest(grid or Grid.square(5), quiet=quiet))
+        warn_if_stale(manifest)
+        return manifest
     path = Path(spec).expanduser()
     if path.exists():
         return load_manifest(path)
@@ -81,7 +118,9 @@ def resolve_manifest(spec: str | None, grid: Grid | None = None, quiet: bool = F
         default_name = manifest_id(DEFAULT_DATASET, grid or Grid.square(5), SYNTHETIC_VERSION)
         if spec == default_name or (name.startswith("synthetic-") and version == SYNTHETIC_VERSION):
             g = Grid.square(int(name.split("-")[1].split("x")[0])) if "x" in name else grid
-            return load_manifest(ensure_default_manifest(g or Grid.square(5), quiet=quiet))
+            manifest = load_manifest(ensure_default_manifest(g or Grid.square(5), quiet=quiet))
+            warn_if_stale(manifest)
+            return manifest
     root = manifests_dir()
     built = sorted(p.parent.name for p in root.glob("*/manifest.json")) if root.exists() else []
     raise ManifestError(

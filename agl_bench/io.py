@@ -32,8 +32,18 @@ def sha256_file(path: str | os.PathLike[str], chunk: int = 1 << 20) -> str:
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename.
+
+    A target that exists and is not a regular file (``/dev/null``, a FIFO, a terminal) is written
+    to directly: renaming over it would replace the device itself.
+    """
     target = Path(path)
+    if target.exists() and not target.is_file():
+        if target.is_dir():
+            raise AglError(f"{target} is a folder; give a file name")
+        with open(target, "wb") as handle:
+            handle.write(data)
+        return
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:

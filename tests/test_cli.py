@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -180,3 +181,30 @@ def test_console_script_runs() -> None:
     exe = shutil.which("agl-bench") or f"{sys.executable} -m agl_bench.cli"
     out = subprocess.run([*exe.split(), "--help"], capture_output=True, text=True, check=False)
     assert out.returncode == 0 and "examples:" in out.stdout
+
+
+def test_a_stale_default_manifest_is_flagged(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from agl_bench import datasets
+
+    assert run(capsys, "build", "--areas", "2,1,1", "--cell-px", "16", "--quiet")[0] == 0
+    monkeypatch.setattr(datasets, "reference_hashes", lambda: {"synthetic-5x5-v1": "0" * 64})
+    datasets._warned.clear()
+    code, _, err = run(capsys, "run", "--agent", "oracle", "--quiet", "--out", os.devnull)
+    assert code == 0 and "is not the synthetic-5x5-v1 this release builds" in err
+
+
+def test_the_shipped_reference_hashes_name_the_default_manifests() -> None:
+    from agl_bench.datasets import reference_hashes
+
+    hashes = reference_hashes()
+    assert set(hashes) >= {"synthetic-5x5-v1", "synthetic-10x10-v1"}
+    assert all(len(h) == 64 for h in hashes.values())
+
+
+def test_writing_results_to_a_device_keeps_the_device() -> None:
+    from agl_bench.io import atomic_write_bytes
+
+    atomic_write_bytes(os.devnull, b"{}")
+    assert not Path(os.devnull).is_file()  # still a character device, not a replaced file
