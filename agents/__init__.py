@@ -41,6 +41,32 @@ AGENTS.add(
     "Decision Transformer baseline (Chen et al. 2021) on offline shortest paths",
 )
 
+AGENTS.add(
+    "gomaa",
+    "agl_bench.agents.gomaa.agent:GomaaAgent",
+    "GOMAA-Geo (Sarkar et al. 2024): GASP transformer over the history + PPO planner",
+)
+AGENTS.add(
+    "gomaa-mask",
+    "agl_bench.agents.gomaa.agent:MaskGomaaAgent",
+    "ablation: GOMAA-Geo with the goal token masked",
+)
+AGENTS.add(
+    "llm-geo",
+    "agl_bench.agents.gomaa.agent:LlmGeoAgent",
+    "ablation: GOMAA-Geo's GASP head alone, no planner",
+)
+AGENTS.add(
+    "gomaa-sparse",
+    "agl_bench.agents.gomaa.agent:SparseGomaaAgent",
+    "ablation: GOMAA-Geo planner trained with the sparse reward",
+)
+AGENTS.add(
+    "gomaa-nohistory",
+    "agl_bench.agents.gomaa.agent:NoHistoryGomaaAgent",
+    "ablation: GOMAA-Geo with the context masked to the goal and the current cell",
+)
+
 _plugins_loaded = False
 
 

@@ -35,6 +35,22 @@ def _options(text: str | None) -> dict[str, Any]:
     return doc
 
 
+def _stage_and_device(args: argparse.Namespace) -> dict[str, Any]:
+    """``--options`` with ``--stage`` and ``--device`` folded in (the flags win)."""
+    options = _options(args.options)
+    if args.stage is not None:
+        if not args.agent.startswith(("gomaa", "llm-geo")):
+            from agl_bench.errors import TrainingError
+
+            raise TrainingError(
+                f"--stage applies to GOMAA-Geo agents only (gasp, planner), not to {args.agent!r}"
+            )
+        options["stage"] = args.stage
+    if args.device is not None:
+        options["device"] = args.device
+    return options
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     import resource
 
@@ -62,7 +78,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         eval_every=args.eval_every,
         resume=not args.no_resume,
         progress=not args.quiet,
-        options=_options(args.options),
+        options=_stage_and_device(args),
     )
     t0 = time.perf_counter()
     record = train_agent(job)
@@ -88,11 +104,18 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
             "agl-bench train --agent ppo                      # default world, default steps",
             "agl-bench train --agent airloc --steps 100000 --seed 0 --out ckpt/airloc",
             "agl-bench train --agent dit --manifest synthetic-5x5-v1 --steps 160",
+            "agl-bench train --agent gomaa                    # GASP, then the planner",
+            "agl-bench train --agent gomaa --stage gasp --out ckpt/gomaa",
+            "agl-bench train --agent gomaa --device cuda      # same commands on a GPU",
             "agl-bench run --agent ppo --checkpoint ckpt/ppo  # evaluate what was trained",
             "agl-bench train --agent ppo --out ckpt/ppo       # again: resumes from ckpt/ppo/last",
         ],
     )
-    p.add_argument("--agent", required=True, help="ppo, airloc or dit")
+    p.add_argument(
+        "--agent",
+        required=True,
+        help="ppo, airloc, dit, gomaa, gomaa-mask, llm-geo, gomaa-sparse or gomaa-nohistory",
+    )
     p.add_argument(
         "--manifest", metavar="PATH|ID", help="manifest (default: the synthetic world, 5x5)"
     )
@@ -114,6 +137,13 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
         help="steps between val evaluations (default: 10 per run)",
     )
     p.add_argument("--options", help="agent settings as JSON, e.g. '{\"learning_rate\": 1e-4}'")
+    p.add_argument(
+        "--stage",
+        choices=["gasp", "planner"],
+        default=None,
+        help="GOMAA-Geo: train one stage only (default: GASP, then the planner)",
+    )
+    p.add_argument("--device", default=None, help="torch device, e.g. cuda (default cpu)")
     p.add_argument("--no-resume", action="store_true", help="start afresh even if OUT/last exists")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=cmd_train)

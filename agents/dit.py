@@ -111,20 +111,29 @@ class DecisionTransformerAgent(LearnedAgent):
         import torch
 
         t = int(steps[0])
+        if t >= self.states.shape[1]:  # a longer budget than trained with: grow the buffers
+            grow = self.states.shape[1]
+            self.states = np.concatenate([self.states, np.zeros_like(self.states[:, :grow])], 1)
+            self.actions = np.concatenate([self.actions, np.zeros_like(self.actions[:, :grow])], 1)
+            self.rtg = np.concatenate([self.rtg, np.zeros_like(self.rtg[:, :grow])], 1)
         scale = float(self.ckpt_config.model["return_scale"])
         self.states[:, t] = features
         self.rtg[:, t, 0] = max(1.0, self.target_return - t) / scale
         n = len(features)
+        # The context is the last `budget` steps the model was trained with (a sliding window, as
+        # in the Decision Transformer paper), and timesteps beyond training reuse the last one.
+        k = self.ckpt_config.budget
+        lo = max(0, t + 1 - k)
         with torch.no_grad():
             out = self.model(
-                states=torch.as_tensor(self.states[:, : t + 1]),
-                actions=torch.as_tensor(self.actions[:, : t + 1]),
-                returns_to_go=torch.as_tensor(self.rtg[:, : t + 1]),
-                timesteps=torch.arange(t + 1).repeat(n, 1),
-                attention_mask=torch.ones(n, t + 1, dtype=torch.long),
+                states=torch.as_tensor(self.states[:, lo : t + 1]),
+                actions=torch.as_tensor(self.actions[:, lo : t + 1]),
+                returns_to_go=torch.as_tensor(self.rtg[:, lo : t + 1]),
+                timesteps=torch.arange(lo, t + 1).clamp(max=k).repeat(n, 1),
+                attention_mask=torch.ones(n, t + 1 - lo, dtype=torch.long),
                 return_dict=True,
             )
-        logits = out.action_preds[:, t].numpy()
+        logits = out.action_preds[:, -1].numpy()
         action = sample_masked(logits, mask, None)
         self.actions[:, t] = 0.0
         self.actions[np.arange(n), t, action] = 1.0

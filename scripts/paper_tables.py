@@ -1,0 +1,253 @@
+"""Paper-style tables of GOMAA-Geo and the baselines on the synthetic world (one command).
+
+Writes, into ``--out`` (default ``docs/results``):
+
+* ``paper_tables.md``: agents x C (5 x 5, B = 10, test split, 5 trials) with Wilson 95 %
+  intervals and the mean and standard deviation of SR over trials; the ablations; text vs aerial
+  goals; the budget sweep for C = 5 and 6; the 10 x 10 grid (B = 20, C in 12..16) with the 5 x 5
+  models; and whether each goal of the GOMAA-Geo issue was met;
+* ``paper_tables.json``: the same numbers;
+* ``paper_tables.png``: SR per C for every agent (5 x 5) and on 10 x 10.
+
+Usage::
+
+    python scripts/paper_tables.py                     # everything, shipped checkpoints
+    python scripts/paper_tables.py --skip-10x10 --trials 5 --out /tmp/tables
+
+An agent whose checkpoint is missing is reported as "n/a" and the rest still runs. These are
+numbers on the synthetic world, not on the paper's datasets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+MAIN = ["random", "ppo", "airloc", "dit", "gomaa"]
+ABLATIONS = ["gomaa", "gomaa-mask", "llm-geo", "gomaa-sparse", "gomaa-nohistory"]
+SWEEP_AGENTS = ["random", "ppo", "dit", "gomaa"]
+GRID10_AGENTS = ["random", "dit", "gomaa"]
+BASELINES = ["ppo", "airloc", "dit"]
+
+
+def run(agent: str, manifest: Any, trials: int, **kw: Any) -> dict[str, Any] | None:
+    """Scored metrics of ``agent`` on the test split, or None when it cannot be run."""
+    from agl_bench.agents import make_agent
+    from agl_bench.errors import AglError
+    from agl_bench.evaluate import evaluate
+    from agl_bench.scoring import score
+
+    try:
+        built = make_agent(agent)
+        t0 = time.perf_counter()
+        result = evaluate(built, manifest, split="test", trials=trials, **kw)
+    except (AglError, OSError) as exc:
+        print(f"  {agent}: n/a ({exc})", file=sys.stderr)
+        return None
+    except Exception as exc:  # an agent's own bug must not lose the other tables
+        print(f"  {agent} {kw}: n/a, the agent failed: {exc!r}", file=sys.stderr)
+        return None
+    distances = kw.get("distances") or manifest.distances
+    metrics = score(result.records, distances)
+    metrics["seconds"] = round(time.perf_counter() - t0, 2)
+    metrics["trials_run"] = result.trials
+    print(f"  {agent} {kw}: SR {metrics['sr']:.4f} ({metrics['seconds']} s)", file=sys.stderr)
+    return metrics
+
+
+def cell(m: dict[str, Any] | None, c: int) -> str:
+    if m is None:
+        return "n/a"
+    d = m["per_distance"][str(c)]
+    return f"{d['sr']:.3f} [{d['ci_low']:.2f}, {d['ci_high']:.2f}]"
+
+
+def overall(m: dict[str, Any] | None) -> str:
+    if m is None:
+        return "n/a"
+    if m["trials_run"] > 1:
+        return f"{m['sr']:.3f} ± {m['trial_sr_std']:.3f}"
+    return f"{m['sr']:.3f}"
+
+
+def agents_table(results: dict[str, Any], distances: list[int], label: str = "agent") -> str:
+    from agl_bench.tables import table
+
+    headers = [label, *(f"C={c}" for c in distances), "SR (mean ± sd over trials)"]
+    rows = [[a, *(cell(m, c) for c in distances), overall(m)] for a, m in results.items()]
+    return table(headers, rows)
+
+
+def goals(main: dict[str, Any], abl: dict[str, Any], modal: dict[str, Any]) -> list[str]:
+    lines = []
+    g = main.get("gomaa")
+    base = {a: main[a]["sr"] for a in BASELINES if main.get(a)}
+    if g and base:
+        best = max(base, key=lambda a: base[a])
+        ratio = g["sr"] / base[best] if base[best] else float("inf")
+        ok = "met" if ratio >= 1.5 else "missed"
+        lines.append(
+            f"- GOMAA-Geo mean SR {g['sr']:.3f} vs best baseline {best} {base[best]:.3f}: "
+            f"{ratio:.2f}x (goal >= 1.5x): **{ok}**"
+        )
+    for other in ("gomaa-mask", "llm-geo"):
+        o = abl.get(other)
+        if g and o:
+            parts = []
+            for c in (6, 7, 8):
+                gd, od = g["per_distance"][str(c)], o["per_distance"][str(c)]
+                apart = gd["ci_low"] > od["ci_high"]
+                parts.append(f"C={c} {'separate' if apart else 'OVERLAP'}")
+            ok = "met" if all("separate" in p for p in parts) else "missed"
+            lines.append(
+                f"- GOMAA-Geo above {other}, intervals at C>=6: {', '.join(parts)}: **{ok}**"
+            )
+    t, a = modal.get("text"), modal.get("aerial")
+    if t and a:
+        ratio = t["sr"] / a["sr"] if a["sr"] else 0.0
+        ok = "met" if ratio >= 0.8 else "missed"
+        lines.append(
+            f"- text-goal SR {t['sr']:.3f} vs aerial {a['sr']:.3f}: {ratio:.2f}x (goal >= 0.8x): "
+            f"**{ok}**"
+        )
+    return lines
+
+
+def plot(path: Path, panels: list[tuple[str, dict[str, Any], list[int]]]) -> None:
+    """A small line chart per panel (SR per C), drawn with Pillow."""
+    from PIL import Image, ImageDraw
+
+    colours = [
+        (31, 119, 180),
+        (255, 127, 14),
+        (44, 160, 44),
+        (214, 39, 40),
+        (148, 103, 189),
+        (140, 86, 75),
+        (227, 119, 194),
+        (127, 127, 127),
+    ]
+    w, h, pad = 420, 320, 50
+    img = Image.new("RGB", (w * len(panels), h + 110), "white")
+    draw = ImageDraw.Draw(img)
+    for p, (title, results, distances) in enumerate(panels):
+        x0 = p * w
+        draw.text((x0 + pad, 10), title, fill="black")
+        left, top, right, bottom = x0 + pad, 30, x0 + w - 20, h - 20
+        draw.rectangle([left, top, right, bottom], outline="black")
+        for k in range(6):
+            y = bottom - (bottom - top) * k / 5
+            draw.line([left - 4, y, left, y], fill="black")
+            draw.text((left - 32, y - 6), f"{k / 5:.1f}", fill="black")
+
+        def xy(i: int, v: float, box: tuple[float, ...] = (left, top, right, bottom)) -> Any:
+            x = box[0] + (box[2] - box[0]) * (i + 0.5) / len(distances)  # noqa: B023
+            return x, box[3] - (box[3] - box[1]) * v
+
+        for i, c in enumerate(distances):
+            draw.text((xy(i, 0)[0] - 12, bottom + 4), f"C={c}", fill="black")
+        for j, (agent, m) in enumerate(results.items()):
+            if m is None:
+                continue
+            colour = colours[j % len(colours)]
+            pts = [xy(i, m["per_distance"][str(c)]["sr"]) for i, c in enumerate(distances)]
+            draw.line(pts, fill=colour, width=2)
+            for x, y in pts:
+                draw.ellipse([x - 3, y - 3, x + 3, y + 3], fill=colour)
+            draw.text((x0 + pad + (j % 3) * 120, h + 10 + (j // 3) * 16), agent, fill=colour)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    img.save(path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from agl_bench.datasets import resolve_manifest
+    from agl_bench.protocol import Grid
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", default="docs/results", help="output folder")
+    parser.add_argument("--trials", type=int, default=5, help="trials of stochastic agents")
+    parser.add_argument("--skip-10x10", action="store_true", help="leave out the 10 x 10 table")
+    parser.add_argument("--skip-sweep", action="store_true", help="leave out the budget sweep")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    m5 = resolve_manifest(None, Grid.square(5))
+    t0 = time.perf_counter()
+    doc: dict[str, Any] = {"manifest": m5.id, "manifest_sha256": m5.sha256, "trials": args.trials}
+
+    print("main table (5x5, B=10)", file=sys.stderr)
+    main_r = {a: run(a, m5, args.trials) for a in MAIN}
+    print("ablations", file=sys.stderr)
+    abl = {a: (main_r[a] if a in main_r else run(a, m5, args.trials)) for a in ABLATIONS}
+    print("goal modalities", file=sys.stderr)
+    modal = {"aerial": main_r["gomaa"], "text": run("gomaa", m5, args.trials, modality="text")}
+    sweep: dict[str, Any] = {}
+    if not args.skip_sweep:
+        print("budget sweep", file=sys.stderr)
+        for c in (5, 6):
+            for b in range(c, c + 9, 2):
+                for a in SWEEP_AGENTS:
+                    sweep[f"{a}|{c}|{b}"] = run(a, m5, args.trials, distances=[c], budget=b)
+    grid10: dict[str, Any] = {}
+    if not args.skip_10x10:
+        print("10x10 (B=20) with the 5x5 models", file=sys.stderr)
+        m10 = resolve_manifest(None, Grid.square(10))
+        grid10 = {a: run(a, m10, args.trials, budget=20) for a in GRID10_AGENTS}
+    doc.update(main=main_r, ablations=abl, modalities=modal, sweep=sweep, grid10=grid10)
+
+    d5 = list(m5.distances)
+    md = [
+        "# GOMAA-Geo and baselines on the synthetic world",
+        "",
+        f"Manifest `{m5.id}` (sha256 `{m5.sha256[:12]}`), test split, {args.trials} trials for "
+        "stochastic agents (seeds 0..T-1), 1 for deterministic ones. Cells: SR pooled over trials "
+        "with its Wilson 95 % interval. These are numbers on the synthetic world, **not** on the "
+        "paper's datasets. Made by `python scripts/paper_tables.py`.",
+        "",
+        "## Agents x C (5 x 5, B = 10, aerial goals)",
+        "",
+        agents_table(main_r, d5),
+        "",
+        "## Ablations",
+        "",
+        agents_table(abl, d5, "variant"),
+        "",
+        "## Goal modality (zero-shot: trained with aerial goals only)",
+        "",
+        agents_table(modal, d5, "goal"),
+        "",
+    ]
+    if sweep:
+        from agl_bench.tables import table
+
+        md += ["## Budget sweep", ""]
+        for c in (5, 6):
+            budgets = list(range(c, c + 9, 2))
+            rows = [[a, *(cell(sweep[f"{a}|{c}|{b}"], c) for b in budgets)] for a in SWEEP_AGENTS]
+            md += [f"C = {c}", "", table(["agent", *(f"B={b}" for b in budgets)], rows), ""]
+    if grid10:
+        md += [
+            "## 10 x 10 grid (B = 20), models trained on 5 x 5",
+            "",
+            agents_table(grid10, list(range(12, 17))),
+            "",
+        ]
+    md += ["## Goals of the GOMAA-Geo issue", "", *goals(main_r, abl, modal), ""]
+    md += [f"Total time: {time.perf_counter() - t0:.0f} s.", ""]
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "paper_tables.md").write_text("\n".join(md), encoding="utf-8")
+    (out / "paper_tables.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    panels = [("5x5, B=10: agents", main_r, d5), ("5x5: ablations", abl, d5)]
+    if grid10:
+        panels.append(("10x10, B=20 (5x5 models)", grid10, list(range(12, 17))))
+    plot(out / "paper_tables.png", panels)
+    print("\n".join(md))
+    print(f"wrote {out}/paper_tables.md, .json and .png", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,209 @@
+"""GOMAA-Geo: GASP labels, the position feature, masks, save/load/evaluate and every ablation."""
+
+from __future__ import annotations
+
+import itertools
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from agent_helpers import TinyEncoder
+
+from agl_bench.agents import make_agent
+from agl_bench.agents.gomaa.gasp import distance_reducing, position_features, sample_walks
+from agl_bench.agents.training import TrainJob, train_agent
+from agl_bench.errors import CheckpointError, TrainingError
+from agl_bench.evaluate import evaluate
+from agl_bench.manifest import Manifest
+from agl_bench.protocol import ACTION_DELTAS, Grid
+
+#: A tiny GPT-2 and planner: a full two-stage run takes a few seconds on the tiny manifest.
+TINY: dict[str, Any] = {
+    "backbone_config": {"n_embd": 16, "n_layer": 1, "n_head": 2},
+    "gasp_steps": 20,
+    "gasp_batch": 16,
+    "gasp_eval_every": 20,
+    "hidden": [16, 16, 16],
+    "n_envs": 8,
+    "n_steps": 16,
+    "batch_size": 64,
+    "n_epochs": 2,
+}
+PLANNER_STEPS = 128
+
+
+def _train(agent: str, manifest: Manifest, out: Path, **extra: Any) -> dict[str, Any]:
+    job = TrainJob(
+        agent=agent,
+        manifest=manifest,
+        out=out,
+        steps=PLANNER_STEPS,
+        seed=0,
+        encoder=TinyEncoder(),  # type: ignore[arg-type]
+        eval_every=PLANNER_STEPS,
+        progress=False,
+        options={**TINY, **extra},
+    )
+    return train_agent(job)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory, tiny_manifest_path: Path) -> Path:
+    """One full ``gomaa`` run (GASP then planner), shared by the tests of this module."""
+    from agl_bench.manifest import load_manifest
+
+    out = tmp_path_factory.mktemp("gomaa") / "gomaa"
+    _train("gomaa", load_manifest(tiny_manifest_path), out)
+    return out
+
+
+def _paths(run: Any) -> list[list[int]]:
+    return [r["path"] for r in run.records]
+
+
+# -- GASP labels and positions ---------------------------------------------------------------------
+def test_gasp_labels_are_exactly_the_distance_reducing_actions() -> None:
+    grid = Grid.square(5)
+    cells = np.stack([grid.coords(k) for k in range(25)])
+    for goal in cells:
+        labels = distance_reducing(cells, goal[None])
+        for cell, row in zip(cells, labels, strict=True):
+            d0 = abs(cell - goal).sum()
+            for a in range(4):
+                moved = cell + ACTION_DELTAS[a]
+                on_grid = bool((moved >= 0).all() and (moved < 5).all())
+                reduces = on_grid and abs(moved - goal).sum() < d0
+                assert row[a] == reduces
+        assert not distance_reducing(goal, goal).any()
+
+
+def test_random_walks_never_stay_and_carry_their_labels() -> None:
+    grid = Grid.square(5)
+    rng = np.random.default_rng(0)
+    cells = rng.normal(size=(3, 5, 5, 4)).astype(np.float32)
+    walks = sample_walks(cells, cells, grid, 9, 64, rng)
+    moves = np.abs(np.diff(walks["positions"], axis=1)).sum(axis=2)
+    assert (moves == 1).all()  # every step moves to a neighbour: no stay-in-place steps
+    assert ((walks["positions"] >= 0) & (walks["positions"] < 5)).all()
+    expect = distance_reducing(walks["positions"], walks["goals"][:, None])
+    assert (walks["labels"] == expect).all()
+
+
+@pytest.mark.parametrize("n", [5, 10])
+def test_position_feature_distinguishes_every_cell(n: int) -> None:
+    cells = np.array([(r, c) for r in range(n) for c in range(n)])
+    feats = position_features(cells, n, n)
+    assert len({tuple(np.round(f, 6)) for f in feats}) == n * n
+    # Opposite edges get different codes (the public code's sinusoid confuses them).
+    left, right = position_features(np.array([[2, 0], [2, n - 1]]), n, n)
+    assert not np.allclose(left, right)
+
+
+# -- training, checkpoints, evaluation -------------------------------------------------------------
+def test_two_stages_save_load_evaluate_identically(trained: Path, tiny_manifest) -> None:
+    config = json.loads((trained / "config.json").read_text())
+    assert config["agent"] == "gomaa"
+    assert config["model"]["stage"] == "planner"
+    assert config["train"]["split_selected"] == "val"
+    gasp = json.loads((trained / "gasp" / "config.json").read_text())
+    assert gasp["model"]["stage"] == "gasp"
+    first = make_agent("gomaa", checkpoint=str(trained), encoder=TinyEncoder())
+    second = make_agent("gomaa", checkpoint=str(trained), encoder=TinyEncoder())
+    a = evaluate(first, tiny_manifest, split="test", trials=2, seed=5)
+    b = evaluate(second, tiny_manifest, split="test", trials=2, seed=5)
+    assert a.mode == "batched"
+    assert _paths(a) == _paths(b)
+    gym = evaluate(first, tiny_manifest, split="test", trials=1, seed=5, mode="gym")
+    assert len(gym.records) == len(tiny_manifest.episodes("test"))
+
+
+def _check_valid(run: Any, grid: Grid) -> None:
+    for record in run.records:
+        path = record["path"]
+        for here, there in itertools.pairwise(path):
+            (r0, c0), (r1, c1) = grid.coords(here), grid.coords(there)
+            assert abs(r0 - r1) + abs(c0 - c1) == 1  # a valid action always moves
+
+
+def test_acts_only_among_valid_actions(trained: Path, tiny_manifest) -> None:
+    for mode in ("batched", "gym"):
+        agent = make_agent("gomaa", checkpoint=str(trained), encoder=TinyEncoder())
+        _check_valid(evaluate(agent, tiny_manifest, split="test", trials=1, mode=mode), Grid(5, 5))
+
+
+def test_text_goals_and_a_larger_grid_use_the_same_checkpoint(
+    trained: Path, tiny_manifest, manifest10_path: Path
+) -> None:
+    from agl_bench.manifest import load_manifest
+
+    agent = make_agent("gomaa", checkpoint=str(trained), encoder=TinyEncoder())
+    text = evaluate(agent, tiny_manifest, split="test", modality="text", trials=1)
+    assert len(text.records) == len(tiny_manifest.episodes("test"))
+    big = load_manifest(manifest10_path)
+    run = evaluate(agent, big, split="test", budget=20, trials=1)
+    assert {r["distance"] for r in run.records} == set(big.distances)
+    _check_valid(run, Grid(10, 10))
+
+
+def test_llm_geo_runs_on_the_gasp_stage_and_is_greedy(trained: Path, tiny_manifest) -> None:
+    for folder in (trained, trained / "gasp"):
+        agent = make_agent("llm-geo", checkpoint=str(folder), encoder=TinyEncoder())
+        assert agent.stochastic is False
+        run = evaluate(agent, tiny_manifest, split="test", seed=0)
+        again = evaluate(agent, tiny_manifest, split="test", seed=1)
+        assert run.trials == 1 and _paths(run) == _paths(again)
+        _check_valid(run, Grid(5, 5))
+    with pytest.raises(CheckpointError, match="llm-geo"):
+        make_agent("gomaa", checkpoint=str(trained / "gasp"), encoder=TinyEncoder())
+
+
+@pytest.mark.parametrize("agent", ["gomaa-sparse", "gomaa-nohistory", "gomaa-mask"])
+def test_each_ablation_trains_and_runs(agent: str, trained: Path, tiny_manifest, tmp_path) -> None:
+    extra = {} if agent == "gomaa-mask" else {"gasp_from": str(trained / "gasp")}
+    _train(agent, tiny_manifest, tmp_path / agent, **extra)
+    config = json.loads((tmp_path / agent / "config.json").read_text())
+    assert config["agent"] == agent
+    assert config["model"]["gasp"]["mask_goal"] == (agent == "gomaa-mask")
+    assert config["model"]["planner"]["context"] == (
+        "current" if agent == "gomaa-nohistory" else "full"
+    )
+    assert config["model"]["planner"]["reward"] == (
+        "sparse" if agent == "gomaa-sparse" else "dense"
+    )
+    built = make_agent(agent, checkpoint=str(tmp_path / agent), encoder=TinyEncoder())
+    run = evaluate(built, tiny_manifest, split="test", trials=1)
+    _check_valid(run, Grid(5, 5))
+    with pytest.raises(CheckpointError, match=agent):
+        make_agent("gomaa", checkpoint=str(tmp_path / agent), encoder=TinyEncoder())
+
+
+def test_planner_stage_needs_a_gasp(tiny_manifest, tmp_path: Path) -> None:
+    with pytest.raises(TrainingError, match="GASP"):
+        _train("gomaa", tiny_manifest, tmp_path / "none", stage="planner")
+
+
+def test_sparse_reward_world() -> None:
+    import torch
+
+    from agl_bench.agents.gomaa.planner import LatentWorld
+
+    class Latent(torch.nn.Module):
+        def observation_latents(self, goal: Any, obs: Any, pos: Any, acts: Any) -> Any:
+            return torch.cat([obs, pos], dim=2)
+
+    grid = Grid.square(5)
+    rng = np.random.default_rng(0)
+    cells = rng.normal(size=(2, 5, 5, 3)).astype(np.float32)
+    world = LatentWorld(cells, cells, grid, 10, 16, rng, gasp=Latent(), reward="sparse")
+    for _ in range(10):
+        mask = world.action_mask()
+        actions = np.argmax(rng.random((16, 4)) * mask, axis=1)
+        reward, terminated, truncated = world.step(actions)
+        assert set(np.unique(reward)) <= {0.0, 1.0}
+        assert (reward == terminated).all()
+        feats = world.features()
+        assert feats.shape == (16, 3 + 6)
+        done = terminated | truncated
+        world.reset(done)
