@@ -17,7 +17,7 @@ from agl_bench.errors import AglError
 ParserFactory = Callable[..., argparse.ArgumentParser]
 
 #: Default training length per agent (what the shipped checkpoints used).
-DEFAULT_STEPS = {"ppo": 172_032, "airloc": 100_000, "dit": 160}
+DEFAULT_STEPS = {"ppo": 344_064, "airloc": 250_000, "dit": 160}
 
 
 def _options(text: str | None) -> dict[str, Any]:

@@ -44,7 +44,9 @@ def run(agent: str, manifest: Any, trials: int, **kw: Any) -> dict[str, Any] | N
     try:
         built = make_agent(agent)
         t0 = time.perf_counter()
-        result = evaluate(built, manifest, split="test", trials=trials, **kw)
+        # Deterministic agents run once: identical trials would narrow the interval falsely.
+        n_trials = trials if built.stochastic else 1
+        result = evaluate(built, manifest, split="test", trials=n_trials, **kw)
     except (AglError, OSError) as exc:
         print(f"  {agent}: n/a ({exc})", file=sys.stderr)
         return None
