@@ -94,7 +94,7 @@ class PPOAgent(LearnedAgent):
         return sample_masked(self.logits(features), mask, self.rng)
 
 
-def _vec_env(world: VectorWorld) -> Any:
+def vec_env(world: VectorWorld) -> Any:
     from gymnasium import spaces
     from stable_baselines3.common.vec_env import VecEnv
 
@@ -155,10 +155,58 @@ def _vec_env(world: VectorWorld) -> Any:
     return WorldVecEnv()
 
 
+def maskable_ppo(
+    world: Any, opts: dict[str, Any], policy_kwargs: dict[str, Any], seed: int, device: str
+) -> Any:
+    """sb3-contrib's MaskablePPO on a training world, with the settings in ``opts``."""
+    from sb3_contrib import MaskablePPO
+
+    return MaskablePPO(
+        "MlpPolicy",
+        vec_env(world),
+        learning_rate=float(opts["learning_rate"]),
+        n_steps=int(opts["n_steps"]),
+        batch_size=int(opts["batch_size"]),
+        n_epochs=int(opts["n_epochs"]),
+        gamma=float(opts["gamma"]),
+        gae_lambda=float(opts["gae_lambda"]),
+        clip_range=float(opts["clip_range"]),
+        ent_coef=float(opts["ent_coef"]),
+        vf_coef=float(opts["vf_coef"]),
+        policy_kwargs=policy_kwargs,
+        seed=seed,
+        device=device,
+        verbose=0,
+    )
+
+
+def learn_selecting_on_val(
+    model: Any,
+    job: TrainJob,
+    start: int,
+    every: int,
+    selector: Any,
+    module: Any,
+    after_chunk: Any = None,
+) -> dict[str, Any]:
+    """Train ``model`` in chunks of ``every`` steps up to ``job.steps``; after each chunk the
+    selector evaluates ``module`` on val and keeps the best (and the resumable last) state."""
+    import torch
+
+    step = start
+    torch.manual_seed(job.seed + start)
+    while step < job.steps:
+        chunk = min(every, job.steps - step)
+        model.learn(max(chunk, 1), reset_num_timesteps=False, progress_bar=False)
+        step = int(model.num_timesteps)
+        selector.checkpoint(step, module, {"optimizer": model.policy.optimizer.state_dict()})
+        if after_chunk is not None:
+            after_chunk()
+    return dict(selector.finish(step))
+
+
 def train(job: TrainJob) -> dict[str, Any]:
     """Train MaskablePPO; see the module docs. ``job.steps`` counts environment steps."""
-    import torch
-    from sb3_contrib import MaskablePPO
 
     opts = {**DEFAULTS, **job.options}
     encoder = make_encoder_for(job)
@@ -177,33 +225,10 @@ def train(job: TrainJob) -> dict[str, Any]:
         np.random.default_rng([job.seed, start]),
     )
     rollout = int(opts["n_envs"]) * int(opts["n_steps"])
-    model = MaskablePPO(
-        "MlpPolicy",
-        _vec_env(world),
-        learning_rate=float(opts["learning_rate"]),
-        n_steps=int(opts["n_steps"]),
-        batch_size=int(opts["batch_size"]),
-        n_epochs=int(opts["n_epochs"]),
-        gamma=float(opts["gamma"]),
-        gae_lambda=float(opts["gae_lambda"]),
-        clip_range=float(opts["clip_range"]),
-        ent_coef=float(opts["ent_coef"]),
-        vf_coef=float(opts["vf_coef"]),
-        policy_kwargs=_policy_kwargs(base),
-        seed=job.seed + start,
-        device="cpu",
-        verbose=0,
-    )
+    model = maskable_ppo(world, opts, _policy_kwargs(base), job.seed + start, "cpu")
     if saved:
         model.policy.load_state_dict(saved["model"])
         model.policy.optimizer.load_state_dict(saved["optimizer"])
         model.num_timesteps = start
     every = job.eval_every or max(rollout, (job.steps // 10) // rollout * rollout)
-    step = start
-    torch.manual_seed(job.seed + start)
-    while step < job.steps:
-        chunk = min(every, job.steps - step)
-        model.learn(max(chunk, 1), reset_num_timesteps=False, progress_bar=False)
-        step = int(model.num_timesteps)
-        selector.checkpoint(step, model.policy, {"optimizer": model.policy.optimizer.state_dict()})
-    return selector.finish(step)
+    return learn_selecting_on_val(model, job, start, every, selector, model.policy)

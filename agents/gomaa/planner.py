@@ -134,10 +134,9 @@ def train_planner(
     """Train the planner on the frozen GASP of ``gasp_config``/``gasp_state`` into ``job.out``;
     ``job.steps`` counts environment steps. Returns the training record."""
     import torch
-    from sb3_contrib import MaskablePPO
 
     from agl_bench.agents.gomaa.agent import VARIANTS, gomaa_network, make_family_agent
-    from agl_bench.agents.ppo import _vec_env
+    from agl_bench.agents.ppo import learn_selecting_on_val, maskable_ppo
     from agl_bench.agents.training import Selector, base_config
 
     opts = {**PLANNER_DEFAULTS, **job.options}
@@ -181,29 +180,14 @@ def train_planner(
         device=device,
     )
     rollout = int(opts["n_envs"]) * int(opts["n_steps"])
-    model = MaskablePPO(
-        "MlpPolicy",
-        _vec_env(world),
-        learning_rate=float(opts["learning_rate"]),
-        n_steps=int(opts["n_steps"]),
-        batch_size=int(opts["batch_size"]),
-        n_epochs=int(opts["n_epochs"]),
-        gamma=float(opts["gamma"]),
-        gae_lambda=float(opts["gae_lambda"]),
-        clip_range=float(opts["clip_range"]),
-        ent_coef=float(opts["ent_coef"]),
-        vf_coef=float(opts["vf_coef"]),
-        policy_kwargs={
-            "net_arch": {
-                "pi": model_cfg["planner"]["hidden"],
-                "vf": model_cfg["planner"]["hidden"],
-            },
-            "activation_fn": torch.nn.Tanh,
+    policy_kwargs = {
+        "net_arch": {
+            "pi": model_cfg["planner"]["hidden"],
+            "vf": model_cfg["planner"]["hidden"],
         },
-        seed=job.seed + start,
-        device=device,
-        verbose=0,
-    )
+        "activation_fn": torch.nn.Tanh,
+    }
+    model = maskable_ppo(world, opts, policy_kwargs, job.seed + start, device)
     net = gomaa_network(base).to(device)
     net.gasp = gasp
     net.planner = model.policy
@@ -212,12 +196,4 @@ def train_planner(
         model.policy.optimizer.load_state_dict(saved["optimizer"])
         model.num_timesteps = start
     every = job.eval_every or max(rollout, (job.steps // 8) // rollout * rollout)
-    step = start
-    torch.manual_seed(job.seed + start)
-    while step < job.steps:
-        chunk = min(every, job.steps - step)
-        model.learn(max(chunk, 1), reset_num_timesteps=False, progress_bar=False)
-        step = int(model.num_timesteps)
-        selector.checkpoint(step, net, {"optimizer": model.policy.optimizer.state_dict()})
-        net.gasp.eval()
-    return selector.finish(step)
+    return learn_selecting_on_val(model, job, start, every, selector, net, net.gasp.eval)
