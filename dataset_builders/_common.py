@@ -324,6 +324,22 @@ def add_build_arguments(parser: argparse.ArgumentParser, image_format: str = "jp
     )
 
 
+def build_fields(args: argparse.Namespace, images: bool = True) -> dict[str, Any]:
+    """Builder fields set by the shared flags (``add_common_arguments`` and, for the scene
+    builders, :func:`add_build_arguments`; ``images=False`` for builders without image flags)."""
+    fields: dict[str, Any] = {
+        "protocol_seed": args.protocol_seed,
+        "version": args.version,
+        "workers": args.workers,
+        "cache_dir": args.cache_dir,
+        "keep_cache": args.keep_cache,
+        "strict": args.strict,
+    }
+    if images:
+        fields.update(image_format=args.image_format, quality=args.quality)
+    return fields
+
+
 def report_skips(dataset: str, skipped: list[dict[str, Any]], details: dict[str, str]) -> None:
     """Print the skipped scenes on stderr (they are also recorded in the manifest)."""
     if not skipped:

@@ -35,6 +35,7 @@ from agl_bench.dataset_builders._common import (
     SceneError,
     SceneResult,
     add_build_arguments,
+    build_fields,
     cache_folder,
     cache_key,
     cell_fractions,
@@ -374,14 +375,7 @@ class MasaBuilder:
             split_seed=args.split_seed,
             max_nodata=args.max_nodata,
             ignore_maps=args.ignore_maps,
-            image_format=args.image_format,
-            quality=args.quality,
-            protocol_seed=args.protocol_seed,
-            version=args.version,
-            workers=args.workers,
-            cache_dir=args.cache_dir,
-            keep_cache=args.keep_cache,
-            strict=args.strict,
+            **build_fields(args),
         )
 
     def scene_params(self) -> dict[str, Any]:

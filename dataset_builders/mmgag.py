@@ -38,6 +38,7 @@ from agl_bench.dataset_builders._common import (
     SceneCache,
     SceneError,
     SceneResult,
+    build_fields,
     cache_folder,
     cache_key,
     check_skips,
@@ -355,12 +356,7 @@ class MmgagBuilder:
             grid=args.grid,
             cell_px=args.cell_px,
             revision=args.revision,
-            protocol_seed=args.protocol_seed,
-            version=args.version,
-            workers=args.workers,
-            cache_dir=args.cache_dir,
-            keep_cache=args.keep_cache,
-            strict=args.strict,
+            **build_fields(args, images=False),
         )
 
     def params(self) -> dict[str, Any]:

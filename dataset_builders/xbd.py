@@ -41,6 +41,7 @@ from agl_bench.dataset_builders._common import (
     SceneError,
     SceneResult,
     add_build_arguments,
+    build_fields,
     cache_folder,
     cache_key,
     check_image_args,
@@ -433,14 +434,7 @@ class XbdBuilder:
             grid=args.grid,
             cell_px=args.cell_px,
             size_policy=args.size_policy,
-            image_format=args.image_format,
-            quality=args.quality,
-            protocol_seed=args.protocol_seed,
-            version=args.version,
-            workers=args.workers,
-            cache_dir=args.cache_dir,
-            keep_cache=args.keep_cache,
-            strict=args.strict,
+            **build_fields(args),
         )
 
     def scene_params(self) -> dict[str, Any]:
