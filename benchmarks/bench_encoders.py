@@ -98,30 +98,9 @@ def run_eval(agent: Agent, manifest: Manifest, modality: str) -> float:
     return time.perf_counter() - t0
 
 
-SWAPS = {
-    "woodland": "trees",
-    "forest": "trees",
-    "pond": "pool",
-    "church": "chapel",
-    "river": "stream",
-    "fields": "farmland",
-    "houses": "homes",
-    "main road": "highway",
-}
-
-
-def paraphrase(text: str) -> str:
-    """A rewording the world generator never writes: synonyms, one lower-case clause list."""
-    from agl_bench.encoders.train import clauses
-
-    for a, b in SWAPS.items():
-        text = text.replace(a, b)
-    return "Seen from above: " + ", ".join(clauses(text)).lower()
-
-
 def retrieval(encoder: Encoder, manifest: Manifest, split: str = "test") -> None:
     """Top-1 of goal -> cell retrieval among the 25 cells of the goal's own area."""
-    from agl_bench.encoders.train import partial_description, within_area_top1
+    from agl_bench.encoders.train import paraphrase, partial_description, within_area_top1
 
     store = AreaStore(manifest)
     areas = manifest.areas(split)

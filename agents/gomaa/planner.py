@@ -24,22 +24,13 @@ from typing import Any
 import numpy as np
 
 from agl_bench.agents.gomaa.gasp import position_features
+from agl_bench.agents.ppo import DEFAULTS as PPO_DEFAULTS
 from agl_bench.agents.training import VectorWorld
 from agl_bench.protocol import Grid
 
-PLANNER_DEFAULTS: dict[str, Any] = {
-    "hidden": [256, 256, 256],
-    "n_envs": 64,
-    "n_steps": 32,
-    "batch_size": 256,
-    "n_epochs": 4,
-    "learning_rate": 3e-4,
-    "gamma": 0.99,
-    "gae_lambda": 0.95,
-    "clip_range": 0.2,
-    "ent_coef": 0.01,
-    "vf_coef": 0.5,
-}
+#: The planner trains with the PPO baseline's settings (the paper's alpha 0.5, beta 0.01, clip 0.2,
+#: gamma 0.99, 4 epochs per rollout), so the two differ only in what they observe.
+PLANNER_DEFAULTS: dict[str, Any] = dict(PPO_DEFAULTS)
 
 
 class LatentWorld(VectorWorld):

@@ -66,6 +66,27 @@ def partial_description(text: str, rng: np.random.Generator) -> str:
     return out[:1].upper() + out[1:] + "."
 
 
+#: Synonyms of the held-out paraphrase queries (never used in training).
+PARAPHRASE_SWAPS = {
+    "woodland": "trees",
+    "forest": "trees",
+    "pond": "pool",
+    "church": "chapel",
+    "river": "stream",
+    "fields": "farmland",
+    "houses": "homes",
+    "main road": "highway",
+}
+
+
+def paraphrase(text: str) -> str:
+    """A held-out rewording the world generator never writes and training never sees: synonyms
+    and one lower-case clause list. Used to measure retrieval of free text."""
+    for a, b in PARAPHRASE_SWAPS.items():
+        text = text.replace(a, b)
+    return "Seen from above: " + ", ".join(clauses(text)).lower()
+
+
 def text_variants(
     area_meta: dict[str, Any], texts: Sequence[str], seed: int, rephrasings: int, partials: int
 ) -> list[list[str]]:

@@ -17,7 +17,7 @@ from agl_bench.cli import main
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
 from agl_bench.encoders.base import make_encoder
 from agl_bench.encoders.default import WEIGHTS, DefaultEncoder
-from agl_bench.encoders.train import clauses, partial_description, within_area_top1
+from agl_bench.encoders.train import paraphrase, partial_description, within_area_top1
 from agl_bench.manifest import load_manifest
 
 CHANCE = 1 / 25
@@ -66,22 +66,6 @@ def test_partial_and_paraphrased_text(encoder: DefaultEncoder, world: tuple) -> 
     rng = np.random.default_rng(0)
     partial = [[partial_description(t, rng) for t in area] for area in texts]
     assert _retrieval(encoder, cells, partial) >= 3 * CHANCE
-    swaps = {
-        "woodland": "trees",
-        "forest": "trees",
-        "pond": "pool",
-        "church": "chapel",
-        "river": "stream",
-        "fields": "farmland",
-        "houses": "homes",
-        "main road": "highway",
-    }
-
-    def paraphrase(text: str) -> str:
-        for a, b in swaps.items():
-            text = text.replace(a, b)
-        return "Seen from above: " + ", ".join(clauses(text)).lower()
-
     para = [[paraphrase(t) for t in area] for area in texts]
     assert _retrieval(encoder, cells, para) >= 3 * CHANCE
 
