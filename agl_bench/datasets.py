@@ -9,12 +9,13 @@ grid asked for, and build it on first use.
 from __future__ import annotations
 
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Any
 
 from agl_bench.errors import ManifestError
-from agl_bench.manifest import Manifest, load_manifest, manifest_id, parse_id
+from agl_bench.manifest import Manifest, load_manifest, manifest_id
 from agl_bench.protocol import Grid
 from agl_bench.registry import Registry
 
@@ -110,15 +111,11 @@ def resolve_manifest(spec: str | None, grid: Grid | None = None, quiet: bool = F
         candidate = manifests_dir() / spec
         if candidate.exists():
             return load_manifest(candidate)
-        try:
-            _, name, version = parse_id(spec)
-        except ManifestError:
-            version = None
-            name = spec
-        default_name = manifest_id(DEFAULT_DATASET, grid or Grid.square(5), SYNTHETIC_VERSION)
-        if spec == default_name or (name.startswith("synthetic-") and version == SYNTHETIC_VERSION):
-            g = Grid.square(int(name.split("-")[1].split("x")[0])) if "x" in name else grid
-            manifest = load_manifest(ensure_default_manifest(g or Grid.square(5), quiet=quiet))
+        # The default synthetic manifests (any square grid) are built on first use, by id.
+        match = re.fullmatch(rf"{DEFAULT_DATASET}-(\d+)x\1-v{SYNTHETIC_VERSION}", spec)
+        if match:
+            default_grid = Grid.square(int(match.group(1)))
+            manifest = load_manifest(ensure_default_manifest(default_grid, quiet=quiet))
             warn_if_stale(manifest)
             return manifest
     root = manifests_dir()

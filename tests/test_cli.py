@@ -208,3 +208,16 @@ def test_writing_results_to_a_device_keeps_the_device() -> None:
 
     atomic_write_bytes(os.devnull, b"{}")
     assert not Path(os.devnull).is_file()  # still a character device, not a replaced file
+
+
+def test_default_ids_build_on_first_use_and_other_ids_do_not(
+    capsys: pytest.CaptureFixture[str], _data_home: Path
+) -> None:
+    from agl_bench.datasets import resolve_manifest
+    from agl_bench.errors import ManifestError
+
+    assert run(capsys, "build", "--areas", "1,1,1", "--cell-px", "16", "--quiet")[0] == 0
+    assert resolve_manifest("synthetic-5x5-v1", quiet=True).id == "synthetic-5x5-v1"
+    for other in ("synthetic-foo-v1", "synthetic-5x6-v1", "synthetic-5x5-v2"):
+        with pytest.raises(ManifestError, match="no manifest at"):
+            resolve_manifest(other, quiet=True)
