@@ -115,14 +115,17 @@ class Featuriser:
         raise AglError(f"area {area_id!r} is in no split of manifest {manifest.id}")
 
     def batch_goals(self, batch: Any) -> np.ndarray:
-        """``(n, dim)`` goal vectors of a :class:`~agl_bench.evaluate.BatchState`'s episodes."""
-        emb = self.split_embeddings(batch._store.manifest, batch.episodes[0].area_id)
-        return np.asarray(emb.batch_goals(batch), dtype=np.float32)
+        """``(n, dim)`` goal vectors of a :class:`~agl_bench.agents.base.BatchView`."""
+        return np.asarray(batch.goal_vectors(self.cache), dtype=np.float32)
+
+    def batch_patches(self, batch: Any) -> np.ndarray:
+        """``(n, dim)`` vectors of the cells a :class:`~agl_bench.agents.base.BatchView`'s agents
+        stand on now."""
+        return np.asarray(batch.patch_vectors(self.cache), dtype=np.float32)
 
     def batch(self, batch: Any, goals: np.ndarray) -> np.ndarray:
         """``(n, feature_dim)`` features of a batch now (``goals`` from :meth:`batch_goals`)."""
-        emb = self.split_embeddings(batch._store.manifest, batch.episodes[0].area_id)
-        patches = emb.batch_patches(batch)
+        patches = self.batch_patches(batch)
         return assemble(patches, goals, batch.positions, batch.steps, self.grid, self.budget)
 
     def _vector(self, item: Any, modality: str) -> np.ndarray:

@@ -1,63 +1,270 @@
-"""The agent plug-in API.
+"""The agent plug-in API: what an agent is, and exactly what it may see.
 
-An agent is any object with this shape (structural typing: subclassing :class:`Agent` is optional
-but gives sensible defaults)::
+An agent is any object with an ``act`` method. The full shape (structural typing: subclassing
+:class:`Agent` is optional but gives sensible defaults)::
 
     class MyAgent:
         name = "my-agent"          # registry name
-        privileged = False         # True if it reads info["goal_position"] (results mark it)
+        privileged = False         # True only for upper bounds that read the goal (the oracle)
         stochastic = True          # True: run T trials with seeds 0..T-1
 
-        def setup(self, spec: TaskSpec) -> None: ...          # once per run
-        def reset(self, observation, info, seed: int) -> None: ...  # once per episode
-        def act(self, observation, info) -> int: ...           # one action in 0..3
+        def setup(self, spec: TaskSpec) -> None: ...                 # once per run
+        def reset(self, observation, info, seed: int) -> None: ...   # once per episode
+        def act(self, observation, info) -> int: ...                 # one action in 0..3
 
 and optionally, to run many episodes at once in the batched evaluator::
 
-        def reset_batch(self, batch: BatchState, seed: int) -> None: ...
-        def act_batch(self, batch: BatchState) -> np.ndarray: ...  # (n,) actions
+        def reset_batch(self, batch: BatchView, seed: int) -> None: ...
+        def act_batch(self, batch: BatchView) -> np.ndarray: ...  # (n,) actions
 
-``observation`` and ``info`` are exactly what ``gymnasium.make("agl_bench/AGL-v0")`` returns.
-Agents must act among ``info["action_mask"]``; an invalid action is counted, not refused.
+A minimal plug-in may define ``act`` alone (and optionally ``reset``): :func:`as_agent` fills in
+the rest (its registry name, not privileged, stochastic).
+
+**What an agent observes** (the protocol's sealed boundary): the current cell's patch, the goal
+description, its own position and step, the action mask and its own past actions. ``observation``
+holds ``patch``, ``goal``, ``position`` and ``step``; ``info`` holds ``action_mask``, ``step``,
+``position`` and an opaque ``episode`` token (a salted hash: equal within an episode, meaningless
+across runs). The batched :class:`BatchView` holds the same per episode and nothing else: no
+episode id, no distance, no goal position, no manifest, no unvisited cell. Privileged agents get a
+:class:`PrivilegedBatchView` (and ``info["goal_position"]``), and results mark them.
+
+Randomness: every episode has its own stream, derived from ``(seed, trial, episode id)`` alone,
+so a result never depends on batch size, episode order or sharding. In the batched evaluator it
+is ``batch.rng``; in the gym loop :meth:`Agent.reset` builds the same stream from ``seed`` as
+``self.rng``. Both are :class:`EpisodeRandom`: ``rng.random(k)`` gives ``(n, k)`` uniforms.
+
+Agents must act among the action mask; an invalid action is counted (the agent stays), not
+refused. :func:`agl_bench.agents.check.check_agent` tests an agent against all of this.
+
+The Python process is shared with the agent, so the boundary keeps every documented and casual
+channel closed; it cannot stop deliberate introspection of private interpreter state or reading
+files from disk. See ``docs/leaderboard.md`` for what a self-reported and a reproduced entry prove.
 """
 
 from __future__ import annotations
 
+import inspect
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
+from agl_bench.errors import AglError
 from agl_bench.protocol import Grid
 
-if TYPE_CHECKING:
-    pass
+_MASK64 = (1 << 64) - 1
 
 
 @dataclass(frozen=True)
 class TaskSpec:
-    """What an agent may know about a run before it starts.
+    """What an agent may know about a run before it starts: the protocol, not the data.
 
     Attributes:
         grid: The agent's grid.
         budget: Step budget B.
         modality: Goal modality (``aerial``, ``ground``, ``text``).
         patch_shape: ``(h, w, 3)`` of an observed patch.
-        manifest_id: Id of the manifest evaluated on.
-        manifest_sha256: Its content hash.
+        distances: The run's distance set (episodes are drawn over it, each C equally weighted).
+        privileged: The run is a privileged one (only for agents that declare ``privileged``).
     """
 
     grid: Grid
     budget: int
     modality: str
     patch_shape: tuple[int, int, int]
-    manifest_id: str
-    manifest_sha256: str
+    distances: tuple[int, ...] = ()
+    privileged: bool = False
 
 
+# -- per-episode random streams ------------------------------------------------------------------
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+
+
+def _splitmix(x: np.ndarray) -> np.ndarray:
+    """The splitmix64 finaliser on a uint64 array (wrapping arithmetic)."""
+    z = x + _GOLDEN
+    z = (z ^ (z >> np.uint64(30))) * _M1
+    z = (z ^ (z >> np.uint64(27))) * _M2
+    return z ^ (z >> np.uint64(31))
+
+
+class EpisodeRandom:
+    """Counter-based uniform numbers, one independent stream per episode.
+
+    Draw ``j`` of the episode with seed ``s`` is ``splitmix64(splitmix64(s) + j * golden)``,
+    mapped to ``[0, 1)`` with 53 bits: a pure function of the seed and the draw count, so the
+    numbers an episode gets do not depend on which other episodes share its batch.
+
+    Args:
+        seeds: ``(n,)`` episode seeds (what :meth:`Agent.reset` receives, one per episode).
+    """
+
+    __slots__ = ("_count", "_keys")
+
+    def __init__(self, seeds: Sequence[int] | np.ndarray | int) -> None:
+        raw = np.atleast_1d(np.asarray(seeds, dtype=object)).astype(object)
+        keys = np.array([int(s) & _MASK64 for s in raw], dtype=np.uint64)
+        with np.errstate(over="ignore"):
+            self._keys = _splitmix(keys)
+        self._count = 0
+
+    @property
+    def n(self) -> int:
+        return len(self._keys)
+
+    def random(self, k: int = 1) -> np.ndarray:
+        """``(n, k)`` float64 uniforms in ``[0, 1)``; each call advances every stream by ``k``."""
+        j = np.arange(self._count, self._count + k, dtype=np.uint64)
+        self._count += k
+        with np.errstate(over="ignore"):
+            z = _splitmix(self._keys[:, None] + j[None, :] * _GOLDEN)
+        return (z >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
+
+    def choice(self, mask: np.ndarray) -> np.ndarray:
+        """``(n,)`` actions uniform among the valid ones of each ``(n, 4)`` mask row."""
+        mask = np.asarray(mask, dtype=bool).reshape(self.n, -1)
+        u = self.random(1)[:, 0]
+        counts = mask.sum(axis=1)
+        pick = np.minimum((u * counts).astype(np.int64), np.maximum(counts - 1, 0))
+        ranks = np.cumsum(mask, axis=1) - 1
+        hit = mask & (ranks == pick[:, None])
+        return np.where(counts > 0, hit.argmax(axis=1), 0)
+
+
+# -- the batched view ------------------------------------------------------------------------------
+class _Source(Protocol):
+    """What the evaluator supplies behind a view (never handed to agents)."""
+
+    def patches(self, positions: np.ndarray) -> np.ndarray: ...
+
+    def goals(self) -> np.ndarray | list[str]: ...
+
+    def patch_vectors(self, cache: Any, positions: np.ndarray) -> np.ndarray: ...
+
+    def goal_vectors(self, cache: Any) -> np.ndarray: ...
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    view = array.view()
+    view.flags.writeable = False
+    return view
+
+
+class BatchView:
+    """What ``act_batch`` sees of ``n`` episodes that advance together: their observations only.
+
+    Arrays are read-only views that the evaluator updates after every step. Episodes that have
+    ended stay in the batch (``active`` is False); their actions are ignored.
+
+    Attributes:
+        n: Number of episodes.
+        grid, budget, modality: The run's protocol (as in :class:`TaskSpec`).
+        positions: ``(n, 2)`` current ``(row, col)`` (at ``reset_batch``: the starts).
+        steps: ``(n,)`` steps taken so far.
+        active: ``(n,)`` episodes still running.
+        action_mask: ``(n, 4)`` valid actions at the current positions.
+        last_actions: ``(n,)`` previous action (-1 before the first step).
+        actions: ``(n, budget)`` the agent's own past actions, -1 where no step was taken yet.
+        rng: The per-episode random streams (:class:`EpisodeRandom`).
+    """
+
+    __slots__ = (
+        "__source",
+        "_actions",
+        "_active",
+        "_last",
+        "_mask",
+        "_pos",
+        "_steps",
+        "budget",
+        "grid",
+        "modality",
+        "n",
+        "rng",
+    )
+
+    def __init__(
+        self,
+        source: _Source,
+        grid: Grid,
+        budget: int,
+        modality: str,
+        arrays: dict[str, np.ndarray],
+        rng: EpisodeRandom,
+    ) -> None:
+        self.__source = source
+        self.grid, self.budget, self.modality = grid, budget, modality
+        self.n = len(arrays["positions"])
+        self._pos, self._steps = arrays["positions"], arrays["steps"]
+        self._active, self._mask = arrays["active"], arrays["action_mask"]
+        self._last, self._actions = arrays["last_actions"], arrays["actions"]
+        self.rng = rng
+
+    @property
+    def positions(self) -> np.ndarray:
+        return _frozen(self._pos)
+
+    @property
+    def steps(self) -> np.ndarray:
+        return _frozen(self._steps)
+
+    @property
+    def active(self) -> np.ndarray:
+        return _frozen(self._active)
+
+    @property
+    def action_mask(self) -> np.ndarray:
+        return _frozen(self._mask)
+
+    @property
+    def last_actions(self) -> np.ndarray:
+        return _frozen(self._last)
+
+    @property
+    def actions(self) -> np.ndarray:
+        return _frozen(self._actions)
+
+    def patches(self) -> np.ndarray:
+        """``(n, h, w, 3)`` uint8 patches of the cells the agents stand on now."""
+        return self.__source.patches(self._pos)
+
+    def goals(self) -> np.ndarray | list[str]:
+        """Goal descriptions: ``(n, h, w, 3)`` patches or photos, or a list of texts."""
+        return self.__source.goals()
+
+    def patch_vectors(self, cache: Any) -> np.ndarray:
+        """``(n, dim)`` float32 cached vectors of the current cells, from an
+        :class:`~agl_bench.cache.EmbeddingCache` (the same values encoding :meth:`patches`
+        would give, rounded as the cache stores them)."""
+        return self.__source.patch_vectors(cache, self._pos)
+
+    def goal_vectors(self, cache: Any) -> np.ndarray:
+        """``(n, dim)`` float32 cached vectors of the goal descriptions."""
+        return self.__source.goal_vectors(cache)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(n={self.n}, grid={self.grid.label()}, budget={self.budget})"
+
+
+class PrivilegedBatchView(BatchView):
+    """The view of a privileged run: a :class:`BatchView` plus the goals' positions and
+    distances. Only agents that declare ``privileged = True`` get it, and results mark them."""
+
+    __slots__ = ("distances", "goal_positions")
+
+    def __init__(self, *args: Any, goal_positions: np.ndarray, distances: np.ndarray) -> None:
+        super().__init__(*args)
+        self.goal_positions = _frozen(goal_positions)
+        self.distances = _frozen(distances)
+
+
+# -- the agent protocol ----------------------------------------------------------------------------
 @runtime_checkable
 class AgentProtocol(Protocol):
-    """The minimal shape every agent has."""
+    """The shape every agent has once :func:`as_agent` has filled in the defaults."""
 
     name: str
     privileged: bool
@@ -84,7 +291,7 @@ class Agent:
         self.spec = spec
 
     def reset(self, observation: dict[str, Any], info: dict[str, Any], seed: int) -> None:
-        self.rng = np.random.default_rng(seed)
+        self.rng = EpisodeRandom([seed])
 
     def act(self, observation: dict[str, Any], info: dict[str, Any]) -> int:
         raise NotImplementedError
@@ -99,3 +306,77 @@ def supports_batch(agent: object) -> bool:
     return callable(getattr(agent, "act_batch", None)) and callable(
         getattr(agent, "reset_batch", None)
     )
+
+
+class PluginAgent:
+    """A minimal plug-in (an object with ``act``, maybe ``reset``) with the protocol's defaults.
+
+    Args:
+        inner: The plug-in object.
+        name: Its registry name (the entry-point name).
+    """
+
+    def __init__(self, inner: Any, name: str) -> None:
+        self.inner = inner
+        self.name = str(getattr(inner, "name", None) or name)
+        self.privileged = bool(getattr(inner, "privileged", False))
+        self.stochastic = bool(getattr(inner, "stochastic", True))
+        self.modalities = tuple(getattr(inner, "modalities", ("aerial", "ground", "text")))
+        self._reset = _adapt_reset(getattr(inner, "reset", None))
+
+    def setup(self, spec: TaskSpec) -> None:
+        setup = getattr(self.inner, "setup", None)
+        if callable(setup):
+            setup(spec)
+
+    def reset(self, observation: dict[str, Any], info: dict[str, Any], seed: int) -> None:
+        if self._reset is not None:
+            self._reset(observation, info, seed)
+
+    def act(self, observation: dict[str, Any], info: dict[str, Any]) -> int:
+        return int(self.inner.act(observation, info))
+
+    def config(self) -> dict[str, Any]:
+        config = getattr(self.inner, "config", None)
+        return dict(config()) if callable(config) else {}
+
+
+def _adapt_reset(reset: Any) -> Callable[[dict[str, Any], dict[str, Any], int], None] | None:
+    """Call a plug-in's ``reset`` with as many of ``(observation, info, seed)`` as it takes."""
+    if not callable(reset):
+        return None
+    try:
+        params = [
+            p
+            for p in inspect.signature(reset).parameters.values()
+            if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
+        ]
+        varargs = any(
+            p.kind == p.VAR_POSITIONAL for p in inspect.signature(reset).parameters.values()
+        )
+    except (TypeError, ValueError):
+        params, varargs = [], True
+    n = 3 if varargs else min(len(params), 3)
+
+    def call(observation: dict[str, Any], info: dict[str, Any], seed: int) -> None:
+        reset(*(observation, info, seed)[:n])
+
+    return call
+
+
+REQUIRED_ATTRIBUTES = ("name", "privileged", "stochastic", "setup", "reset", "act")
+
+
+def as_agent(obj: Any, name: str) -> Any:
+    """``obj`` as a full agent: itself when it has the whole shape, a :class:`PluginAgent` when
+    it has ``act`` only; an :class:`~agl_bench.errors.AglError` naming what is missing otherwise."""
+    if not callable(getattr(obj, "act", None)):
+        kind = type(obj).__name__
+        raise AglError(
+            f"agent {name!r} ({kind}) has no act(observation, info) method; an agent needs at "
+            f"least `def act(self, observation, info) -> int` returning an action in 0..3 "
+            f"(see the agent API in agl_bench.agents.base)"
+        )
+    if all(hasattr(obj, a) for a in REQUIRED_ATTRIBUTES):
+        return obj
+    return PluginAgent(obj, name)

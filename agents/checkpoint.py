@@ -28,7 +28,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from agl_bench.agents.base import Agent, TaskSpec
+from agl_bench.agents.base import Agent, EpisodeRandom, TaskSpec
 from agl_bench.errors import CheckpointError
 from agl_bench.io import atomic_write_json
 
@@ -275,7 +275,7 @@ class LearnedAgent(Agent):
         }
 
     def reset(self, observation: dict[str, Any], info: dict[str, Any], seed: int) -> None:
-        self.rng = np.random.default_rng(seed)
+        self.rng = EpisodeRandom([seed])
         self.begin(1)
 
     def act(self, observation: dict[str, Any], info: dict[str, Any]) -> int:
@@ -285,7 +285,7 @@ class LearnedAgent(Agent):
         return int(self.decide(feats, mask, steps)[0])
 
     def reset_batch(self, batch: Any, seed: int) -> None:
-        self.rng = np.random.default_rng(seed)
+        self.rng = batch.rng
         self._goals = self.featuriser.batch_goals(batch)
         self.begin(batch.n)
 
@@ -294,17 +294,17 @@ class LearnedAgent(Agent):
         return self.decide(feats, batch.action_mask, batch.steps)
 
 
-def sample_masked(
-    logits: np.ndarray, mask: np.ndarray, rng: np.random.Generator | None
-) -> np.ndarray:
-    """Actions from masked logits: sampled with ``rng``, or the argmax when ``rng`` is None."""
+def sample_masked(logits: np.ndarray, mask: np.ndarray, rng: Any) -> np.ndarray:
+    """Actions from masked logits: sampled with ``rng`` (an
+    :class:`~agl_bench.agents.base.EpisodeRandom`, one uniform per episode, or a numpy
+    ``Generator``), or the argmax when ``rng`` is None."""
     z = np.where(mask, logits.astype(np.float64), -np.inf)
     if rng is None:
         return z.argmax(axis=1)
     z = z - z.max(axis=1, keepdims=True)
     p = np.exp(z)
     p /= p.sum(axis=1, keepdims=True)
-    u = rng.random((len(p), 1))
+    u = rng.random(1) if isinstance(rng, EpisodeRandom) else rng.random((len(p), 1))
     choice = (p.cumsum(axis=1) < u).sum(axis=1)
     # Guard against rounding: never pick a masked action.
     choice = np.minimum(choice, 3)

@@ -1,4 +1,5 @@
-"""``agl-bench train``: train a learned baseline into a checkpoint folder.
+"""``agl-bench train``: train a learned baseline into a checkpoint folder; ``agl-bench
+check-agent``: run the agent checker on a registered or plug-in agent.
 
 Nothing heavy is imported here: torch, stable-baselines3 and transformers load inside the command.
 """
@@ -56,15 +57,14 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     from agl_bench.agents.training import TRAINERS, TrainJob, train_agent
     from agl_bench.datasets import resolve_manifest
+    from agl_bench.protocol import default_budget
 
     if args.agent not in TRAINERS:
         from agl_bench.errors import unknown
 
         raise unknown("trainable agent", args.agent, TRAINERS)
     manifest = resolve_manifest(args.manifest, quiet=args.quiet)
-    budget = (
-        args.budget if args.budget is not None else 2 * max(manifest.grid.rows, manifest.grid.cols)
-    )
+    budget = args.budget if args.budget is not None else default_budget(manifest.grid)
     out = Path(args.out) if args.out else Path("checkpoints") / args.agent
     steps = args.steps if args.steps is not None else DEFAULT_STEPS.get(args.agent, 100_000)
     job = TrainJob(
@@ -95,7 +95,57 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_check_agent(args: argparse.Namespace) -> int:
+    from agl_bench.agents import make_agent
+    from agl_bench.agents.check import check_agent
+    from agl_bench.cli import _manifest_and_protocol
+    from agl_bench.tables import table
+
+    kwargs = {"checkpoint": args.checkpoint} if args.checkpoint else {}
+    agent = make_agent(args.agent, **kwargs)
+    manifest, budget, _ = _manifest_and_protocol(args)
+    report = check_agent(
+        agent,
+        manifest,
+        split=args.split,
+        budget=budget,
+        modality=args.modality,
+        episodes=args.episodes,
+        name=args.agent,
+    )
+    rows = [[r.name, r.status.upper(), r.message] for r in report.results]
+    print(f"agent checker: {args.agent} on {manifest.id} ({args.split}), B={budget}")
+    print(table(["check", "result", "detail"], rows, "lll"))
+    failed = report.failures()
+    if failed:
+        print(f"{len(failed)} check(s) failed: {', '.join(r.name for r in failed)}")
+        return 1
+    print("all checks passed")
+    return 0
+
+
 def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
+    from agl_bench.cli import _add_protocol
+
+    p = make_parser(
+        sub,
+        "check-agent",
+        "check that an agent keeps the rules: valid actions, determinism, batched = gym, "
+        "order and batch independence, no way to the goal but its observations",
+        [
+            "agl-bench check-agent random",
+            "agl-bench check-agent my-agent              # a pip-installed plug-in",
+            "agl-bench check-agent ppo --episodes 60",
+            "agl-bench check-agent my-agent --manifest synthetic-5x5-v1 --modality text",
+        ],
+    )
+    p.add_argument("agent", help="agent name (see `agl-bench agents`)")
+    _add_protocol(p)
+    p.add_argument("--episodes", type=int, default=120, help="episodes per check (default 120)")
+    p.add_argument("--checkpoint", metavar="DIR", help="checkpoint of a learned agent")
+    p.add_argument("--quiet", action="store_true", help="no build progress")
+    p.set_defaults(func=cmd_check_agent)
+
     p = make_parser(
         sub,
         "train",

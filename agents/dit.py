@@ -106,11 +106,17 @@ class DecisionTransformerAgent(LearnedAgent):
         self.states = np.zeros((n, b, f), dtype=np.float32)
         self.actions = np.zeros((n, b, 4), dtype=np.float32)
         self.rtg = np.zeros((n, b, 1), dtype=np.float32)
+        self._t = 0
 
     def decide(self, features: np.ndarray, mask: np.ndarray, steps: np.ndarray) -> np.ndarray:
         import torch
 
-        t = int(steps[0])
+        # The step index of the running episodes: every running episode of a batch has taken the
+        # same number of steps, and the agent is called once per step, so count the calls. (The
+        # evaluator's `steps` stop counting for episodes that have ended, so `steps[0]` would be
+        # wrong whenever the first episode ends early.)
+        t = self._t
+        self._t += 1
         if t >= self.states.shape[1]:  # a longer budget than trained with: grow the buffers
             grow = self.states.shape[1]
             self.states = np.concatenate([self.states, np.zeros_like(self.states[:, :grow])], 1)

@@ -11,9 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from agl_bench.agents.base import Agent
+from agl_bench.agents.base import Agent, BatchView, PrivilegedBatchView
 from agl_bench.errors import AglError
-from agl_bench.evaluate import BatchState
 from agl_bench.protocol import DOWN, LEFT, RIGHT, UP
 
 
@@ -33,12 +32,12 @@ class OracleAgent(Agent):
             return DOWN if gr > r else UP
         return RIGHT if gc > c else LEFT
 
-    def reset_batch(self, batch: BatchState, seed: int) -> None:
-        if batch.goal_positions is None:
+    def reset_batch(self, batch: BatchView, seed: int) -> None:
+        if not isinstance(batch, PrivilegedBatchView):
             raise AglError("the oracle needs the goal positions (a privileged run)")
 
-    def act_batch(self, batch: BatchState) -> np.ndarray:
-        assert batch.goal_positions is not None
+    def act_batch(self, batch: BatchView) -> np.ndarray:
+        assert isinstance(batch, PrivilegedBatchView)
         d = batch.goal_positions - batch.positions
         vertical = np.where(d[:, 0] > 0, DOWN, UP)
         horizontal = np.where(d[:, 1] > 0, RIGHT, LEFT)

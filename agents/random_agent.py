@@ -10,8 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from agl_bench.agents.base import Agent
-from agl_bench.evaluate import BatchState
+from agl_bench.agents.base import Agent, BatchView
 
 
 class RandomAgent(Agent):
@@ -22,14 +21,10 @@ class RandomAgent(Agent):
     stochastic = True
 
     def act(self, observation: dict[str, Any], info: dict[str, Any]) -> int:
-        valid = np.flatnonzero(info["action_mask"])
-        return int(valid[self.rng.integers(len(valid))])
+        return int(self.rng.choice(np.asarray(info["action_mask"])[None])[0])
 
-    def reset_batch(self, batch: BatchState, seed: int) -> None:
-        self.rng = np.random.default_rng(seed)
+    def reset_batch(self, batch: BatchView, seed: int) -> None:
+        self.rng = batch.rng  # one stream per episode: independent of batching and order
 
-    def act_batch(self, batch: BatchState) -> np.ndarray:
-        # The argmax of uniform noise over the valid actions is uniform among them.
-        noise = self.rng.random(batch.action_mask.shape, dtype=np.float32)
-        noise[~batch.action_mask] = -1.0
-        return noise.argmax(axis=1)
+    def act_batch(self, batch: BatchView) -> np.ndarray:
+        return self.rng.choice(batch.action_mask)

@@ -32,12 +32,11 @@ from agl_bench.episodes import TaskSampler
 from agl_bench.errors import TrainingError
 from agl_bench.manifest import Manifest
 from agl_bench.protocol import (
-    ACTION_DELTAS,
-    REWARD_CLOSER,
-    REWARD_GOAL,
-    REWARD_OTHER,
-    REWARD_STAY_OR_REVISIT,
     Grid,
+    action_masks,
+    apply_actions,
+    dense_rewards,
+    squared_distances,
 )
 from agl_bench.registry import Registry
 
@@ -169,9 +168,7 @@ class VectorWorld:
         self.goal_vec[idx] = self.goal_cells[a, g[:, 0], g[:, 1]]
 
     def action_mask(self) -> np.ndarray:
-        r, c = self.pos[:, 0], self.pos[:, 1]
-        g = self.grid
-        return np.stack([r > 0, c < g.cols - 1, r < g.rows - 1, c > 0], axis=1)
+        return action_masks(self.grid, self.pos)
 
     def features(self) -> np.ndarray:
         patch = self.cells[self.area, self.pos[:, 0], self.pos[:, 1]]
@@ -180,28 +177,13 @@ class VectorWorld:
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Apply ``actions``; returns ``(reward, terminated, truncated)`` (no automatic reset)."""
         g = self.grid
-        moved = self.pos + ACTION_DELTAS[np.asarray(actions, dtype=np.int64)]
-        inside = (
-            (moved[:, 0] >= 0)
-            & (moved[:, 0] < g.rows)
-            & (moved[:, 1] >= 0)
-            & (moved[:, 1] < g.cols)
-        )
-        new = np.where(inside[:, None], moved, self.pos)
-        old_d = ((self.pos - self.goal) ** 2).sum(axis=1)
-        new_d = ((new - self.goal) ** 2).sum(axis=1)
+        new, inside = apply_actions(g, self.pos, actions)
+        old_d = squared_distances(self.pos, self.goal)
+        new_d = squared_distances(new, self.goal)
         flat = new[:, 0] * g.cols + new[:, 1]
         revisit = self.visited[np.arange(self.n), flat]
         reached = (new == self.goal).all(axis=1)
-        reward = np.where(
-            reached,
-            REWARD_GOAL,
-            np.where(
-                ~inside | revisit,
-                REWARD_STAY_OR_REVISIT,
-                np.where(new_d < old_d, REWARD_CLOSER, REWARD_OTHER),
-            ),
-        ).astype(np.float32)
+        reward = dense_rewards(reached, inside, revisit, old_d, new_d)
         self.pos = new
         self.visited[np.arange(self.n), flat] = True
         self.steps += 1

@@ -9,9 +9,13 @@ Observation (a ``Dict``):
 * ``position``: ``(row, col)`` of the agent;
 * ``step``: the number of steps taken so far.
 
-``info`` holds ``action_mask`` (bool, 4), ``episode_id``, ``area_id``, ``step``, ``position`` and,
-after a step, ``valid_action`` and ``success``. The goal position is in ``info`` only when the
-environment is made with ``privileged=True`` (for the oracle), and results mark such runs.
+``info`` holds ``action_mask`` (bool, 4), ``step``, ``position``, an opaque ``episode`` token
+(a salted hash of the episode: the same within an episode, meaningless outside this env object)
+and, after a step, ``valid_action`` and ``success``. Nothing in it names the episode, its area, its
+distance or the goal's cell: an agent sees only what the protocol says it observes. An environment
+made with ``privileged=True`` (for the oracle; results mark such runs) adds ``episode_id``,
+``area_id``, ``goal_position`` and ``distance``. Code that drives the env itself (not an agent)
+reads the current episode from ``env.unwrapped.task``.
 
 Actions: ``0 up``, ``1 right``, ``2 down``, ``3 left``. Rewards and termination follow
 ``agl_bench.protocol``: the episode terminates on reaching the goal and is truncated after
@@ -20,6 +24,8 @@ Actions: ``0 up``, ``1 right``, ``2 down``, ``3 left``. Rewards and termination 
 
 from __future__ import annotations
 
+import hashlib
+import secrets
 import string
 from typing import Any
 
@@ -139,6 +145,9 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
         )
         self.action_space: spaces.Discrete = spaces.Discrete(4)  # type: ignore[assignment]
         self._task: Episode | None = None
+        self._salt = secrets.token_hex(16)
+        #: Blank every patch and goal (the agent checker's leak test); never for real runs.
+        self.blank_observations = False
 
     # -- gymnasium API -----------------------------------------------------------------------------
     def reset(
@@ -254,6 +263,7 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
         if distance == 0:
             raise ProtocolError(f"task start and goal are the same cell {start}; goal != start")
         window = tuple(int(v) for v in task.get("window", (0, 0)))
+        text, ground = task.get("text"), task.get("ground")
         return Episode(
             str(task.get("episode_id", f"{self.split}/{area_id}/custom")),
             area_id,
@@ -261,6 +271,8 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
             goal,  # type: ignore[arg-type]
             distance,
             window=window,  # type: ignore[arg-type]
+            ground=None if ground is None else str(ground),
+            text=None if text is None else str(text),
         )
 
     def _make_goal(self, task: Episode) -> Any:
@@ -277,8 +289,12 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
         r, c = self._pos
         wr, wc = self._task.window if self._task is not None else (0, 0)
         goal = self._goal_obs
+        patch = self._cells[r + wr, c + wc].copy()
+        if self.blank_observations:
+            patch[...] = 0
+            goal = np.zeros_like(goal) if isinstance(goal, np.ndarray) else ""
         return {  # fresh arrays each call: users keep what the env returns
-            "patch": self._cells[r + wr, c + wc].copy(),
+            "patch": patch,
             "goal": goal.copy() if isinstance(goal, np.ndarray) else goal,
             "position": np.array(self._pos, dtype=np.int64),
             "step": self._step,
@@ -286,14 +302,16 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
 
     def _info(self) -> dict[str, Any]:
         task = self.task
+        token = hashlib.sha256(f"{self._salt}|{task.episode_id}".encode()).hexdigest()[:16]
         info: dict[str, Any] = {
             "action_mask": self.grid.action_mask(*self._pos),
-            "episode_id": task.episode_id,
-            "area_id": task.area_id,
+            "episode": token,
             "step": self._step,
             "position": self._pos,
         }
         if self.privileged:
+            info["episode_id"] = task.episode_id
+            info["area_id"] = task.area_id
             info["goal_position"] = task.goal
             info["distance"] = task.distance
         return info

@@ -1,12 +1,17 @@
 """Run an agent on a manifest's fixed episodes and collect one record per episode and trial.
 
-Two paths, same rules:
+Two paths, same rules, same records:
 
 * **batched**: for agents with ``reset_batch`` / ``act_batch``. All episodes of a chunk advance
   together as numpy arrays (positions, step counters, action masks), so there is no Python loop
-  per step and episode. Observations (patches, goals) are gathered only if the agent asks.
+  per step and episode. The agent sees a read-only :class:`~agl_bench.agents.base.BatchView`:
+  the current patches (or their cached vectors), the goals, its positions, steps, masks and past
+  actions, and nothing of the episodes themselves.
 * **gym loop**: the plain per-episode ``gymnasium`` loop over :class:`~agl_bench.env.AGLEnv`, for
-  every other agent.
+  every other agent; its ``info`` carries an opaque token instead of the episode id.
+
+Every episode's random stream is seeded from ``(seed + trial, episode id)`` alone
+(:func:`episode_seed`), so records do not depend on batch size, episode order or sharding.
 
 Both record, per episode and trial: ``episode_id``, ``area_id``, ``distance``, ``start``, ``goal``,
 ``success``, ``steps``, ``path`` (visited cells, start first), ``final_distance`` and ``trial``.
@@ -15,21 +20,29 @@ Both record, per episode and trial: ``episode_id``, ``area_id``, ``distance``, `
 from __future__ import annotations
 
 import gc
-from collections.abc import Callable, Iterator, Sequence
+import hashlib
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
-from agl_bench.agents.base import AgentProtocol, TaskSpec, supports_batch
+from agl_bench.agents.base import (
+    AgentProtocol,
+    BatchView,
+    EpisodeRandom,
+    PrivilegedBatchView,
+    TaskSpec,
+    as_agent,
+    supports_batch,
+)
 from agl_bench.areas import AreaStore
 from agl_bench.env import AGLEnv
-from agl_bench.episodes import stream
 from agl_bench.errors import AglError, ProtocolError
 from agl_bench.manifest import Manifest
-from agl_bench.protocol import ACTION_DELTAS, Grid, check_budget, check_modality
+from agl_bench.protocol import action_masks, apply_actions, check_budget, check_modality
 from agl_bench.specs import Episode
 
 Record = dict[str, Any]
@@ -52,71 +65,53 @@ def gc_paused() -> Iterator[None]:
             gc.enable()
 
 
-@dataclass
-class BatchState:
-    """The state of ``n`` episodes that advance together, as an agent's ``act_batch`` sees it.
+def episode_seed(trial_seed: int, episode_id: str) -> int:
+    """The seed of one episode's random stream: a function of ``(trial seed, episode id)`` alone,
+    so no result depends on batch size, episode order or sharding."""
+    digest = hashlib.sha256(f"agl-bench/v1|episode|{int(trial_seed)}|{episode_id}".encode())
+    return int.from_bytes(digest.digest()[:8], "little") >> 2
 
-    Attributes:
-        grid: The agent's grid.
-        budget: Step budget B.
-        modality: Goal modality.
-        episodes: The episodes, in batch order.
-        positions: ``(n, 2)`` current ``(row, col)``.
-        steps: ``(n,)`` steps taken so far.
-        active: ``(n,)`` episodes still running (the others' actions are ignored).
-        action_mask: ``(n, 4)`` valid actions at the current positions.
-        last_actions: ``(n,)`` previous action (-1 before the first step).
-        goal_positions: ``(n, 2)`` goal cells, only for privileged agents (else None).
+
+class _World:
+    """What the evaluator knows about a chunk of episodes, behind a :class:`BatchView`.
+
+    Agents never get this object; the view asks it only for the current cells and the goals.
     """
 
-    grid: Grid
-    budget: int
-    modality: str
-    episodes: Sequence[Episode]
-    positions: np.ndarray
-    steps: np.ndarray
-    active: np.ndarray
-    action_mask: np.ndarray
-    last_actions: np.ndarray
-    goal_positions: np.ndarray | None
-    _store: AreaStore = field(repr=False)
-    _cells: np.ndarray | None = field(default=None, repr=False)
-    _area_index: np.ndarray | None = field(default=None, repr=False)
-    _windows: np.ndarray | None = field(default=None, repr=False)
+    def __init__(self, episodes: Sequence[Episode], store: AreaStore, modality: str) -> None:
+        self.episodes, self.store, self.modality = episodes, store, modality
+        self._cells: np.ndarray | None = None
+        self._area_index: np.ndarray | None = None
+        self.windows = np.array([e.window for e in episodes], dtype=np.int64).reshape(-1, 2)
+        self._emb: dict[str, Any] = {}
+        self._goal_vectors: dict[str, np.ndarray] = {}
 
-    @property
-    def n(self) -> int:
-        return len(self.episodes)
-
-    def _gather(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _gather(self) -> tuple[np.ndarray, np.ndarray]:
         if self._cells is None:
             ids = sorted({e.area_id for e in self.episodes})
             where = {a: i for i, a in enumerate(ids)}
-            self._cells = np.stack([self._store.cells(a) for a in ids])
+            self._cells = np.stack([self.store.cells(a) for a in ids])
             self._area_index = np.array([where[e.area_id] for e in self.episodes])
-            self._windows = np.array([e.window for e in self.episodes], dtype=np.int64)
-        assert self._area_index is not None and self._windows is not None
-        return self._cells, self._area_index, self._windows
+        assert self._area_index is not None
+        return self._cells, self._area_index
 
-    def patches(self) -> np.ndarray:
-        """``(n, h, w, 3)`` patches under the agents now."""
-        cells, area, win = self._gather()
-        rows = self.positions[:, 0] + win[:, 0]
-        cols = self.positions[:, 1] + win[:, 1]
+    def patches(self, positions: np.ndarray) -> np.ndarray:
+        cells, area = self._gather()
+        rows = positions[:, 0] + self.windows[:, 0]
+        cols = positions[:, 1] + self.windows[:, 1]
         return cells[area, rows, cols]
 
     def goals(self) -> np.ndarray | list[str]:
-        """Goal descriptions: ``(n, h, w, 3)`` patches or photos, or a list of texts."""
         if self.modality == "text":
             out = []
             for e in self.episodes:
                 gr, gc = e.goal[0] + e.window[0], e.goal[1] + e.window[1]
-                out.append(e.text if e.text is not None else self._store.text(e.area_id, gr, gc))
+                out.append(e.text if e.text is not None else self.store.text(e.area_id, gr, gc))
             return out
         if self.modality == "ground":
             shape = self._gather()[0].shape[3:5]
-            return np.stack([self._store.ground(str(e.ground), shape) for e in self.episodes])
-        goal_cells = {a: self._store.cells(a, "goal") for a in {e.area_id for e in self.episodes}}
+            return np.stack([self.store.ground(str(e.ground), shape) for e in self.episodes])
+        goal_cells = {a: self.store.cells(a, "goal") for a in {e.area_id for e in self.episodes}}
         return np.stack(
             [
                 goal_cells[e.area_id][e.goal[0] + e.window[0], e.goal[1] + e.window[1]]
@@ -124,11 +119,83 @@ class BatchState:
             ]
         )
 
+    def _embeddings(self, cache: Any) -> tuple[Any, np.ndarray]:
+        from agl_bench.cache import SplitEmbeddings
 
-def batch_action_mask(grid: Grid, positions: np.ndarray) -> np.ndarray:
-    """``(n, 4)`` valid actions (up, right, down, left) at ``(n, 2)`` positions."""
-    r, c = positions[:, 0], positions[:, 1]
-    return np.stack([r > 0, c < grid.cols - 1, r < grid.rows - 1, c > 0], axis=1)
+        key = str(cache.encoder.encoder_id)
+        if key not in self._emb:
+            manifest = self.store.manifest
+            area = self.episodes[0].area_id
+            split = next((s for s in manifest.splits if area in manifest.areas(s)), None)
+            if split is None:
+                raise AglError(f"area {area!r} is in no split of manifest {manifest.id}")
+            emb = SplitEmbeddings(cache, manifest, split, self.modality)
+            index = np.array([emb.cells.index_of(e.area_id) for e in self.episodes])
+            self._emb[key] = (emb, index)
+        return self._emb[key]
+
+    def patch_vectors(self, cache: Any, positions: np.ndarray) -> np.ndarray:
+        emb, index = self._embeddings(cache)
+        win = self.windows
+        return np.asarray(
+            emb.cells.lookup(index, positions[:, 0] + win[:, 0], positions[:, 1] + win[:, 1]),
+            dtype=np.float32,
+        )
+
+    def goal_vectors(self, cache: Any) -> np.ndarray:
+        key = str(cache.encoder.encoder_id)
+        if key not in self._goal_vectors:
+            emb, _ = self._embeddings(cache)
+            vectors = np.stack([emb.goal(e) for e in self.episodes]).astype(np.float32)
+            self._goal_vectors[key] = vectors
+        return self._goal_vectors[key].copy()
+
+
+class _BlankWorld(_World):
+    """A world whose every patch and goal is blank (zeros, empty texts): what the checker's leak
+    test runs on. An agent that only uses its observations becomes a blind agent here, so it
+    cannot beat the exact blind reference; one that reads the goal some other way can."""
+
+    def patches(self, positions: np.ndarray) -> np.ndarray:
+        return np.zeros_like(super().patches(positions))
+
+    def goals(self) -> np.ndarray | list[str]:
+        goals = super().goals()
+        return [""] * len(goals) if isinstance(goals, list) else np.zeros_like(goals)
+
+    def patch_vectors(self, cache: Any, positions: np.ndarray) -> np.ndarray:
+        return np.zeros((len(positions), int(cache.encoder.dim)), dtype=np.float32)
+
+    def goal_vectors(self, cache: Any) -> np.ndarray:
+        return np.zeros((len(self.episodes), int(cache.encoder.dim)), dtype=np.float32)
+
+
+def batch_arrays(n: int, budget: int) -> dict[str, np.ndarray]:
+    """The per-episode arrays the batched core updates in place (and a view shows read-only)."""
+    return {
+        "positions": np.zeros((n, 2), dtype=np.int64),
+        "steps": np.zeros(n, dtype=np.int64),
+        "active": np.ones(n, dtype=bool),
+        "action_mask": np.zeros((n, 4), dtype=bool),
+        "last_actions": np.full(n, -1, dtype=np.int64),
+        "actions": np.full((n, budget), -1, dtype=np.int64),
+    }
+
+
+def make_view(
+    source: Any,
+    spec: TaskSpec,
+    arrays: dict[str, np.ndarray],
+    seeds: Sequence[int],
+    goals: np.ndarray | None = None,
+) -> BatchView:
+    """The view an agent gets; a privileged one (with the goals) only for a privileged run."""
+    rng = EpisodeRandom(seeds)
+    args = (source, spec.grid, spec.budget, spec.modality, arrays, rng)
+    if goals is not None:
+        distances = np.abs(goals - arrays["positions"]).sum(axis=1)
+        return PrivilegedBatchView(*args, goal_positions=goals.copy(), distances=distances)
+    return BatchView(*args)
 
 
 @dataclass(frozen=True)
@@ -175,11 +242,12 @@ def evaluate(
     episodes: Sequence[Episode] | None = None,
     batch_size: int = 1 << 16,
     progress: bool = False,
+    blank_observations: bool = False,
 ) -> Run:
     """Run ``agent`` on the split's fixed episodes, ``trials`` times with seeds ``seed + t``.
 
     Args:
-        agent: Any object following the agent protocol.
+        agent: Any object following the agent protocol (or a minimal one with ``act``).
         manifest: The manifest.
         split: Split to evaluate (``test`` or ``val``).
         budget: Step budget B.
@@ -189,9 +257,12 @@ def evaluate(
         seed: Seed of trial 0; trial ``t`` uses ``seed + t``.
         mode: ``auto`` (batched when the agent supports it), ``batched`` or ``gym``.
         episodes: Episodes to run instead of the split's (e.g. every pair of the grid).
-        batch_size: Episodes per chunk on the batched path.
+        batch_size: Episodes per chunk on the batched path (never changes a record).
         progress: Show a progress bar.
+        blank_observations: Replace every patch and goal by a blank one (zeros, empty text):
+            the agent checker's leak test.
     """
+    agent = as_agent(agent, str(getattr(agent, "name", type(agent).__name__)))
     check_budget(budget)
     check_modality(modality)
     if modality not in manifest.modalities:
@@ -205,9 +276,15 @@ def evaluate(
             f"{', '.join(allowed)}): not applicable"
         )
     if episodes is None:
-        episodes, _ = select_episodes(manifest, split, distances)
+        episodes, wanted = select_episodes(manifest, split, distances)
+    else:
+        wanted = tuple(distances) if distances is not None else ()
     if not episodes:
         raise ProtocolError(f"no episodes to run in split {split!r}")
+    if not wanted:
+        wanted = tuple(sorted({e.distance for e in episodes}))
+    if batch_size < 1:
+        raise ProtocolError(f"batch_size must be >= 1, got batch_size={batch_size}")
     n_trials = trials if trials is not None else (5 if agent.stochastic else 1)
     if n_trials < 1:
         raise ProtocolError(f"trials must be >= 1, got trials={n_trials}")
@@ -218,11 +295,10 @@ def evaluate(
     if mode not in ("batched", "gym"):
         raise ProtocolError(f"mode must be auto, batched or gym, got mode={mode!r}")
 
+    privileged = bool(agent.privileged)
     store = AreaStore(manifest)
     first = store.area(episodes[0].area_id)
-    spec = TaskSpec(
-        manifest.grid, budget, modality, (*first.cell_px, 3), manifest.id, manifest.sha256
-    )
+    spec = TaskSpec(manifest.grid, budget, modality, (*first.cell_px, 3), tuple(wanted), privileged)
     agent.setup(spec)
     seeds = [seed + t for t in range(n_trials)]
     records: list[Record] = []
@@ -232,18 +308,18 @@ def evaluate(
             if mode == "batched":
                 for start in range(0, len(episodes), batch_size):
                     chunk = episodes[start : start + batch_size]
-                    chunk_seed = int(stream(trial_seed, "chunk", start).integers(2**62))
-                    records.extend(_run_batched(agent, chunk, store, spec, trial, chunk_seed))
+                    records.extend(
+                        _run_batched(
+                            agent, chunk, store, spec, trial, trial_seed, blank_observations
+                        )
+                    )
                     bar.update(len(chunk))
             else:
                 env = AGLEnv(
-                    manifest,
-                    split=split,
-                    budget=budget,
-                    modality=modality,
-                    privileged=agent.privileged,
+                    manifest, split=split, budget=budget, modality=modality, privileged=privileged
                 )
                 env.store = store
+                env.blank_observations = blank_observations
                 for episode in episodes:
                     records.append(_run_gym(agent, env, episode, trial, trial_seed))
                     bar.update(1)
@@ -255,8 +331,7 @@ def _run_gym(
     agent: AgentProtocol, env: AGLEnv, episode: Episode, trial: int, trial_seed: int
 ) -> Record:
     obs, info = env.reset(options={"task": _task_option(episode)})
-    episode_seed = int(stream(trial_seed, episode.episode_id).integers(2**62))
-    agent.reset(obs, info, episode_seed)
+    agent.reset(obs, info, episode_seed(trial_seed, episode.episode_id))
     success, steps = False, 0
     while True:
         action = agent.act(obs, info)
@@ -277,6 +352,8 @@ def _task_option(episode: Episode) -> dict[str, Any]:
         "start": episode.start,
         "goal": episode.goal,
         "window": episode.window,
+        **({"text": episode.text} if episode.text is not None else {}),
+        **({"ground": episode.ground} if episode.ground is not None else {}),
     }
 
 
@@ -304,54 +381,58 @@ def _record(
 
 def run_batched_arrays(
     agent: Any,
-    grid: Grid,
-    budget: int,
+    spec: TaskSpec,
     starts: np.ndarray,
     goals: np.ndarray,
-    state_factory: Callable[..., BatchState],
-    seed: int,
+    source: Any,
+    seeds: Sequence[int],
+    reset_seed: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The vectorised core: returns ``(success, steps, paths)``; ``paths`` is ``(n, B+1)`` cell
-    indices padded with -1 after the episode ends."""
+    indices padded with -1 after the episode ends.
+
+    Args:
+        agent: A batched agent.
+        spec: The run's task spec (``spec.privileged`` decides which view the agent gets).
+        starts, goals: ``(n, 2)`` cells.
+        source: What answers the view's ``patches`` / ``goals`` / vector look-ups.
+        seeds: ``(n,)`` per-episode seeds of the view's :class:`EpisodeRandom`.
+        reset_seed: The ``seed`` argument of ``reset_batch`` (agents should use ``batch.rng``).
+    """
+    grid, budget = spec.grid, spec.budget
     n = len(starts)
-    pos = starts.astype(np.int64, copy=True)
-    steps = np.zeros(n, dtype=np.int64)
+    arrays = batch_arrays(n, budget)
+    pos, steps, active = arrays["positions"], arrays["steps"], arrays["active"]
+    pos[:] = starts
+    arrays["action_mask"][:] = action_masks(grid, pos)
     success = np.zeros(n, dtype=bool)
-    active = np.ones(n, dtype=bool)
     paths = np.full((n, budget + 1), -1, dtype=np.int32)
     paths[:, 0] = pos[:, 0] * grid.cols + pos[:, 1]
-    state = state_factory(
-        positions=pos,
-        steps=steps,
-        active=active,
-        action_mask=batch_action_mask(grid, pos),
-        last_actions=np.full(n, -1, dtype=np.int64),
-    )
-    agent.reset_batch(state, seed)
+    view = make_view(source, spec, arrays, seeds, goals if spec.privileged else None)
+    agent.reset_batch(view, reset_seed)
     for t in range(budget):
-        state.action_mask = batch_action_mask(grid, pos)
-        actions = np.asarray(agent.act_batch(state), dtype=np.int64)
-        if actions.shape != (n,) or actions.min(initial=0) < 0 or actions.max(initial=0) > 3:
+        actions = np.asarray(agent.act_batch(view))
+        if (
+            actions.shape != (n,)
+            or actions.dtype.kind not in "iu"
+            or (n and (actions.min() < 0 or actions.max() > 3))
+        ):
             raise AglError(
-                f"agent {getattr(agent, 'name', agent)!r}: act_batch must return {n} actions in "
-                f"0..3, got shape {actions.shape}"
+                f"agent {getattr(agent, 'name', agent)!r}: act_batch must return {n} integer "
+                f"actions in 0..3, got shape {actions.shape} dtype {actions.dtype}"
             )
-        moved = pos + ACTION_DELTAS[actions]
-        inside = (
-            (moved[:, 0] >= 0)
-            & (moved[:, 0] < grid.rows)
-            & (moved[:, 1] >= 0)
-            & (moved[:, 1] < grid.cols)
-        )
-        step_now = active & inside
-        pos[step_now] = moved[step_now]
-        steps += active
-        state.last_actions = np.where(active, actions, state.last_actions)
-        paths[active, t + 1] = pos[active, 0] * grid.cols + pos[active, 1]
-        reached = active & (pos[:, 0] == goals[:, 0]) & (pos[:, 1] == goals[:, 1])
+        actions = actions.astype(np.int64)
+        moved, _valid = apply_actions(grid, pos, actions)
+        live = active.copy()
+        pos[live] = moved[live]
+        steps += live
+        arrays["last_actions"][live] = actions[live]
+        arrays["actions"][live, t] = actions[live]
+        paths[live, t + 1] = pos[live, 0] * grid.cols + pos[live, 1]
+        reached = live & (pos[:, 0] == goals[:, 0]) & (pos[:, 1] == goals[:, 1])
         success |= reached
         active &= ~reached
-        state.active = active
+        arrays["action_mask"][:] = action_masks(grid, pos)
         if not active.any():
             break
     return success, steps, paths
@@ -363,25 +444,16 @@ def _run_batched(
     store: AreaStore,
     spec: TaskSpec,
     trial: int,
-    seed: int,
+    trial_seed: int,
+    blank: bool = False,
 ) -> list[Record]:
     grid = spec.grid
     starts = np.array([e.start for e in episodes], dtype=np.int64)
     goals = np.array([e.goal for e in episodes], dtype=np.int64)
-
-    def factory(**arrays: np.ndarray) -> BatchState:
-        return BatchState(
-            grid=grid,
-            budget=spec.budget,
-            modality=spec.modality,
-            episodes=episodes,
-            goal_positions=goals.copy() if agent.privileged else None,
-            _store=store,
-            **arrays,
-        )
-
+    seeds = [episode_seed(trial_seed, e.episode_id) for e in episodes]
+    source = (_BlankWorld if blank else _World)(episodes, store, spec.modality)
     success, steps, paths = run_batched_arrays(
-        agent, grid, spec.budget, starts, goals, factory, seed
+        agent, spec, starts, goals, source, seeds, reset_seed=trial_seed
     )
     # Build the records from whole-array conversions: one tolist() per array, not per episode.
     n = len(episodes)

@@ -16,6 +16,7 @@ Rules (see ``docs/protocol.md``):
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Literal
@@ -113,20 +114,14 @@ class Grid:
     # -- moves -----------------------------------------------------------------------------------
     def action_mask(self, row: int, col: int) -> np.ndarray:
         """Valid actions at ``(row, col)`` as a bool array of length 4 (action order)."""
-        return np.array(
-            [row > 0, col < self.cols - 1, row < self.rows - 1, col > 0],
-            dtype=bool,
-        )
+        return action_masks(self, np.array([[row, col]]))[0]
 
     def move(self, row: int, col: int, action: int) -> tuple[int, int, bool]:
         """Apply ``action``; returns ``(new_row, new_col, valid)``. Invalid moves stay put."""
         if not 0 <= int(action) < N_ACTIONS:
             raise ProtocolError(f"action must be 0..3 (up, right, down, left), got action={action}")
-        d_row, d_col = ACTION_DELTAS[int(action)]
-        new_row, new_col = row + int(d_row), col + int(d_col)
-        if 0 <= new_row < self.rows and 0 <= new_col < self.cols:
-            return new_row, new_col, True
-        return row, col, False
+        new, valid = apply_actions(self, np.array([[row, col]]), np.array([int(action)]))
+        return int(new[0, 0]), int(new[0, 1]), bool(valid[0])
 
     # -- pairs -------------------------------------------------------------------------------------
     def check_distance(self, distance: int) -> None:
@@ -158,6 +153,98 @@ class Grid:
         return tuple(self._pairs_by_distance)
 
 
+def action_masks(grid: Grid, positions: np.ndarray) -> np.ndarray:
+    """``(n, 4)`` valid actions (up, right, down, left) at ``(n, 2)`` positions.
+
+    The one definition of the action mask: the env, the evaluator, the training worlds and the
+    references all call it.
+    """
+    pos = np.asarray(positions).reshape(-1, 2)
+    r, c = pos[:, 0], pos[:, 1]
+    return np.stack([r > 0, c < grid.cols - 1, r < grid.rows - 1, c > 0], axis=1)
+
+
+def apply_actions(
+    grid: Grid, positions: np.ndarray, actions: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Vectorised moves: ``(new_positions, valid)`` for ``(n, 2)`` positions and ``(n,)``
+    actions in 0..3; an invalid action leaves the agent where it is."""
+    pos = np.asarray(positions, dtype=np.int64).reshape(-1, 2)
+    moved = pos + ACTION_DELTAS[np.asarray(actions, dtype=np.int64)]
+    valid = (
+        (moved[:, 0] >= 0)
+        & (moved[:, 0] < grid.rows)
+        & (moved[:, 1] >= 0)
+        & (moved[:, 1] < grid.cols)
+    )
+    return np.where(valid[:, None], moved, pos), valid
+
+
+def dense_rewards(
+    reached: np.ndarray,
+    moved: np.ndarray,
+    revisit: np.ndarray,
+    old_sq_dist: np.ndarray,
+    new_sq_dist: np.ndarray,
+) -> np.ndarray:
+    """The dense reward of many steps at once (float32), the rules in the protocol's order."""
+    return np.where(
+        reached,
+        REWARD_GOAL,
+        np.where(
+            ~np.asarray(moved) | revisit,
+            REWARD_STAY_OR_REVISIT,
+            np.where(new_sq_dist < old_sq_dist, REWARD_CLOSER, REWARD_OTHER),
+        ),
+    ).astype(np.float32)
+
+
+def sparse_rewards(reached: np.ndarray) -> np.ndarray:
+    """The sparse reward of many steps at once (float32)."""
+    return np.where(reached, 1.0, 0.0).astype(np.float32)
+
+
+def squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise squared Euclidean distance between ``(n, 2)`` cells."""
+    d = np.asarray(a, dtype=np.int64) - np.asarray(b, dtype=np.int64)
+    return (d * d).sum(axis=1)
+
+
+def path_problem(
+    grid: Grid, path: Sequence[int], start: tuple[int, int], goal: tuple[int, int], budget: int
+) -> str | None:
+    """Why ``path`` (visited cell indices, start first) is not a legal episode, or None.
+
+    Legal: it starts at the start, every step moves to a neighbouring cell or stays put at the
+    border (an invalid action: only a border cell has one), it has at most ``budget`` steps, and it
+    stops as soon as it reaches the goal.
+    """
+    if not path:
+        return "the path is empty"
+    if any(not isinstance(k, int | np.integer) or not 0 <= int(k) < grid.n_cells for k in path):
+        return f"the path holds a cell outside 0..{grid.n_cells - 1}"
+    if len(path) - 1 > budget:
+        return f"the path has {len(path) - 1} steps, more than the budget B={budget}"
+    cells = [grid.coords(int(k)) for k in path]
+    if cells[0] != tuple(start):
+        return f"the path starts at {cells[0]}, not at the episode's start {tuple(start)}"
+    for i in range(1, len(cells)):
+        moved = Grid.manhattan(cells[i - 1], cells[i])
+        if moved > 1 or (moved == 0 and action_masks(grid, np.array([cells[i]]))[0].all()):
+            return (
+                f"step {i} goes from {cells[i - 1]} to {cells[i]}; a step moves to a neighbouring "
+                f"cell, or stays at the border (an invalid action)"
+            )
+        if cells[i - 1] == tuple(goal):
+            return f"the path goes on after reaching the goal at step {i - 1}"
+    return None
+
+
+def default_budget(grid: Grid) -> int:
+    """The protocol's budget: B = 10 on 5 x 5, 20 on 10 x 10; in general ``2 * max(rows, cols)``."""
+    return 2 * max(grid.rows, grid.cols)
+
+
 def dense_reward(
     reached_goal: bool,
     moved: bool,
@@ -174,18 +261,19 @@ def dense_reward(
         old_sq_dist: Squared Euclidean distance (in cells) to the goal before the step.
         new_sq_dist: Squared Euclidean distance after the step.
     """
-    if reached_goal:
-        return REWARD_GOAL
-    if not moved or revisit:
-        return REWARD_STAY_OR_REVISIT
-    if new_sq_dist < old_sq_dist:
-        return REWARD_CLOSER
-    return REWARD_OTHER
+    one = dense_rewards(
+        np.array([reached_goal]),
+        np.array([moved]),
+        np.array([revisit]),
+        np.array([old_sq_dist]),
+        np.array([new_sq_dist]),
+    )
+    return float(one[0])
 
 
 def sparse_reward(reached_goal: bool) -> float:
     """The sparse reward: +1 on reaching the goal, else 0."""
-    return 1.0 if reached_goal else 0.0
+    return float(sparse_rewards(np.array([reached_goal]))[0])
 
 
 def squared_distance(a: tuple[int, int], b: tuple[int, int]) -> int:

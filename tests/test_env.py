@@ -44,9 +44,14 @@ def test_action_mask_is_in_info_after_reset_and_step(manifest_path: Path) -> Non
 
 def test_seeded_resets_are_deterministic(manifest_path: Path) -> None:
     env = make(manifest_path)
-    a = env.reset(seed=123)[1]["episode_id"]
-    ids = {env.reset(seed=s)[1]["episode_id"] for s in range(20)}
-    assert env.reset(seed=123)[1]["episode_id"] == a
+    env.reset(seed=123)
+    a = env.unwrapped.task.episode_id
+    ids = set()
+    for s in range(20):
+        env.reset(seed=s)
+        ids.add(env.unwrapped.task.episode_id)
+    env.reset(seed=123)
+    assert env.unwrapped.task.episode_id == a
     assert len(ids) > 1
 
 
@@ -54,9 +59,9 @@ def test_reset_options_choose_the_episode(manifest_path: Path, manifest: object)
     env = make(manifest_path)
     target = env.episode_list[7]
     _, info = env.reset(options={"episode_id": target.episode_id})
-    assert info["episode_id"] == target.episode_id and info["position"] == target.start
+    assert env.unwrapped.task == target and info["position"] == target.start
     _, info = env.reset(options={"episode_index": 3})
-    assert info["episode_id"] == env.episode_list[3].episode_id
+    assert env.unwrapped.task == env.episode_list[3]
     with pytest.raises(ProtocolError, match="episode_index=9999"):
         env.reset(options={"episode_index": 9999})
 
@@ -138,7 +143,10 @@ def test_privileged_env_shows_the_goal(manifest_path: Path) -> None:
 
 def test_training_split_samples_fresh_tasks(manifest_path: Path) -> None:
     env = make(manifest_path, split="train")
-    tasks = {(env.reset(seed=s)[1]["area_id"], env.task.start, env.task.goal) for s in range(30)}
+    tasks = set()
+    for s in range(30):
+        env.reset(seed=s)
+        tasks.add((env.unwrapped.task.area_id, env.task.start, env.task.goal))
     assert len(tasks) > 20
 
 
@@ -184,3 +192,28 @@ def test_tampered_image_is_refused_when_read(tmp_path: Path) -> None:
     env = AGLEnv(str(path))
     with pytest.raises(ManifestError, match="does not match the sha256"):
         env.reset(seed=0)
+
+
+def test_info_names_nothing_of_the_episode(manifest_path: Path) -> None:
+    """A non-privileged agent's info holds an opaque token, not the episode, area or goal."""
+    env = make(manifest_path)
+    obs, info = env.reset(seed=0)
+    task = env.unwrapped.task
+    assert set(obs) == {"patch", "goal", "position", "step"}
+    assert set(info) == {"action_mask", "episode", "step", "position"}
+    assert task.episode_id not in info["episode"] and task.area_id not in info["episode"]
+    _, _, _, _, info = env.step(int(np.flatnonzero(info["action_mask"])[0]))
+    assert not {"episode_id", "area_id", "goal_position", "distance"} & set(info)
+    first = info["episode"]
+    env.reset(seed=0)
+    assert env.unwrapped._info()["episode"] == first  # stable within one env object
+    other = make(manifest_path)
+    other.reset(seed=0)
+    assert other.unwrapped._info()["episode"] != first  # salted: meaningless across objects
+
+
+def test_privileged_env_names_the_goal(manifest_path: Path) -> None:
+    env = make(manifest_path, privileged=True)
+    _, info = env.reset(seed=0)
+    task = env.unwrapped.task
+    assert info["episode_id"] == task.episode_id and info["goal_position"] == task.goal

@@ -27,6 +27,8 @@ version = "0.0.1"
 
 [project.entry-points."agl_bench.agents"]
 always-down = "always_down:AlwaysDown"
+act-only = "always_down:ActOnly"
+no-act = "always_down:NoAct"
 
 [tool.setuptools]
 py-modules = ["always_down"]
@@ -52,6 +54,20 @@ class AlwaysDown:
         for action in (2, 1, 0, 3):
             if mask[action]:
                 return action
+
+
+class ActOnly:
+    """The smallest plug-in there is: act alone (name, flags, setup and reset are defaults)."""
+
+    def act(self, observation, info):
+        return int(np.flatnonzero(info["action_mask"])[-1])
+
+
+class NoAct:
+    """Not an agent: it forgot act."""
+
+    def step(self, observation):
+        return 0
 '''
 
 
@@ -101,6 +117,39 @@ def test_outside_agent_is_listed_and_runs(
     doc = json.loads(out_file.read_text())
     assert doc["agent"]["name"] == "always-down" and doc["protocol"]["evaluator"] == "gym"
     assert doc["protocol"]["trials"] == 1  # deterministic agent
+
+
+def test_a_minimal_act_only_plugin_runs_and_checks(
+    plugin_site: Path, manifest_path: Path, tmp_path: Path, _data_home: Path
+) -> None:
+    out_file = tmp_path / "act-only.json"
+    ran = _cli(
+        plugin_site,
+        _data_home,
+        *("run", "--agent", "act-only", "--manifest", str(manifest_path)),
+        *("--out", str(out_file), "--quiet", "--trials", "2"),
+    )
+    assert ran.returncode == 0, ran.stderr
+    doc = json.loads(out_file.read_text())
+    assert doc["agent"]["name"] == "act-only"
+    assert doc["agent"]["privileged"] is False and doc["agent"]["stochastic"] is True
+    checked = _cli(
+        plugin_site,
+        _data_home,
+        *("check-agent", "act-only", "--manifest", str(manifest_path), "--episodes", "30"),
+    )
+    assert checked.returncode == 0, checked.stdout + checked.stderr
+    assert "no-leak" in checked.stdout and "all checks passed" in checked.stdout
+
+
+def test_a_plugin_without_act_gets_a_message_not_a_traceback(
+    plugin_site: Path, manifest_path: Path, _data_home: Path
+) -> None:
+    ran = _cli(
+        plugin_site, _data_home, "run", "--agent", "no-act", "--manifest", str(manifest_path)
+    )
+    assert ran.returncode == 1
+    assert "no act(observation, info) method" in ran.stderr and "Traceback" not in ran.stderr
 
 
 def test_registry_errors() -> None:

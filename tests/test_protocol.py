@@ -144,3 +144,41 @@ class TestDenseRewardOrder:
 def test_sparse_reward() -> None:
     assert sparse_reward(True) == 1.0
     assert sparse_reward(False) == 0.0
+
+
+def test_vector_kernel_matches_the_rule_list() -> None:
+    """The one rule list, checked case by case against the protocol's order."""
+    import itertools as it
+
+    from agl_bench.protocol import dense_rewards
+
+    for reached, moved, revisit, closer in it.product([False, True], repeat=4):
+        old, new = (5, 2) if closer else (2, 5)
+        got = float(dense_rewards(*(np.array([v]) for v in (reached, moved, revisit, old, new)))[0])
+        want = 2.0 if reached else (-1.0 if (not moved or revisit) else (1.0 if closer else -1.0))
+        assert got == want, (reached, moved, revisit, closer)
+
+
+def test_apply_actions_and_masks_agree() -> None:
+    from agl_bench.protocol import action_masks, apply_actions
+
+    grid = Grid(3, 4)
+    cells = np.array([(r, c) for r in range(3) for c in range(4)])
+    for action in range(4):
+        new, valid = apply_actions(grid, cells, np.full(len(cells), action))
+        assert (valid == action_masks(grid, cells)[:, action]).all()
+        assert (new[~valid] == cells[~valid]).all()
+        assert (np.abs(new[valid] - cells[valid]).sum(axis=1) == 1).all()
+
+
+def test_path_problem_names_what_is_wrong() -> None:
+    from agl_bench.protocol import path_problem
+
+    grid = Grid.square(5)
+    assert path_problem(grid, [0, 1, 2], (0, 0), (0, 2), 10) is None
+    assert path_problem(grid, [0, 0, 1], (0, 0), (0, 2), 10) is None  # stayed at the border
+    assert "stays at the border" in str(path_problem(grid, [6, 6], (1, 1), (0, 2), 10))
+    assert "goes on after" in str(path_problem(grid, [0, 1, 2], (0, 0), (0, 1), 10))
+    assert "starts at" in str(path_problem(grid, [1, 2], (0, 0), (0, 2), 10))
+    assert "budget" in str(path_problem(grid, [0, 1, 0, 1], (0, 0), (4, 4), 2))
+    assert "goes from" in str(path_problem(grid, [0, 2], (0, 0), (4, 4), 10))

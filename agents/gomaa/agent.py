@@ -28,7 +28,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from agl_bench.agents.base import TaskSpec
+from agl_bench.agents.base import EpisodeRandom, TaskSpec
 from agl_bench.agents.checkpoint import (
     SHIPPED,
     CheckpointConfig,
@@ -214,7 +214,7 @@ class GomaaAgent(LearnedAgent):
         return sample_masked(logits, mask, self.rng if self.stochastic else None)
 
     def reset(self, observation: dict[str, Any], info: dict[str, Any], seed: int) -> None:
-        self.rng = np.random.default_rng(seed)
+        self.rng = EpisodeRandom([seed])
         d = int(self.ckpt_config.embed_dim)
         self._begin(self.featuriser.single(observation)[:, d : 2 * d])
         self._last = np.array([-1])
@@ -230,12 +230,11 @@ class GomaaAgent(LearnedAgent):
         return int(action[0])
 
     def reset_batch(self, batch: Any, seed: int) -> None:
-        self.rng = np.random.default_rng(seed)
+        self.rng = batch.rng
         self._begin(self.featuriser.batch_goals(batch))
 
     def act_batch(self, batch: Any) -> np.ndarray:
-        emb = self.featuriser.split_embeddings(batch._store.manifest, batch.episodes[0].area_id)
-        patches = np.asarray(emb.batch_patches(batch), dtype=np.float32)
+        patches = self.featuriser.batch_patches(batch)
         latent = self.context.latent(patches, batch.positions, batch.last_actions)
         return self._choose(self.logits(latent), batch.action_mask)
 

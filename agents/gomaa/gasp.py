@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from agl_bench.protocol import ACTION_DELTAS, Grid
+from agl_bench.protocol import Grid, action_masks, apply_actions
 
 #: Length of :func:`position_features`.
 POSITION_DIM = 6
@@ -92,12 +92,6 @@ def distance_reducing(positions: np.ndarray, goals: np.ndarray) -> np.ndarray:
     return np.stack([dr < 0, dc > 0, dr > 0, dc < 0], axis=-1)
 
 
-def valid_actions(positions: np.ndarray, grid: Grid) -> np.ndarray:
-    """``(n, 4)`` actions that stay on the grid at ``(n, 2)`` positions."""
-    r, c = positions[:, 0], positions[:, 1]
-    return np.stack([r > 0, c < grid.cols - 1, r < grid.rows - 1, c > 0], axis=1)
-
-
 def sample_walks(
     cells: np.ndarray,
     goal_cells: np.ndarray,
@@ -121,9 +115,9 @@ def sample_walks(
     actions = np.empty((n, length), dtype=np.int64)
     pos[:, 0] = starts
     for t in range(length):
-        keys = rng.random((n, 4)) * valid_actions(pos[:, t], grid)
+        keys = rng.random((n, 4)) * action_masks(grid, pos[:, t])
         actions[:, t] = keys.argmax(axis=1)
-        pos[:, t + 1] = pos[:, t] + ACTION_DELTAS[actions[:, t]]
+        pos[:, t + 1] = apply_actions(grid, pos[:, t], actions[:, t])[0]
     obs = cells[area[:, None], pos[..., 0], pos[..., 1]]
     return {
         "goal": goal_cells[area, goals[:, 0], goals[:, 1]],
@@ -287,7 +281,7 @@ class Context:
                 tokens = torch.cat([g.goal_token(self.goal), obs_tok], dim=1)
                 cache = DynamicCache() if self.context == "full" else None
             else:
-                a = torch.as_tensor(np.asarray(last_actions, dtype=np.int64), device=self.device)
+                a = torch.as_tensor(np.array(last_actions, dtype=np.int64), device=self.device)
                 tokens = torch.cat([g.action_tokens(a)[:, None], obs_tok], dim=1)
                 cache = self.cache
             hidden, self.cache = g.run(tokens, cache)

@@ -26,7 +26,7 @@ import numpy as np
 from agl_bench.agents.gomaa.gasp import position_features
 from agl_bench.agents.ppo import DEFAULTS as PPO_DEFAULTS
 from agl_bench.agents.training import VectorWorld
-from agl_bench.protocol import Grid
+from agl_bench.protocol import Grid, sparse_rewards
 
 #: The planner trains with the PPO baseline's settings (the paper's alpha 0.5, beta 0.01, clip 0.2,
 #: gamma 0.99, 4 epochs per rollout), so the two differ only in what they observe.
@@ -82,7 +82,7 @@ class LatentWorld(VectorWorld):
         reward, terminated, truncated = super().step(actions)
         self._record(everyone)
         if self.reward_kind == "sparse":
-            reward = terminated.astype(np.float32)
+            reward = sparse_rewards(terminated)
         return reward, terminated, truncated
 
     def features(self) -> np.ndarray:
