@@ -1,41 +1,69 @@
 """Scores from per-episode records, per the protocol.
 
-* ``SR(C)`` = successes / episodes at ``C`` (the real count), with a Wilson 95 % interval;
-  ``SR`` = the mean of ``SR(C)`` over the distance set.
+* ``SR(C)`` = successes / episodes at ``C`` (the real count); ``SR`` = the mean of ``SR(C)`` over
+  the distance set.
+* Intervals: ``ci_low`` / ``ci_high`` per ``C`` and ``sr_ci_low`` / ``sr_ci_high`` for ``SR`` come
+  from a 95 % percentile cluster bootstrap over areas (:func:`cluster_intervals`). Areas are the
+  independent units: the episodes of one area are correlated, and the trials of a stochastic agent
+  repeat the same episodes, so neither counts as an independent draw. The pooled Wilson interval,
+  which does treat every record of every trial as one, is kept as ``wilson_low`` /
+  ``wilson_high`` for reference only; it is too narrow.
+* Normalized score, given the blind reference SR per ``C``: ``(SR(C) - blind) / (1 - blind)``,
+  undefined (``None``) where the blind reference is 1; the overall value is the mean over the
+  distances where it is defined, with an interval from the same bootstrap.
 * Per ``C`` also: SPL = mean of ``S_i * C_i / max(C_i, steps_i)``, mean steps on success, mean
   final Manhattan distance on failure.
 * Trials: SR per trial (overall and per C), and the mean and sample standard deviation
   (ddof 1) over trials.
 
 Pooled numbers (``per_distance``) count every record of every trial. The same function scores a
-fresh run and re-scores a submitted results file, so the two can be compared exactly.
+fresh run and re-scores a submitted results file, so the two can be compared exactly: the bootstrap
+draws from a fixed seed and does not depend on the order of the records.
 """
 
 from __future__ import annotations
 
 import math
+import re
 from collections import defaultdict
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
+from statistics import NormalDist
 from typing import Any
 
+import numpy as np
+
 Z95 = 1.959963984540054
+CI_LEVEL = 0.95
+BOOTSTRAP_REPLICATES = 2000
+BOOTSTRAP_SEED = 0
+
+# ``<split>/<area>/C<distance>/<k>``: the episode ids manifests write.
+_EPISODE_ID = re.compile(r"^[^/]+/(.+)/C\d+/\d+$")
 
 
 def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
     """Wilson score interval for a binomial proportion."""
     if n <= 0:
         return 0.0, 1.0
-    p = successes / n
+    return wilson_rate(successes / n, n, z)
+
+
+def wilson_rate(p: float, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval for an observed proportion ``p`` of ``n`` draws (``p * n`` need not
+    be a whole number)."""
+    if n <= 0:
+        return 0.0, 1.0
     denom = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    lo = 0.0 if successes == 0 else max(0.0, centre - half)
-    hi = 1.0 if successes == n else min(1.0, centre + half)
+    lo = 0.0 if p <= 0 else max(0.0, centre - half)
+    hi = 1.0 if p >= 1 else min(1.0, centre + half)
     return lo, hi
 
 
 def _mean(values: Sequence[float]) -> float | None:
-    return sum(values) / len(values) if values else None
+    """The mean, from a correctly rounded sum (so it does not depend on the order)."""
+    return math.fsum(values) / len(values) if values else None
 
 
 def _std(values: Sequence[float]) -> float:
@@ -50,8 +78,29 @@ def _round(x: float | None, digits: int = 6) -> float | None:
     return None if x is None else round(float(x), digits)
 
 
+def cluster_of(record: dict[str, Any], index: int) -> str:
+    """The independent unit (cluster) a record belongs to: its area.
+
+    ``area_id`` when the record has one; for older files without it, the area part of an episode id
+    of the form ``<split>/<area>/C<d>/<k>``; else the episode id itself (each distinct episode is
+    its own cluster, its trials inside it); a record with neither is a cluster of its own.
+    """
+    area = record.get("area_id")
+    if area is not None:
+        return f"area:{area}"
+    episode = record.get("episode_id")
+    if episode is not None:
+        found = _EPISODE_ID.match(str(episode))
+        return f"area:{found.group(1)}" if found else f"episode:{episode}"
+    return f"record:{index}"
+
+
 def score_distance(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Metrics of one distance from its records."""
+    """Pooled metrics of one distance from its records.
+
+    ``wilson_low`` / ``wilson_high`` is the Wilson interval of all records pooled as independent
+    draws; :func:`score` adds the cluster-bootstrap interval (``ci_low`` / ``ci_high``).
+    """
     n = len(records)
     wins = [r for r in records if r["success"]]
     losses = [r for r in records if not r["success"]]
@@ -64,22 +113,232 @@ def score_distance(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "sr": _round(len(wins) / n if n else 0.0),
         "n": n,
         "successes": len(wins),
-        "ci_low": _round(lo),
-        "ci_high": _round(hi),
+        "wilson_low": _round(lo),
+        "wilson_high": _round(hi),
         "spl": _round(_mean(spl) or 0.0),
         "mean_steps_success": _round(_mean([r["steps"] for r in wins])),
         "mean_final_distance_failure": _round(_mean([r["final_distance"] for r in losses])),
     }
 
 
-def score(records: Iterable[dict[str, Any]], distances: Sequence[int]) -> dict[str, Any]:
-    """All metrics of a run: pooled per distance, overall, and per trial."""
+def _percentile(values: np.ndarray, level: float) -> tuple[float, float]:
+    finite = values[np.isfinite(values)]
+    if finite.size == 0:
+        return 0.0, 1.0
+    lo, hi = np.quantile(finite, [(1 - level) / 2, (1 + level) / 2])
+    return float(lo), float(hi)
+
+
+def _spread(values: np.ndarray) -> bool:
+    finite = values[np.isfinite(values)]
+    return finite.size > 0 and bool(finite.max() > finite.min())
+
+
+def cluster_intervals(
+    successes: np.ndarray,
+    counts: np.ndarray,
+    blind: Sequence[float | None] | None = None,
+    replicates: int = BOOTSTRAP_REPLICATES,
+    seed: int = BOOTSTRAP_SEED,
+    level: float = CI_LEVEL,
+    floor_n: Sequence[int] | None = None,
+) -> dict[str, Any]:
+    """Percentile cluster-bootstrap intervals from per-cluster totals.
+
+    ``successes`` and ``counts`` are ``(clusters, distances)`` integer arrays: the successes and
+    the records of each cluster (area) at each distance, all trials included. A replicate draws as
+    many clusters as there are, uniformly with replacement, the SAME draw for every distance, and
+    computes ``SR*(C)`` = drawn successes / drawn records at ``C``, their mean over the distances
+    (the SR) and, with ``blind``, the mean normalized score over the distances where it is defined.
+    The draw is a multinomial count over the distinct cluster profiles (rows of successes and
+    counts); that is the same distribution as drawing cluster indices, costs the number of
+    distinct profiles rather than clusters, and makes the result independent of the order and
+    names of the clusters. The generator is ``numpy.random.default_rng(seed)``, so the same
+    records give bit-identical intervals.
+
+    Fallback: where every cluster with records at ``C`` has the same SR (all 0, all 1, ...), every
+    replicate equals the estimate and the bootstrap interval has zero width. There the interval is
+    the Wilson interval of the estimate with ``n`` = the number of clusters at ``C``, which is
+    conservative (it counts clusters, not records). A joint interval (SR, normalized) whose
+    replicates have zero spread is the mean of the per-distance intervals. Distances that
+    degenerate add no spread to the joint intervals of the others.
+
+    Floor: near SR 0 or 1, with very few clusters that differ (say one failure in one area out of
+    50), the percentile bootstrap is too short. With ``floor_n`` (per distance: the number of
+    distinct episodes, i.e. independent draws of a pair, trials not counted), each interval is
+    widened to contain the Wilson interval of the estimate on that many draws. Repeating trials
+    adds no draws, so the floor does not narrow with the number of trials (a floor at the pooled
+    Wilson interval would).
+
+    Returns per distance lists ``ci_low``, ``ci_high``, ``areas`` and the joint ``sr_ci`` and
+    ``normalized_ci`` (``None`` when no distance has a defined blind reference).
+    """
+    if replicates < 1:
+        raise ValueError(f"replicates must be at least 1, got {replicates}")
+    s = np.asarray(successes, dtype=np.int64)
+    s = s[:, None] if s.ndim == 1 else s
+    n = np.asarray(counts, dtype=np.int64).reshape(s.shape)
+    k = s.shape[1]
+    keep = n.sum(axis=1) > 0
+    s, n = s[keep], n[keep]
+    n_clusters = int(s.shape[0])
+    areas = [int((n[:, j] > 0).sum()) for j in range(k)]
+    total_s, total_n = s.sum(axis=0), n.sum(axis=0)
+    estimate = np.where(total_n > 0, total_s / np.maximum(total_n, 1), 0.0)
+
+    if n_clusters:
+        profiles, freq = np.unique(np.concatenate([s, n], axis=1), axis=0, return_counts=True)
+        rng = np.random.default_rng(seed)
+        draws = rng.multinomial(n_clusters, freq / n_clusters, size=replicates)
+        rep_s = draws @ profiles[:, :k]
+        rep_n = draws @ profiles[:, k:]
+    else:
+        rep_s = rep_n = np.zeros((replicates, k), dtype=np.int64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rep = np.where(rep_n > 0, rep_s / rep_n, np.nan)
+    # A distance without any records scores 0 (as its point estimate does).
+    rep[:, total_n == 0] = 0.0
+
+    z = Z95 if level == CI_LEVEL else NormalDist().inv_cdf((1 + level) / 2)
+    ci_low: list[float] = []
+    ci_high: list[float] = []
+    for j in range(k):
+        present = n[:, j] > 0
+        sj, nj = s[present, j], n[present, j]
+        if not present.any():
+            lo, hi = 0.0, 1.0
+        elif np.all(sj * nj[0] == sj[0] * nj):  # every cluster has the same SR
+            lo, hi = wilson_rate(float(estimate[j]), areas[j], z)
+        else:
+            lo, hi = _percentile(rep[:, j], level)
+        if floor_n is not None and present.any() and floor_n[j] > 0:
+            flo, fhi = wilson_rate(float(estimate[j]), int(floor_n[j]), z)
+            lo, hi = min(lo, flo), max(hi, fhi)
+        ci_low.append(lo)
+        ci_high.append(hi)
+
+    def joint(columns: list[int], refs: list[float]) -> tuple[float, float]:
+        """Interval of the mean over ``columns`` of ``(SR*(C) - ref) / (1 - ref)``."""
+        pairs = list(zip(columns, refs, strict=True))
+        lows = [(ci_low[j] - b) / (1.0 - b) for j, b in pairs]
+        highs = [(ci_high[j] - b) / (1.0 - b) for j, b in pairs]
+        if len(pairs) == 1:  # one distance: its own (floored) interval, mapped
+            return lows[0], highs[0]
+        values = np.mean([(rep[:, j] - b) / (1.0 - b) for j, b in pairs], axis=0)
+        if not _spread(values):
+            return sum(lows) / len(lows), sum(highs) / len(highs)
+        lo, hi = _percentile(values, level)
+        if floor_n is not None:
+            # The floor of the mean: independent distances, each with the Wilson-style variance
+            # (p (1 - p) + z^2 / 4n) / n of its distinct episodes.
+            var = 0.0
+            for j, b in pairs:
+                m, p = max(int(floor_n[j]), 1), float(estimate[j])
+                var += (p * (1 - p) + z * z / (4 * m)) / m / (1.0 - b) ** 2
+            centre = float(np.mean([(estimate[j] - b) / (1.0 - b) for j, b in pairs]))
+            half = z * math.sqrt(var) / len(pairs)
+            lo, hi = min(lo, centre - half), max(hi, centre + half)
+        return lo, hi
+
+    sr_ci = joint(list(range(k)), [0.0] * k) if k else (0.0, 1.0)
+    normalized_ci: tuple[float, float] | None = None
+    if blind is not None:
+        defined = [(j, b) for j, b in enumerate(blind) if b is not None and b < 1.0]
+        if defined:
+            normalized_ci = joint([j for j, _ in defined], [float(b) for _, b in defined])
+    return {
+        "ci_low": ci_low,
+        "ci_high": ci_high,
+        "areas": areas,
+        "clusters": n_clusters,
+        "sr_ci": sr_ci,
+        "normalized_ci": normalized_ci,
+    }
+
+
+def ci_method(replicates: int = BOOTSTRAP_REPLICATES, level: float = CI_LEVEL) -> str:
+    """The one-line description of the intervals that results files carry."""
+    return (
+        f"{level:.0%} percentile cluster bootstrap over areas ({replicates} replicates, "
+        f"trials kept inside their area; never narrower than Wilson on the distinct episodes)"
+    )
+
+
+def _normalized(sr: float, blind: float | None) -> float | None:
+    if blind is None or blind >= 1.0:
+        return None
+    return (sr - blind) / (1.0 - blind)
+
+
+def score(
+    records: Iterable[dict[str, Any]],
+    distances: Sequence[int],
+    blind: Mapping[Any, float] | None = None,
+    *,
+    replicates: int = BOOTSTRAP_REPLICATES,
+    seed: int = BOOTSTRAP_SEED,
+) -> dict[str, Any]:
+    """All metrics of a run: pooled per distance, overall, and per trial.
+
+    ``blind`` maps a distance (an int or its string) to the blind reference SR at that distance;
+    with it, ``normalized`` is filled in per distance and overall. The intervals are those of
+    :func:`cluster_intervals`; the defaults of ``replicates`` and ``seed`` are the ones results
+    files and the leaderboard use.
+    """
+    records = list(records)
     by_distance: dict[int, list[dict[str, Any]]] = defaultdict(list)
     by_trial: dict[int, dict[int, list[bool]]] = defaultdict(lambda: defaultdict(list))
-    for r in records:
-        by_distance[int(r["distance"])].append(r)
-        by_trial[int(r["trial"])][int(r["distance"])].append(bool(r["success"]))
-    per_distance = {str(d): score_distance(by_distance.get(d, [])) for d in distances}
+    column = {int(d): j for j, d in enumerate(distances)}
+    clusters: dict[str, list[int]] = {}
+    k = len(distances)
+    for i, r in enumerate(records):
+        d = int(r["distance"])
+        by_distance[d].append(r)
+        by_trial[int(r["trial"])][d].append(bool(r["success"]))
+        j = column.get(d)
+        if j is not None:
+            totals = clusters.setdefault(cluster_of(r, i), [0] * (2 * k))
+            totals[j] += 1 if r["success"] else 0
+            totals[k + j] += 1
+    table = np.array(list(clusters.values()), dtype=np.int64).reshape(len(clusters), 2 * k)
+    refs: list[float | None] | None = None
+    if blind is not None:
+        given = {int(c): float(v) for c, v in blind.items() if v is not None}
+        refs = [given.get(int(d)) for d in distances]
+    distinct = [
+        len({r.get("episode_id", id(r)) for r in by_distance.get(int(d), [])}) for d in distances
+    ]
+    boot = cluster_intervals(
+        table[:, :k],
+        table[:, k:],
+        blind=refs,
+        replicates=replicates,
+        seed=seed,
+        floor_n=distinct,
+    )
+
+    per_distance: dict[str, dict[str, Any]] = {}
+    normalized: list[float] = []
+    for j, d in enumerate(distances):
+        pooled = score_distance(by_distance.get(d, []))
+        raw_sr = pooled["successes"] / pooled["n"] if pooled["n"] else 0.0
+        norm = _normalized(raw_sr, refs[j]) if refs is not None else None
+        if norm is not None:
+            normalized.append(norm)
+        per_distance[str(d)] = {
+            "sr": pooled["sr"],
+            "n": pooled["n"],
+            "successes": pooled["successes"],
+            "areas": boot["areas"][j],
+            "ci_low": _round(boot["ci_low"][j]),
+            "ci_high": _round(boot["ci_high"][j]),
+            "wilson_low": pooled["wilson_low"],
+            "wilson_high": pooled["wilson_high"],
+            "normalized": _round(norm),
+            "spl": pooled["spl"],
+            "mean_steps_success": pooled["mean_steps_success"],
+            "mean_final_distance_failure": pooled["mean_final_distance_failure"],
+        }
     sr = _mean([per_distance[str(d)]["sr"] for d in distances]) or 0.0
     trials: list[dict[str, Any]] = []
     trial_srs: list[float] = []
@@ -100,9 +359,16 @@ def score(records: Iterable[dict[str, Any]], distances: Sequence[int]) -> dict[s
         str(d): {"mean": _round(_mean(v) or 0.0), "std": _round(_std(v))}
         for d, v in per_c_values.items()
     }
+    norm_ci = boot["normalized_ci"]
     return {
         "per_distance": per_distance,
         "sr": _round(sr),
+        "sr_ci_low": _round(boot["sr_ci"][0]),
+        "sr_ci_high": _round(boot["sr_ci"][1]),
+        "normalized": _round(_mean(normalized)),
+        "normalized_ci_low": _round(norm_ci[0]) if norm_ci else None,
+        "normalized_ci_high": _round(norm_ci[1]) if norm_ci else None,
+        "ci_method": ci_method(replicates),
         "spl": _round(_mean([per_distance[str(d)]["spl"] for d in distances]) or 0.0),
         "n": sum(per_distance[str(d)]["n"] for d in distances),
         "trials": trials,

@@ -1,4 +1,9 @@
-"""The embedded default encoder: offline, shipped weights, retrieval far above chance."""
+"""The embedded default encoder: offline, shipped weights, retrieval at its measured level.
+
+The retrieval thresholds sit 0.05 below the values the shipped weights give on this fixed world
+(4 unseen areas, 100 queries, so 0.05 is 5 queries; the computation is deterministic): a change
+that costs the encoder more than that fails here. Chance is 1 / 25 = 0.04.
+"""
 
 from __future__ import annotations
 
@@ -19,8 +24,6 @@ from agl_bench.encoders.base import make_encoder
 from agl_bench.encoders.default import WEIGHTS, DefaultEncoder
 from agl_bench.encoders.train import paraphrase, partial_description, within_area_top1
 from agl_bench.manifest import load_manifest
-
-CHANCE = 1 / 25
 
 
 @pytest.fixture(scope="module")
@@ -50,30 +53,39 @@ def test_shipped_weights_are_small_and_load_offline(encoder: DefaultEncoder) -> 
     np.testing.assert_allclose(np.linalg.norm(v), 1, atol=1e-5)
 
 
+def _keys(encoder: DefaultEncoder, cells: np.ndarray) -> np.ndarray:
+    return encoder.encode_aerial(cells.reshape(-1, 64, 64, 3)).reshape(len(cells), 25, -1)
+
+
+def _texts(encoder: DefaultEncoder, texts: list[list[str]], shape: tuple[int, ...]) -> np.ndarray:
+    return encoder.encode_text([t for area in texts for t in area]).reshape(shape)
+
+
 def _retrieval(encoder: DefaultEncoder, cells: np.ndarray, texts: list[list[str]]) -> float:
-    keys = encoder.encode_aerial(cells.reshape(-1, 64, 64, 3)).reshape(len(cells), 25, -1)
-    q = encoder.encode_text([t for area in texts for t in area]).reshape(keys.shape)
-    return within_area_top1(q, keys)
+    keys = _keys(encoder, cells)
+    return within_area_top1(_texts(encoder, texts, keys.shape), keys)
 
 
 def test_goal_text_retrieves_its_cell(encoder: DefaultEncoder, world: tuple) -> None:
     cells, texts = world
-    assert _retrieval(encoder, cells, texts) >= 5 * CHANCE
+    assert _retrieval(encoder, cells, texts) >= 0.46  # measured 0.51
 
 
 def test_partial_and_paraphrased_text(encoder: DefaultEncoder, world: tuple) -> None:
     cells, texts = world
     rng = np.random.default_rng(0)
     partial = [[partial_description(t, rng) for t in area] for area in texts]
-    assert _retrieval(encoder, cells, partial) >= 3 * CHANCE
+    assert _retrieval(encoder, cells, partial) >= 0.29  # measured 0.34
     para = [[paraphrase(t) for t in area] for area in texts]
-    assert _retrieval(encoder, cells, para) >= 3 * CHANCE
+    assert _retrieval(encoder, cells, para) >= 0.38  # measured 0.43
 
 
-def test_aerial_goal_retrieves_its_cell(encoder: DefaultEncoder, world: tuple) -> None:
-    cells, _ = world
-    keys = encoder.encode_aerial(cells.reshape(-1, 64, 64, 3)).reshape(len(cells), 25, -1)
-    assert within_area_top1(keys, keys) >= 0.9
+def test_aerial_patch_retrieves_its_cells_text(encoder: DefaultEncoder, world: tuple) -> None:
+    # The synthetic world's goal patch is the observed patch itself, so aerial-to-aerial retrieval
+    # is trivially 1.0 and tests nothing; the other direction of the text match can fail.
+    cells, texts = world
+    keys = _keys(encoder, cells)
+    assert within_area_top1(keys, _texts(encoder, texts, keys.shape)) >= 0.42  # measured 0.47
 
 
 def test_half_precision_close_to_full(encoder: DefaultEncoder, world: tuple) -> None:
