@@ -126,8 +126,15 @@ def plot_sr(
     path: str | os.PathLike[str],
     runs: Sequence[dict[str, Any]],
     reference: dict[str, float] | None = None,
+    blind: dict[str, float] | None = None,
+    blind_exact: bool = True,
 ) -> None:
-    """SR per distance with Wilson 95 % intervals, one line per results document."""
+    """SR per distance with 95 % intervals, one line per results document.
+
+    ``reference`` (the exact random-walk SR per C) is drawn as a black dashed line and ``blind``
+    (the blind reference SR per C, string keys) as a red dashed line, labelled exact or a lower
+    bound (``blind_exact``).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -148,10 +155,14 @@ def plot_sr(
     if reference:
         cs = sorted(int(c) for c in reference)
         ax.plot(cs, [reference[str(c)] for c in cs], "k--", lw=1, label="exact random walk")
+    if blind:
+        cs = sorted(int(c) for c in blind)
+        label = "blind optimum (exact)" if blind_exact else "blind (lower bound)"
+        ax.plot(cs, [blind[str(c)] for c in cs], "--", color="tab:red", lw=1.2, label=label)
     all_cs = sorted({int(c) for doc in runs for c in doc["metrics"]["per_distance"]})
     ax.set_xticks(all_cs)
     ax.set_xlabel("start-to-goal distance C")
-    ax.set_ylabel("success ratio (Wilson 95 % CI)")
+    ax.set_ylabel("success ratio (95 % CI)")
     ax.set_ylim(0, 1.02)
     first = runs[0]
     ax.set_title(

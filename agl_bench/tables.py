@@ -32,14 +32,87 @@ def f4(x: float | None) -> str:
     return "-" if x is None else f"{x:.4f}"
 
 
+def blind_of(doc: Mapping[str, Any]) -> dict[str, Any]:
+    """The blind reference of a results document.
+
+    Returns ``sr`` (per C, string keys), ``mean``, ``exact``, ``upper`` (per C or None) and
+    ``upper_mean``. Results files written before the blind reference existed lack it; then it is
+    computed from the document's protocol (grid, budget, distances).
+    """
+    ref = doc.get("reference") or {}
+    if ref.get("blind_sr"):
+        sr = {str(c): float(v) for c, v in ref["blind_sr"].items()}
+        upper = ref.get("blind_upper")
+        return {
+            "sr": sr,
+            "mean": ref.get("blind_sr_mean", sum(sr.values()) / len(sr)),
+            "exact": bool(ref.get("blind_exact", True)),
+            "upper": {str(c): float(v) for c, v in upper.items()} if upper else None,
+            "upper_mean": ref.get("blind_upper_mean"),
+        }
+    from agl_bench.protocol import Grid
+    from agl_bench.reference import blind_reference
+
+    p = doc["protocol"]
+    grid = Grid(int(p["grid"]["rows"]), int(p["grid"]["cols"]))
+    blind = blind_reference(grid, int(p["budget"]), tuple(int(c) for c in p["distances"]))
+    return {
+        "sr": {str(c): round(v, 6) for c, v in blind.sr.items()},
+        "mean": round(blind.mean, 6),
+        "exact": blind.exact,
+        "upper": ({str(c): round(v, 6) for c, v in blind.upper.items()} if blind.upper else None),
+        "upper_mean": blind.upper_mean,
+    }
+
+
+def blind_label(blind: Mapping[str, Any]) -> str:
+    """Column header of the blind reference: ``blind (exact)`` or ``blind (lower bound)``."""
+    return "blind (exact)" if blind["exact"] else "blind (lower bound)"
+
+
+def blind_note(blind: Mapping[str, Any]) -> str:
+    """Footnote lines explaining the blind and ``norm.`` columns."""
+    lines = [
+        f"{blind_label(blind)}: SR of the best agent that never looks (one fixed path per start), "
+        "over all pairs at each C;",
+        "norm. = (SR - blind) / (1 - blind): 0 = the blind optimum, 1 = perfect, '-' where "
+        "blind = 1 (undefined); the mean row's norm. is the mean over the C where it is defined.",
+    ]
+    if not blind["exact"]:
+        upper = blind.get("upper") or {}
+        per = ", ".join(f"C={c}: {f4(v)}" for c, v in upper.items())
+        lines.append(
+            f"the blind optimum is not known exactly here: no blind agent exceeds {per} "
+            f"(mean {f4(blind.get('upper_mean'))}); norm. is computed from the lower bound."
+        )
+    return "\n".join(lines)
+
+
+def _norm(m: Mapping[str, Any], blind: float | None) -> float | None:
+    from agl_bench.reference import normalized
+
+    if m.get("normalized") is not None:
+        return float(m["normalized"])
+    if blind is None:
+        return None
+    return normalized(float(m["sr"]), blind)
+
+
 def results_table(doc: Mapping[str, Any]) -> str:
-    """Per-C table of a results document, with the exact random-walk SR beside it."""
+    """Per-C table of a results document, with the exact random-walk SR and the blind reference
+    (and the score normalized to it) beside it, and footnotes on the interval and the blind."""
     metrics = doc["metrics"]
     ref = doc.get("reference", {}).get("random_walk_sr", {})
     ref_eps = doc.get("reference", {}).get("random_walk_sr_episodes", {})
+    blind = blind_of(doc)
     rows = []
+    norms: list[float] = []
     for c in doc["protocol"]["distances"]:
         m = metrics["per_distance"][str(c)]
+        b = blind["sr"].get(str(c))
+        norm = _norm(m, b)
+        if norm is not None:
+            norms.append(norm)
         rows.append(
             [
                 c,
@@ -51,25 +124,47 @@ def results_table(doc: Mapping[str, Any]) -> str:
                 f3(m["mean_final_distance_failure"]),
                 f4(ref.get(str(c))),
                 f4(ref_eps.get(str(c))),
+                f4(b),
+                f3(norm),
             ]
         )
-    rows.append(["mean", metrics["n"], f4(metrics["sr"]), "", f3(metrics["spl"]), "", "", "", ""])
-    if ref:
-        rows[-1][-2] = f4(sum(ref.values()) / len(ref))
-    if ref_eps:
-        rows[-1][-1] = f4(sum(ref_eps.values()) / len(ref_eps))
+    mean_ci = ""
+    if metrics.get("sr_ci_low") is not None and metrics.get("sr_ci_high") is not None:
+        mean_ci = f"[{f3(metrics['sr_ci_low'])}, {f3(metrics['sr_ci_high'])}]"
+    mean_norm = metrics.get("normalized")
+    if mean_norm is None and norms:
+        mean_norm = sum(norms) / len(norms)
+    blind_sr = list(blind["sr"].values())
+    rows.append(
+        [
+            "mean",
+            metrics["n"],
+            f4(metrics["sr"]),
+            mean_ci,
+            f3(metrics["spl"]),
+            "",
+            "",
+            f4(sum(ref.values()) / len(ref)) if ref else "",
+            f4(sum(ref_eps.values()) / len(ref_eps)) if ref_eps else "",
+            f4(sum(blind_sr) / len(blind_sr)) if blind_sr else "",
+            f3(mean_norm),
+        ]
+    )
     headers = [
         "C",
         "n",
         "SR",
-        "95% CI (Wilson)",
+        "95% CI",
         "SPL",
         "steps|success",
         "dist|failure",
         "random exact (all pairs)",
         "(these episodes)",
+        blind_label(blind),
+        "norm.",
     ]
-    return table(headers, rows)
+    ci = metrics.get("ci_method") or "Wilson score interval (older results file)"
+    return f"{table(headers, rows)}\n95% CI: {ci}\n{blind_note(blind)}"
 
 
 def header_line(doc: Mapping[str, Any]) -> str:
