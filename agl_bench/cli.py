@@ -117,7 +117,7 @@ def cmd_datasets(args: argparse.Namespace) -> int:
 # -- run / show / render / plot -------------------------------------------------------------------
 def _manifest_and_protocol(args: argparse.Namespace) -> tuple[Any, int, tuple[int, ...] | None]:
     from agl_bench.datasets import resolve_manifest
-    from agl_bench.protocol import Grid, check_budget, parse_distances
+    from agl_bench.protocol import Grid, check_budget, default_budget, parse_distances
 
     grid = Grid.square(args.grid) if args.grid is not None else None
     manifest = resolve_manifest(args.manifest, grid, quiet=getattr(args, "quiet", False))
@@ -128,7 +128,7 @@ def _manifest_and_protocol(args: argparse.Namespace) -> tuple[Any, int, tuple[in
         )
     budget = getattr(args, "budget", None)
     if budget is None:
-        budget = 2 * max(manifest.grid.rows, manifest.grid.cols)
+        budget = default_budget(manifest.grid)
     check_budget(budget)
     distances = parse_distances(args.distances) if args.distances else None
     for d in distances or ():
@@ -158,6 +158,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         seed=args.seed,
         mode=args.mode,
         progress=not args.quiet,
+        agent_kwargs=kwargs,
     )
     print(header_line(doc))
     print(results_table(doc))
@@ -185,6 +186,30 @@ def cmd_show(args: argparse.Namespace) -> int:
             f"{prov.get('duration_s')} s\n"
         )
     return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from agl_bench.reproduce import reproduce
+    from agl_bench.results import load_results, write_results
+
+    doc = load_results(args.results)
+    report = reproduce(
+        doc,
+        args.manifest,
+        checkpoint=args.checkpoint,
+        progress=not args.quiet,
+        where=str(args.results),
+    )
+    for note in report.notes:
+        print(f"note: {note}", file=sys.stderr)
+    if args.out:
+        write_results(args.out, report.rerun)
+        print(f"wrote the re-run to {args.out}")
+    if report.ok:
+        print(f"{args.results}: {report.summary()}")
+        return 0
+    print(f"agl-bench reproduce: {args.results}: {report.summary()}", file=sys.stderr)
+    return 1
 
 
 def _load_run(path: str, manifest_spec: str | None) -> tuple[dict[str, Any], Any]:
@@ -233,34 +258,76 @@ def cmd_render(args: argparse.Namespace) -> int:
 def cmd_plot(args: argparse.Namespace) -> int:
     from agl_bench.render import plot_sr
     from agl_bench.results import load_results
+    from agl_bench.tables import blind_of
 
     docs = [load_results(p) for p in args.results]
     ref = docs[0].get("reference", {}).get("random_walk_sr") if not args.no_reference else None
-    plot_sr(args.out, docs, ref)
+    blind = None if args.no_reference else blind_of(docs[0])
+    plot_sr(
+        args.out,
+        docs,
+        ref,
+        blind["sr"] if blind else None,
+        blind_exact=bool(blind and blind["exact"]),
+    )
     print(f"wrote {args.out}")
     return 0
 
 
 # -- reference / agents / sweep -------------------------------------------------------------------
+REFERENCE_AGENTS = ("random", "blind")
+
+
 def cmd_reference(args: argparse.Namespace) -> int:
     from agl_bench.protocol import Grid, check_budget, default_distances, parse_distances
-    from agl_bench.reference import random_walk_sr
+    from agl_bench.reference import blind_reference, random_walk_sr
     from agl_bench.tables import table
 
-    if args.agent != "random":
-        raise AglError(f"exact reference values exist for 'random' only, got {args.agent!r}")
+    if args.agent is None:
+        args.reference_parser.print_help()
+        return 2
+    if args.agent not in REFERENCE_AGENTS:
+        from agl_bench.errors import closest
+
+        raise AglError(
+            f"exact reference values exist for 'random' and 'blind', got {args.agent!r}."
+            f"{closest(args.agent, REFERENCE_AGENTS)}"
+        )
     grid = Grid.square(args.grid)
     budget = args.budget if args.budget is not None else 2 * args.grid
     check_budget(budget)
     distances = parse_distances(args.distances) if args.distances else default_distances(grid.rows)
     for d in distances:
         grid.check_distance(d)
-    sr = random_walk_sr(grid, budget, distances)
-    rows = [[d, len(grid.pairs_at(d)), f"{v:.4f}"] for d, v in sr.items()]
-    rows.append(["mean", "", f"{sum(sr.values()) / len(sr):.4f}"])
-    print(f"exact SR of the uniform-valid-action random walk, {grid.label()}, B={budget}")
-    print("(dynamic programming, averaged over all ordered pairs at each C; no sampling)")
-    print(table(["C", "pairs", "SR"], rows))
+    if args.agent == "random":
+        sr = random_walk_sr(grid, budget, distances)
+        rows = [[d, len(grid.pairs_at(d)), f"{v:.4f}"] for d, v in sr.items()]
+        rows.append(["mean", "", f"{sum(sr.values()) / len(sr):.4f}"])
+        print(f"exact SR of the uniform-valid-action random walk, {grid.label()}, B={budget}")
+        print("(dynamic programming, averaged over all ordered pairs at each C; no sampling)")
+        print(table(["C", "pairs", "SR"], rows))
+        return 0
+    kwargs = {"max_states": args.max_states} if args.max_states is not None else {}
+    ref = blind_reference(grid, budget, distances, **kwargs)
+    what = "exact" if ref.exact else "bound"
+    print(f"blind reference ({what}), {grid.label()}, B={budget}: the best SR of an agent that")
+    print("never looks at a patch or the goal (one fixed path per start); C uniform, pairs uniform")
+    if ref.exact:
+        rows = [[d, len(grid.pairs_at(d)), f"{v:.4f}"] for d, v in ref.sr.items()]
+        rows.append(["mean", "", f"{ref.mean:.4f}"])
+        print(table(["C", "pairs", "SR (exact)"], rows))
+    else:
+        upper = ref.upper or {}
+        rows = [
+            [d, len(grid.pairs_at(d)), f"{v:.4f}", f"{upper.get(d, 1.0):.4f}"]
+            for d, v in ref.sr.items()
+        ]
+        rows.append(["mean", "", f"{ref.mean:.4f}", f"{ref.upper_mean or 1.0:.4f}"])
+        print(table(["C", "pairs", "SR lower (bound)", "upper (bound)"], rows))
+        print("lower: a real blind policy achieves it; upper: no blind policy exceeds it")
+    import textwrap
+
+    print(textwrap.fill(f"method: {ref.method}", width=96, subsequent_indent="  "))
     return 0
 
 
@@ -279,8 +346,9 @@ def cmd_agents(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from agl_bench.agents import make_agent
     from agl_bench.io import atomic_write_json
+    from agl_bench.reference import normalized
     from agl_bench.runner import run_agent
-    from agl_bench.tables import f3, f4, table
+    from agl_bench.tables import blind_of, f3, f4, table
 
     agent = make_agent(args.agent)
     manifest, _, _ = _manifest_and_protocol(args)
@@ -288,6 +356,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     manifest.grid.check_distance(distance)
     offsets = [int(x) for x in args.offsets.split(",")]
     rows, out = [], []
+    exact = True
     for off in offsets:
         budget = distance + off
         doc = run_agent(
@@ -302,12 +371,39 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         )
         m = doc["metrics"]["per_distance"][str(distance)]
         ref = doc["reference"]["random_walk_sr"][str(distance)]
+        blind = blind_of(doc)
+        b = blind["sr"][str(distance)]
+        exact = exact and blind["exact"]
+        norm = m.get("normalized")
+        norm = normalized(m["sr"], b) if norm is None else norm
         rows.append(
-            [budget, m["n"], f4(m["sr"]), f"[{f3(m['ci_low'])}, {f3(m['ci_high'])}]", f4(ref)]
+            [
+                budget,
+                m["n"],
+                f4(m["sr"]),
+                f"[{f3(m['ci_low'])}, {f3(m['ci_high'])}]",
+                f4(ref),
+                f4(b),
+                f3(norm),
+            ]
         )
-        out.append({"budget": budget, "metrics": m, "random_walk_sr": ref})
+        out.append(
+            {
+                "budget": budget,
+                "metrics": m,
+                "random_walk_sr": ref,
+                "blind_sr": b,
+                "blind_exact": blind["exact"],
+                "normalized": norm,
+            }
+        )
     print(f"budget sweep: agent {agent.name}, {manifest.id} {args.split}, C={distance}")
-    print(table(["B", "n", "SR", "95% CI", "random walk (exact)"], rows))
+    blind_header = "blind (exact)" if exact else "blind (lower bound)"
+    print(table(["B", "n", "SR", "95% CI", "random walk (exact)", blind_header, "norm."], rows))
+    print(
+        f"blind: the best agent that never looks, for episodes at C={distance} alone; "
+        "norm. = (SR - blind) / (1 - blind), '-' where blind = 1"
+    )
     if args.out:
         atomic_write_json(args.out, {"agent": agent.name, "distance": distance, "sweep": out})
         print(f"wrote {args.out}")
@@ -412,6 +508,34 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _parser(
         sub,
+        "reproduce",
+        "re-run the agent of a results file under its recorded protocol and compare every "
+        "per-episode record (exit 0 only when all are identical)",
+        [
+            "agl-bench reproduce results.json",
+            "agl-bench reproduce results.json --manifest ~/manifests/synthetic-5x5-v1",
+            "agl-bench reproduce ppo.json --checkpoint downloaded/ppo   # same sha256 required",
+            "agl-bench reproduce results.json --out rerun.json --quiet",
+        ],
+    )
+    p.add_argument("results", help="results file written by `agl-bench run`")
+    p.add_argument(
+        "--manifest",
+        metavar="PATH|ID",
+        help="manifest the run used (default: the results file's dataset.manifest_id)",
+    )
+    p.add_argument(
+        "--checkpoint",
+        metavar="DIR",
+        help="learned agents: load this checkpoint folder instead of the recorded path (its "
+        "sha256 must match agent.checkpoint_sha256)",
+    )
+    p.add_argument("--out", metavar="PATH", help="also write the re-run's results file here")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_reproduce)
+
+    p = _parser(
+        sub,
         "render",
         "draw one episode: the area, the path, the start and the goal",
         ["agl-bench render results.json --episode test/syn5-0350/C6/0 --out path.png"],
@@ -437,14 +561,32 @@ def build_parser() -> argparse.ArgumentParser:
     p = _parser(
         sub,
         "reference",
-        "print exact reference values (random walk, by dynamic programming)",
-        ["agl-bench reference random --grid 5 --budget 10", "agl-bench reference random --grid 10"],
+        "print exact reference values: the random walk (dynamic programming) or the blind "
+        "optimum (exhaustive search; a proven bound where too large)",
+        [
+            "agl-bench reference random --grid 5 --budget 10",
+            "agl-bench reference random --grid 10",
+            "agl-bench reference blind --grid 5 --budget 10",
+            "agl-bench reference blind --grid 10 --budget 20 --distances 12-16",
+        ],
     )
-    p.add_argument("agent", help="random")
+    p.add_argument(
+        "agent",
+        nargs="?",
+        default=None,
+        help="random (uniform valid actions) or blind (best agent that never looks)",
+    )
     p.add_argument("--grid", type=int, default=5, help="cells per side (default 5)")
     p.add_argument("--budget", type=int, default=None, help="step budget (default 2 x grid)")
     p.add_argument("--distances", default=None, help="distances (default: the protocol's set)")
-    p.set_defaults(func=cmd_reference)
+    p.add_argument(
+        "--max-states",
+        type=int,
+        default=None,
+        help="blind: most states one level of the exact search may hold before it settles "
+        "for a proven bound (default 2,000,000)",
+    )
+    p.set_defaults(func=cmd_reference, reference_parser=p)
 
     p = _parser(sub, "agents", "list the agents (built-in and plug-ins)", ["agl-bench agents"])
     p.set_defaults(func=cmd_agents)

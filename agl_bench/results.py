@@ -3,7 +3,8 @@
 Top-level keys (``ResultsDoc``):
 
 * ``schema_version``: 1.
-* ``agent``: ``name``, ``privileged``, ``stochastic``, ``config``.
+* ``agent``: ``name``, ``privileged``, ``stochastic``, ``config``, and what a re-run needs:
+  ``origin``, ``package``, ``kwargs``, ``checkpoint_sha256`` (:mod:`agl_bench.agent_record`).
 * ``dataset``: ``name``, ``version``, ``manifest_id``, ``manifest_sha256``, ``split``.
 * ``protocol``: ``grid`` (rows, cols), ``budget``, ``distances``, ``modality``, ``reward``,
   ``trials``, ``seeds``, ``protocol_version``.
@@ -112,3 +113,25 @@ def load_results(path: str | os.PathLike[str]) -> dict[str, Any]:
     if missing:
         raise ResultsError(f"{path} lacks the keys {missing}; it is not a complete results file")
     return doc
+
+
+def blind_for(protocol: dict[str, Any]) -> dict[str, float]:
+    """The exact blind reference SR per C (rounded as results files store it) for a results
+    file's ``protocol`` block: what its normalized scores are measured against."""
+    from agl_bench.protocol import Grid
+    from agl_bench.reference import blind_reference
+
+    grid = Grid(int(protocol["grid"]["rows"]), int(protocol["grid"]["cols"]))
+    ref = blind_reference(
+        grid, int(protocol["budget"]), tuple(int(c) for c in protocol["distances"])
+    )
+    return {str(c): round(v, 6) for c, v in ref.sr.items()}
+
+
+def rescore(doc: dict[str, Any]) -> dict[str, Any]:
+    """The metrics of a results document, recomputed from its per-episode records alone
+    (against the blind reference of its protocol), exactly as ``agl-bench run`` computed them."""
+    from agl_bench.scoring import score
+
+    protocol = doc["protocol"]
+    return score(doc["episodes"], protocol["distances"], blind=blind_for(protocol))

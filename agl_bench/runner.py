@@ -7,12 +7,11 @@ from collections.abc import Sequence
 from datetime import datetime, timezone
 from typing import Any
 
-import numpy as np
-
+from agl_bench.agent_record import agent_block
 from agl_bench.agents import make_agent
 from agl_bench.evaluate import evaluate, select_episodes
 from agl_bench.manifest import Manifest
-from agl_bench.reference import random_walk_episode_sr, random_walk_sr
+from agl_bench.reference import reference_section
 from agl_bench.results import RESULTS_SCHEMA_VERSION, ResultsDoc, provenance
 from agl_bench.scoring import score
 
@@ -30,7 +29,13 @@ def run_agent(
     progress: bool = False,
     agent_kwargs: dict[str, Any] | None = None,
 ) -> ResultsDoc:
-    """Evaluate an agent (an instance or a registered name) and return the results document."""
+    """Evaluate an agent (an instance or a registered name) and return the results document.
+
+    ``agent_kwargs`` are the constructor arguments: with a name, the agent is built with them;
+    with an instance, pass the ones it was built with. Either way the results record them
+    (``agent.kwargs``) so that ``agl-bench reproduce`` can build the same agent again.
+    """
+    registry_name = agent if isinstance(agent, str) else None
     if isinstance(agent, str):
         agent = make_agent(agent, **(agent_kwargs or {}))
     episodes, wanted = select_episodes(manifest, split, distances)
@@ -49,16 +54,13 @@ def run_agent(
         progress=progress,
     )
     duration = time.perf_counter() - t0
-    config = agent.config() if callable(getattr(agent, "config", None)) else {}
     grid = manifest.grid
+    reference = reference_section(grid, budget, wanted, episodes)
     return {
         "schema_version": RESULTS_SCHEMA_VERSION,
-        "agent": {
-            "name": agent.name,
-            "privileged": bool(agent.privileged),
-            "stochastic": bool(agent.stochastic),
-            "config": config,
-        },
+        # name, privileged, stochastic, config, and what a re-run needs: origin, package, kwargs,
+        # checkpoint_sha256 (see agl_bench.agent_record).
+        "agent": agent_block(agent, agent_kwargs, registry_name),
         "dataset": {
             "name": manifest.dataset,
             "version": manifest.version,
@@ -76,30 +78,8 @@ def run_agent(
             "seeds": run.seeds,
             "evaluator": run.mode,
         },
-        "metrics": score(run.records, wanted),
-        "reference": {
-            "random_walk_sr": {
-                str(k): round(v, 6) for k, v in random_walk_sr(grid, budget, wanted).items()
-            },
-            "random_walk_sr_episodes": {
-                str(c): round(
-                    random_walk_episode_sr(
-                        grid,
-                        budget,
-                        np.array([e.start[0] * grid.cols + e.start[1] for e in eps]),
-                        np.array([e.goal[0] * grid.cols + e.goal[1] for e in eps]),
-                    ),
-                    6,
-                )
-                for c in wanted
-                if (eps := [e for e in episodes if e.distance == c])
-            },
-            "note": (
-                "exact SR of the uniform-valid-action random walk: random_walk_sr averages all "
-                "ordered pairs at each C (the protocol's reference); random_walk_sr_episodes "
-                "averages the evaluated episodes (the expected SR of random on them)"
-            ),
-        },
+        "metrics": score(run.records, wanted, blind=reference["blind_sr"]),
+        "reference": reference,
         "episodes": run.records,
         "provenance": provenance(started, duration, run.seeds),
     }

@@ -21,10 +21,10 @@ def cmd_submit(args: argparse.Namespace) -> int:
     from agl_bench.leaderboard.submit import register_manifest, submit
 
     if args.register_manifest is not None:
-        if args.results is not None or args.name is not None:
+        if args.results is not None or args.name is not None or args.reproduce:
             raise LeaderboardError(
-                "--register-manifest adds a dataset version and takes no RESULTS or --name; "
-                "run `agl-bench submit RESULTS.json` separately"
+                "--register-manifest adds a dataset version and takes no RESULTS, --name or "
+                "--reproduce; run `agl-bench submit RESULTS.json` separately"
             )
         manifest, board, added = register_manifest(args.register_manifest, args.leaderboard)
         state = "registered" if added else "already known (nothing changed)"
@@ -35,13 +35,19 @@ def cmd_submit(args: argparse.Namespace) -> int:
             "give a results file to submit (agl-bench submit RESULTS.json), or "
             "--register-manifest PATH to add a dataset version"
         )
+    if args.checkpoint is not None and not args.reproduce:
+        raise LeaderboardError("--checkpoint is for the re-run of --reproduce; add --reproduce")
     outcome = submit(
         args.results,
         leaderboard=args.leaderboard,
         name=args.name,
         manifest=args.manifest,
         dry_run=args.dry_run,
+        reproduce=args.reproduce,
+        checkpoint=args.checkpoint,
     )
+    for note in outcome.notes:
+        print(f"note: {note}", file=sys.stderr)
     e = outcome.entry
     where = (
         f"{e['track']['manifest_id']} {e['track']['split']}, B={e['track']['budget']}, "
@@ -53,9 +59,17 @@ def cmd_submit(args: argparse.Namespace) -> int:
         )
     else:
         place = f"rank {outcome.rank} of {outcome.of}"
-    verb = "checked (dry run, nothing written)" if not outcome.written else "accepted"
+    if outcome.upgraded:
+        verb = "upgraded to reproduced" if outcome.written else "would upgrade (dry run)"
+    else:
+        verb = "checked (dry run, nothing written)" if not outcome.written else "accepted"
+    tier = e.get("tier", "self-reported")
+    if tier == "reproduced":
+        tier += f" ({e['reproduction']['records']} records identical on a re-run)"
+    else:
+        tier += " (not re-run; add --reproduce to re-run it)"
     print(
-        f"{verb}: {e['name']!r}, SR {e['sr']:.4f}, {place} on {where}\n"
+        f"{verb}: {e['name']!r}, SR {e['sr']:.4f}, {place} on {where}\n  tier {tier}\n"
         f"  entry {e['id']}, results {e['results_sha256'][:12]}\n  leaderboard {outcome.board}"
     )
     return 0
@@ -91,6 +105,8 @@ def add_subcommands(sub: Any, make_parser: MakeParser) -> None:
             "agl-bench submit results.json             # to $AGL_BENCH_HOME/leaderboard.json",
             "agl-bench submit results.json --name 'my-agent v2' --leaderboard board.json",
             "agl-bench submit results.json --dry-run   # check only, write nothing",
+            "agl-bench submit results.json --reproduce # re-run it: the reproduced tier",
+            "agl-bench submit ppo.json --reproduce --checkpoint downloaded/ppo",
             "agl-bench submit results.json --manifest ~/manifests/synthetic-5x5-v1",
             "agl-bench submit --register-manifest synthetic-10x10-v1   # maintainers",
         ],
@@ -112,6 +128,19 @@ def add_subcommands(sub: Any, make_parser: MakeParser) -> None:
         help="manifest the run used (default: the results file's dataset.manifest_id)",
     )
     p.add_argument("--dry-run", action="store_true", help="run every check but write nothing")
+    p.add_argument(
+        "--reproduce",
+        action="store_true",
+        help="re-run the agent under the recorded protocol first; the entry enters the "
+        "reproduced tier if every per-episode record is identical, and is refused otherwise "
+        "(without it: self-reported)",
+    )
+    p.add_argument(
+        "--checkpoint",
+        metavar="DIR",
+        help="with --reproduce: load this checkpoint folder instead of the recorded path (its "
+        "sha256 must match)",
+    )
     p.add_argument(
         "--register-manifest",
         metavar="PATH|ID",

@@ -3,8 +3,11 @@
 * The data is the JSON view (:func:`agl_bench.leaderboard.views.build_view`) embedded in a
   ``<script type="application/json">`` element with ``<``, ``>``, ``&``, U+2028 and U+2029 written
   as ``\\uXXXX``, so no string in it can close the element.
-* An inline script builds the sections, the sortable tables (click a header; again to reverse) and
-  one per-C SR plot (inline SVG) per track. Every string from the board reaches the page through
+* An inline script builds the sections, the sortable tables (click a header; again to reverse;
+  verified rows carry a tier badge, reproduced or self-reported, and a ``norm.`` column when
+  entries have a normalized score), the track's references (exact random walk, and the blind
+  reference when entries carry one) and one per-C SR plot (inline SVG) per track, with the
+  references drawn as grey lines. Every string from the board reaches the page through
   ``textContent`` or ``setAttribute``, never as markup, so a name holding HTML shows as text.
 * A Content-Security-Policy allows only this page's own script and style (by their sha256): even
   a string that did become markup could not load anything or run a handler.
@@ -60,6 +63,11 @@ td.name { max-width: 320px; overflow: hidden; text-overflow: ellipsis; }
   gap: 4px 16px; font-size: 13px; }
 .legend svg { vertical-align: -2px; margin-right: 4px; }
 .empty { font-style: italic; color: var(--muted); }
+.tier { display: inline-block; font-size: 12px; padding: 0 7px; border-radius: 9px;
+  border: 1px solid var(--line); }
+.tier.reproduced { background: #e3f2e8; border-color: var(--verified); color: #1f5c39; }
+.tier.self-reported { background: #f4f5f7; color: var(--muted); }
+.refs { color: var(--muted); font-size: 13px; margin: 6px 0 0; }
 footer { padding-bottom: 40px; font-size: 13px; }
 """
 
@@ -91,7 +99,8 @@ _JS = """
   data.citations.forEach(function (c, i) { citeNumber[c.key] = i + 1; });
   function cite(entry) { return "[" + (citeNumber[entry.citation.key] || "?") + "]"; }
 
-  function columns(kind, distances) {
+  function isNum(x) { return typeof x === "number" && isFinite(x); }
+  function columns(kind, distances, withNorm) {
     var cols = [{ key: "rank", label: "rank", num: true,
                   value: function (e) { return e.rank; },
                   text: function (e) { return e.rank === null ? "\\u2013" : e.rank; } },
@@ -102,6 +111,9 @@ _JS = """
       cols.push({ key: "agent", label: "agent", num: false,
                   value: function (e) { return e.agent.name.toLowerCase(); },
                   text: function (e) { return e.agent.name; } });
+      cols.push({ key: "tier", label: "tier", num: false, tier: true,
+                  value: function (e) { return e.tier || "self-reported"; },
+                  text: function (e) { return e.tier || "self-reported"; } });
     }
     cols.push({ key: "sr", label: "SR", num: true,
                 value: function (e) { return e.sr; },
@@ -112,6 +124,12 @@ _JS = """
                   }
                   return s;
                 } });
+    if (kind !== "reported" && withNorm) {
+      cols.push({ key: "normalized", label: "norm.", num: true,
+                  value: function (e) { return isNum(e.normalized) ? e.normalized : null; },
+                  text: function (e) { return isNum(e.normalized) ? fixed(e.normalized, 4)
+                                                                  : "\u2013"; } });
+    }
     distances.forEach(function (c) {
       cols.push({ key: "c" + c, label: "C=" + c, num: true, perC: c,
                   value: function (e) { var m = perC(e, c); return m ? m.sr : null; } });
@@ -146,6 +164,9 @@ _JS = """
         td.appendChild(el("span", { "class": "ci" },
                           "[" + fixed(m.ci_low, 3) + ", " + fixed(m.ci_high, 3) + "]"));
       }
+    } else if (col.tier) {
+      var tier = String(col.text(entry));
+      td.appendChild(el("span", { "class": "tier " + tier }, tier));
     } else {
       td.textContent = String(col.text(entry));
     }
@@ -179,7 +200,8 @@ _JS = """
   }
 
   function table(kind, track) {
-    var cols = columns(kind, track.track.distances);
+    var withNorm = track.entries.some(function (e) { return isNum(e.normalized); });
+    var cols = columns(kind, track.track.distances, withNorm);
     var t = el("table", { "class": "board", "data-kind": kind });
     var head = el("tr");
     cols.forEach(function (col) {
@@ -199,6 +221,28 @@ _JS = """
     });
     sortable(t, cols, rows);
     return t;
+  }
+
+  function refText(track) {
+    var ref = track.reference || {};
+    var distances = track.track.distances;
+    function values(per, mean) {
+      var parts = distances.filter(function (c) { return isNum(per[String(c)]); })
+        .map(function (c) { return "C=" + c + " " + fixed(per[String(c)], 4); });
+      return (isNum(mean) ? fixed(mean, 4) + " (" + parts.join(", ") + ")" : parts.join(", "));
+    }
+    var out = [];
+    if (ref.random_walk_sr) {
+      out.push("random walk (exact) SR " + values(ref.random_walk_sr, ref.random_walk_sr_mean));
+    }
+    if (ref.blind_sr) {
+      var kind = ref.blind_exact === true ? "exact"
+               : (ref.blind_exact === false ? "lower bound" : "from results");
+      out.push("blind (" + kind + ") SR " + values(ref.blind_sr, ref.blind_sr_mean));
+    }
+    var text = out.length ? "References: " + out.join("; ") + "." : "";
+    if (ref.ci_method) { text += (text ? " " : "") + "Intervals: " + ref.ci_method + "."; }
+    return text;
   }
 
   function plot(kind, track) {
@@ -227,6 +271,29 @@ _JS = """
                                 "font-size": 12, fill: "#1d232b",
                                 transform: "rotate(-90 12 " + (T + H - B) / 2 + ")" }, "SR"));
     var legend = el("ul", { "class": "legend" });
+    var ref = track.reference || {};
+    [["random_walk_sr", "random walk (exact)", "2 3"], ["blind_sr", "blind reference", "6 3"]]
+      .forEach(function (spec) {
+        var values = ref[spec[0]];
+        if (!values) { return; }
+        var pts = [];
+        distances.forEach(function (c, i) {
+          if (isNum(values[String(c)])) { pts.push(x(i) + "," + y(values[String(c)])); }
+        });
+        if (!pts.length) { return; }
+        var g = svg("g", { "class": "reference" });
+        g.appendChild(svg("title", {}, spec[1]));
+        g.appendChild(svg("polyline", { points: pts.join(" "), fill: "none", stroke: "#8a939d",
+                                        "stroke-width": 1.5, "stroke-dasharray": spec[2] }));
+        s.appendChild(g);
+        var item = el("li");
+        var sw = svg("svg", { width: 18, height: 10 });
+        sw.appendChild(svg("line", { x1: 0, x2: 18, y1: 5, y2: 5, stroke: "#8a939d",
+                                     "stroke-width": 2, "stroke-dasharray": spec[2] }));
+        item.appendChild(sw);
+        item.appendChild(document.createTextNode(spec[1]));
+        legend.appendChild(item);
+      });
     track.entries.forEach(function (entry, k) {
       var color = PALETTE[k % PALETTE.length];
       var g = svg("g", { "class": "series" });
@@ -286,6 +353,8 @@ _JS = """
       var scroll = el("div", { "class": "scroll" });
       scroll.appendChild(table(section.kind, track));
       div.appendChild(scroll);
+      var refLine = refText(track);
+      if (refLine) { div.appendChild(el("p", { "class": "refs" }, refLine)); }
       div.appendChild(plot(section.kind, track));
       sec.appendChild(div);
     });
@@ -341,14 +410,17 @@ def render_html(view: dict[str, Any]) -> str:
 <header>
 <h1>{title}</h1>
 <p class="lede">Active geo-localization: success ratio (SR) per start-to-goal distance C.
-Ranked by {ranking}. Verified entries carry Wilson 95 % intervals; &plusmn; is the standard
+Ranked by {ranking}. Verified entries carry 95 % intervals; &plusmn; is the standard
 deviation over trials. Click a column header to sort; click again to reverse.</p>
 <p id="filters"></p>
 </header>
 <main id="app"><noscript><p>This page draws its tables with JavaScript. <code>agl-bench
 leaderboard --format md</code> prints the same content without it.</p></noscript></main>
 <footer>
-<p>Verified entries were recomputed by agl-bench from their per-episode records. Privileged
+<p>Verified entries were recomputed by agl-bench from their per-episode records. Their tier says
+more: <em>reproduced</em> entries were re-run by agl-bench, and every per-episode record was
+identical; <em>self-reported</em> entries were not re-run (their records are consistent and
+legal, but nothing shows the agent produced them). Privileged
 entries read the goal position and are upper bounds, not methods. Reported entries are copied from
 the papers below and were not recomputed.</p>
 <ol id="references"></ol>

@@ -15,8 +15,21 @@ The checks run in this order and stop at the first failure, with a message sayin
 5. **trajectories**: each record is a legal episode: the path starts at the start cell, moves one
    cell per step (or stays put at the border, an invalid action), ends at the first arrival at the
    goal, and its ``success``, ``steps`` and ``final_distance`` follow from the path and budget;
-6. **duplicate**: no entry of the board has the same results hash
-   (:func:`agl_bench.results.results_hash`).
+6. **reproduction** (only with ``--reproduce``): :func:`agl_bench.reproduce.reproduce` re-runs
+   the recorded agent under the recorded protocol; every per-episode record must be identical;
+7. **duplicate**: no entry of the board has the same results hash
+   (:func:`agl_bench.results.results_hash`). A reproduced submission of a result listed as
+   self-reported upgrades that entry to the reproduced tier instead.
+
+**Tiers.** An entry that passed step 6 is ``reproduced``; every other one is ``self-reported``
+(its records are consistent and legal, but agl-bench did not see the agent produce them). Boards
+written before tiers existed read as self-reported.
+
+**Privilege.** When the agent's name is registered here (a built-in agent, or an installed
+plug-in), whether it is privileged is read from its class, whatever the file says; a file that
+states otherwise is still accepted, placed by the class's value, and the entry keeps the stated
+value as ``agent.stated_privileged``. An agent unknown here keeps the file's value
+(``agent.privilege_from = "results file"``); such an entry cannot be reproduced here either.
 
 A display name (``--name``, default the agent's name) must be 1-80 characters without path
 separators or control characters. Privileged agents (the oracle) are accepted and shown in their
@@ -25,7 +38,7 @@ own section, never ranked. Nothing is written unless every check passes.
 
 from __future__ import annotations
 
-import itertools
+import copy
 import math
 import os
 import unicodedata
@@ -42,11 +55,15 @@ from agl_bench.leaderboard.board import board_for_writing, packaged_board, read_
 from agl_bench.leaderboard.schema import submission_schema, validate
 from agl_bench.leaderboard.views import Track, rank_of
 from agl_bench.manifest import Manifest, verify_manifest
-from agl_bench.results import RESULTS_SCHEMA_VERSION, results_hash
+from agl_bench.protocol import Grid, path_problem
+from agl_bench.results import RESULTS_SCHEMA_VERSION, blind_for, results_hash
 from agl_bench.scoring import score
 
 NAME_MAX = 80
 FLOAT_TOLERANCE = 1e-9
+REPRODUCED = "reproduced"
+SELF_REPORTED = "self-reported"
+TIERS = (REPRODUCED, SELF_REPORTED)
 _BAD_CATEGORIES = ("Cc", "Cf", "Zl", "Zp")  # control, format (bidi overrides...), line breaks
 
 
@@ -60,6 +77,8 @@ class SubmitOutcome:
         rank: Rank within its section and track (None for privileged entries).
         of: Entries in that section and track.
         written: False on a dry run.
+        notes: What the submitter should know (e.g. a privilege the file stated otherwise).
+        upgraded: True when a self-reported entry of the same result became reproduced.
     """
 
     entry: dict[str, Any]
@@ -67,6 +86,13 @@ class SubmitOutcome:
     rank: int | None
     of: int
     written: bool
+    notes: tuple[str, ...] = ()
+    upgraded: bool = False
+
+
+def tier_of(entry: dict[str, Any]) -> str:
+    """``reproduced`` or ``self-reported`` (entries without a tier are self-reported)."""
+    return REPRODUCED if entry.get("tier") == REPRODUCED else SELF_REPORTED
 
 
 # -- names ----------------------------------------------------------------------------------------
@@ -281,7 +307,16 @@ def first_difference(stated: Any, recomputed: Any, where: str) -> str | None:
 
 def check_metrics(doc: dict[str, Any], where: str) -> dict[str, Any]:
     """Step 4: recompute every metric from the records; the stated ones must agree."""
-    recomputed = score(doc["episodes"], doc["protocol"]["distances"])
+    blind = blind_for(doc["protocol"])
+    stated_blind = doc.get("reference", {}).get("blind_sr")
+    if stated_blind is not None:
+        found = first_difference(stated_blind, blind, "reference.blind_sr")
+        if found:
+            raise LeaderboardError(
+                f"{where}: {found}; that is not the exact blind reference of this grid, budget "
+                f"and distance set, so the file was changed after the run"
+            )
+    recomputed = score(doc["episodes"], doc["protocol"]["distances"], blind=blind)
     found = first_difference(doc["metrics"], recomputed, "metrics")
     if found:
         raise LeaderboardError(
@@ -297,7 +332,6 @@ def check_trajectories(doc: dict[str, Any], where: str) -> None:
     """Step 5: every record is an episode the rules allow."""
     rows, cols = doc["protocol"]["grid"]["rows"], doc["protocol"]["grid"]["cols"]
     budget = doc["protocol"]["budget"]
-    n_cells = rows * cols
     for i, rec in enumerate(doc["episodes"]):
         at = f"{where}: episodes[{i}] (episode_id={rec['episode_id']!r}, trial={rec['trial']})"
         path, steps = rec["path"], rec["steps"]
@@ -310,24 +344,9 @@ def check_trajectories(doc: dict[str, Any], where: str) -> None:
                 f"{at}: path holds {len(path)} cells but steps={steps} (a path is the start and "
                 f"one cell per step)"
             )
-        if path[0] != sr * cols + sc:
-            raise LeaderboardError(f"{at}: path starts at cell {path[0]}, not at the start cell")
-        for t, (a, b) in enumerate(itertools.pairwise(path), 1):
-            if not (0 <= a < n_cells and 0 <= b < n_cells):
-                raise LeaderboardError(f"{at}: path step {t} leaves the {rows}x{cols} grid")
-            (ar, ac), (br, bc) = divmod(a, cols), divmod(b, cols)
-            moved = abs(ar - br) + abs(ac - bc)
-            on_border = ar in (0, rows - 1) or ac in (0, cols - 1)
-            if moved > 1 or (moved == 0 and not on_border):
-                raise LeaderboardError(
-                    f"{at}: path step {t} goes from cell {a} to cell {b}; a step moves to a "
-                    f"neighbouring cell, or stays at the border (an invalid action)"
-                )
-            if a == goal:
-                raise LeaderboardError(
-                    f"{at}: the path reaches the goal at step {t - 1} and goes on; an episode "
-                    f"ends when the agent reaches the goal"
-                )
+        problem = path_problem(Grid(rows, cols), path, (sr, sc), (gr, gc), budget)
+        if problem is not None:
+            raise LeaderboardError(f"{at}: {problem}")
         reached = path[-1] == goal
         if rec["success"] != reached:
             raise LeaderboardError(
@@ -348,9 +367,90 @@ def check_trajectories(doc: dict[str, Any], where: str) -> None:
             )
 
 
+# -- privilege ------------------------------------------------------------------------------------
+def check_privilege(agent: dict[str, Any], where: str) -> dict[str, Any]:
+    """The entry's ``agent`` block; privilege from the registered class when the agent is known.
+
+    ``privilege_from`` says where the value came from: ``registry`` (a built-in agent, or a
+    plug-in installed here, declared in its code) or ``results file`` (an agent unknown here:
+    the file's word). A registered agent whose file states another value keeps that value as
+    ``stated_privileged``; the entry is placed by the class's value.
+    """
+    from agl_bench.agent_record import registry_class, registry_origin
+
+    name = agent.get("registry_name") or agent["name"]
+    stated = bool(agent["privileged"])
+    block: dict[str, Any] = {
+        "name": agent["name"],
+        "privileged": stated,
+        "stochastic": agent["stochastic"],
+    }
+    origin = registry_origin(name) if isinstance(name, str) else None
+    if origin is None:
+        block["privilege_from"] = "results file"
+        return block
+    try:
+        cls = registry_class(name)
+    except AglError as exc:
+        raise LeaderboardError(
+            f"{where}: agent.name={name!r} is a registered agent here ({origin}), but it cannot "
+            f"be loaded to read whether it is privileged ({exc}); repair that install and submit "
+            f"again"
+        ) from None
+    actual = bool(getattr(cls, "privileged", False))
+    block.update(privileged=actual, privilege_from="registry", origin=origin)
+    if actual != stated:
+        block["stated_privileged"] = stated
+    return block
+
+
+def privilege_note(entry: dict[str, Any]) -> str | None:
+    """A sentence for the submitter when the file's privilege was overruled, else None."""
+    agent = entry["agent"]
+    if "stated_privileged" not in agent:
+        return None
+    stated = "true" if agent["stated_privileged"] else "false"
+    origin = agent.get("origin", "registry")
+    if agent["privileged"]:
+        placed = "placed among the privileged upper bounds (not ranked)"
+    else:
+        placed = "ranked as a method"
+    return (
+        f"agent.privileged={stated} in the results file, but agent {agent['name']!r} ({origin}) "
+        f"declares privileged={str(agent['privileged']).lower()} in its code: {placed}"
+    )
+
+
 # -- the entry ------------------------------------------------------------------------------------
 def _text_or_none(value: Any) -> str | None:
     return value if isinstance(value, str) else None
+
+
+def normalized_mean(metrics: dict[str, Any]) -> float | None:
+    """The mean normalized score of some metrics (``metrics.normalized``), when it is a number."""
+    value: Any = metrics.get("normalized")
+    if isinstance(value, dict):
+        value = value.get("mean", value.get("sr"))
+    return float(value) if _is_number(value) else None
+
+
+def entry_reference(doc: dict[str, Any], distances: Sequence[int]) -> dict[str, Any]:
+    """The blind reference of a results file (``reference.blind_sr`` per C and its mean), when
+    it has one; empty otherwise."""
+    reference = doc.get("reference")
+    if not isinstance(reference, dict):
+        return {}
+    out: dict[str, Any] = {}
+    blind = reference.get("blind_sr")
+    if isinstance(blind, dict):
+        per_c = {str(c): blind[str(c)] for c in distances if _is_number(blind.get(str(c)))}
+        if per_c:
+            out["blind_sr"] = per_c
+    if out and _is_number(reference.get("blind_sr_mean")):
+        out["blind_sr_mean"] = reference["blind_sr_mean"]
+    if out and isinstance(reference.get("blind_exact"), bool):
+        out["blind_exact"] = reference["blind_exact"]
+    return out
 
 
 def make_entry(
@@ -359,20 +459,18 @@ def make_entry(
     metrics: dict[str, Any],
     name: str,
     submitted: str,
+    where: str = "results file",
 ) -> dict[str, Any]:
-    """The verified board entry of a checked results document."""
+    """The verified board entry of a checked results document (tier ``self-reported``)."""
     digest = results_hash(doc)
     protocol, dataset, prov = doc["protocol"], doc["dataset"], doc["provenance"]
     keep = ("sr", "n", "successes", "ci_low", "ci_high", "spl")
-    return {
+    entry: dict[str, Any] = {
         "id": f"v-{digest[:16]}",
         "kind": "verified",
+        "tier": SELF_REPORTED,
         "name": name,
-        "agent": {
-            "name": doc["agent"]["name"],
-            "privileged": doc["agent"]["privileged"],
-            "stochastic": doc["agent"]["stochastic"],
-        },
+        "agent": check_privilege(doc["agent"], where),
         "track": {
             "dataset": manifest.dataset,
             "dataset_version": manifest.version,
@@ -391,7 +489,9 @@ def make_entry(
         "n": metrics["n"],
         "trial_sr_mean": metrics["trial_sr_mean"],
         "trial_sr_std": metrics["trial_sr_std"],
-        "per_distance": {c: {k: m[k] for k in keep} for c, m in metrics["per_distance"].items()},
+        "per_distance": {
+            c: {k: m[k] for k in keep if k in m} for c, m in metrics["per_distance"].items()
+        },
         "results_sha256": digest,
         "submitted": submitted,
         "checked_by": f"agl-bench {__version__}",
@@ -400,6 +500,52 @@ def make_entry(
             for key in ("agl_bench_version", "git_commit", "started")
         },
     }
+    norm = normalized_mean(metrics)
+    if norm is not None:
+        entry["normalized"] = norm
+    if isinstance(metrics.get("ci_method"), str):
+        entry["ci_method"] = metrics["ci_method"]
+    reference = entry_reference(doc, protocol["distances"])
+    if reference:
+        entry["reference"] = reference
+    return entry
+
+
+# -- 6. reproduction ------------------------------------------------------------------------------
+def check_reproduced(
+    doc: dict[str, Any], manifest: Manifest, where: str, checkpoint: str | None = None
+) -> Any:
+    """Step 6: re-run the agent; every record must be identical. Returns the report."""
+    from agl_bench.reproduce import reproduce
+
+    try:
+        report = reproduce(doc, manifest, checkpoint=checkpoint, where=where)
+    except LeaderboardError:
+        raise
+    except AglError as exc:
+        raise LeaderboardError(
+            f"{exc} (--reproduce could not re-run it; submit without --reproduce to list it as "
+            f"self-reported)"
+        ) from None
+    if not report.ok:
+        raise LeaderboardError(
+            f"{where}: {report.summary()}. The records are not what agent "
+            f"{report.agent!r} produces on this install, so the result cannot enter the "
+            f"reproduced tier; submit the file `agl-bench run` wrote, or submit without "
+            f"--reproduce to list it as self-reported"
+        )
+    return report
+
+
+def mark_reproduced(entry: dict[str, Any], n_records: int, when: str) -> dict[str, Any]:
+    """Put ``entry`` in the reproduced tier (in place) and return it."""
+    entry["tier"] = REPRODUCED
+    entry["reproduction"] = {
+        "checked_by": f"agl-bench {__version__}",
+        "records": n_records,
+        "when": when,
+    }
+    return entry
 
 
 def verify_results(
@@ -409,8 +555,11 @@ def verify_results(
     name: str | None = None,
     where: str = "results file",
     submitted: str | None = None,
+    reproduce: bool = False,
+    checkpoint: str | None = None,
 ) -> dict[str, Any]:
-    """Run checks 1-5 on a parsed results document; return the entry it would become.
+    """Run checks 1-5 (and 6 with ``reproduce``) on a parsed results document; return the entry
+    it would become.
 
     Args:
         doc: The parsed results file.
@@ -419,6 +568,10 @@ def verify_results(
         name: Display name (default: the agent's name).
         where: How messages name the file.
         submitted: Submission time (default: now, UTC).
+        reproduce: Re-run the agent; the entry is ``reproduced`` when every record is
+            identical, and the submission is refused otherwise.
+        checkpoint: With ``reproduce``: the checkpoint folder to load instead of the recorded
+            path (its sha256 must match the recorded one).
     """
     if name is not None:
         check_name(name)
@@ -430,25 +583,45 @@ def verify_results(
     check_trajectories(checked, where)
     display = check_name(name if name is not None else checked["agent"]["name"], "name")
     when = submitted or datetime.now(timezone.utc).isoformat(timespec="seconds")
-    return make_entry(checked, m, metrics, display, when)
+    entry = make_entry(checked, m, metrics, display, when, where)
+    if reproduce:
+        # A duplicate fails before the long re-run (a self-reported one would be upgraded).
+        _add({**entry, "tier": REPRODUCED}, where)(copy.deepcopy(board))
+        report = check_reproduced(checked, m, where, checkpoint)
+        mark_reproduced(entry, report.n_records, when)
+    return entry
 
 
 def _add(entry: dict[str, Any], where: str) -> Any:
-    def change(board: dict[str, Any]) -> tuple[None, bool]:
+    """The board change that adds ``entry``; it returns the upgraded entry or None."""
+
+    def change(board: dict[str, Any]) -> tuple[dict[str, Any] | None, bool]:
         sha = entry["track"]["manifest_sha256"]
         if sha not in board["known_manifests"]:
             raise LeaderboardError(
                 f"{where}: manifest {sha[:12]} was removed from the leaderboard while checking; "
                 f"submit again"
             )
-        for other in board["entries"]:
-            if other.get("results_sha256") == entry["results_sha256"]:
-                raise LeaderboardError(
-                    f"{where} is already on the leaderboard as {other['name']!r} (id "
-                    f"{other['id']}, submitted {other['submitted']}): same results hash "
-                    f"{entry['results_sha256'][:12]}; a result is listed once"
-                )
-        board["entries"].append(entry)
+        entries = board["entries"]
+        for i, other in enumerate(entries):
+            if other.get("results_sha256") != entry["results_sha256"]:
+                continue
+            if tier_of(entry) == REPRODUCED and tier_of(other) == SELF_REPORTED:
+                # Same result, now reproduced: the entry moves up a tier and keeps its name.
+                upgraded = {**entry, "name": other["name"], "submitted": other["submitted"]}
+                entries[i] = upgraded
+                return upgraded, True
+            hint = (
+                ""
+                if tier_of(entry) == REPRODUCED or tier_of(other) == REPRODUCED
+                else "; submit it with --reproduce to move it to the reproduced tier"
+            )
+            raise LeaderboardError(
+                f"{where} is already on the leaderboard as {other['name']!r} (id "
+                f"{other['id']}, {tier_of(other)}, submitted {other['submitted']}): same results "
+                f"hash {entry['results_sha256'][:12]}; a result is listed once{hint}"
+            )
+        entries.append(entry)
         return None, True
 
     return change
@@ -461,8 +634,10 @@ def submit(
     manifest: Manifest | str | None = None,
     dry_run: bool = False,
     submitted: str | None = None,
+    reproduce: bool = False,
+    checkpoint: str | None = None,
 ) -> SubmitOutcome:
-    """Check ``results`` (steps 1-6) and add it to the board at ``leaderboard``.
+    """Check ``results`` (steps 1-7) and add it to the board at ``leaderboard``.
 
     Args:
         results: The results file.
@@ -472,6 +647,10 @@ def submit(
         manifest: The manifest the run used (default: resolved by ``dataset.manifest_id``).
         dry_run: Check only; write nothing.
         submitted: Submission time (default: now, UTC).
+        reproduce: Re-run the agent first (step 6); the entry enters the ``reproduced`` tier,
+            or the submission is refused when a record differs. Without it the entry is
+            ``self-reported``.
+        checkpoint: With ``reproduce``: the checkpoint folder to load (default: the recorded one).
     """
     if name is not None:
         check_name(name)
@@ -479,17 +658,21 @@ def submit(
     board = read_board(board_path) if board_path.exists() else packaged_board()
     where = str(results)
     doc = read_json(results, "results file", LeaderboardError)
-    entry = verify_results(doc, board, manifest, name, where, submitted)
+    entry = verify_results(doc, board, manifest, name, where, submitted, reproduce, checkpoint)
     change = _add(entry, where)
     if dry_run:
-        change(board)  # the duplicate check, on a copy that is never written
+        upgraded = change(board)[0]  # the duplicate check, on a copy that is never written
         written = False
     else:
-        update_board(board_path, change)
+        upgraded = update_board(board_path, change)
         board = read_board(board_path)
         written = True
-    rank, of = rank_of(board["entries"], entry["id"])
-    return SubmitOutcome(entry, board_path, rank, of, written)
+    final = upgraded if upgraded is not None else entry
+    rank, of = rank_of(board["entries"], final["id"])
+    note = privilege_note(final)
+    return SubmitOutcome(
+        final, board_path, rank, of, written, (note,) if note else (), upgraded is not None
+    )
 
 
 # -- known manifests ------------------------------------------------------------------------------

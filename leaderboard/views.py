@@ -2,25 +2,31 @@
 
 Entries fall into three sections that are never mixed, in every view:
 
-* ``verified``: recomputed by ``agl-bench submit`` from per-episode records;
+* ``verified``: recomputed by ``agl-bench submit`` from per-episode records, in one of two
+  *tiers*, both ranked and shown on every row: ``reproduced`` (agl-bench re-ran the agent and
+  every record was identical) and ``self-reported`` (not re-run);
 * ``privileged``: verified, but the agent reads the goal position (the oracle); an upper bound,
   shown apart and not ranked;
 * ``reported``: numbers copied from a paper, with the citation; not recomputed.
 
 Within a section, entries are grouped by *track* (dataset or manifest, split, grid, budget, goal
 modality, distance set): only entries of one track are comparable. Each track is ranked by mean
-SR over its distance set, best first; equal SRs share a rank.
+SR over its distance set, best first; equal SRs share a rank. Each track carries its references:
+the exact random-walk SR (computed here from the grid, budget and distances) and, when its
+entries' results carried one, the blind reference; a ``norm.`` column (the mean normalized score)
+appears when entries carry ``normalized``. Keys an entry lacks are not shown.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import unicodedata
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from agl_bench.errors import LeaderboardError, closest, unknown
+from agl_bench.errors import AglError, LeaderboardError, closest, unknown
 from agl_bench.leaderboard.schema import LEADERBOARD_SCHEMA_VERSION
 from agl_bench.protocol import MODALITIES
 from agl_bench.tables import f3, f4, table
@@ -43,6 +49,15 @@ SECTIONS: tuple[tuple[str, str, str], ...] = (
     ),
 )
 SECTION_KINDS = tuple(kind for kind, _, _ in SECTIONS)
+
+#: (tier, what it proves), in display order; entries without a tier are self-reported.
+TIERS: tuple[tuple[str, str], ...] = (
+    ("reproduced", "agl-bench re-ran the agent and every per-episode record was identical"),
+    (
+        "self-reported",
+        "numbers follow from legal per-episode records, but agl-bench did not re-run the agent",
+    ),
+)
 
 _DATASET_ORDER = ("masa", "mm-gag", "xbd-pre", "xbd-disaster")
 
@@ -112,6 +127,58 @@ def section_of(entry: dict[str, Any]) -> str:
     return "privileged" if entry["agent"].get("privileged") else "verified"
 
 
+def tier_of(entry: dict[str, Any]) -> str | None:
+    """``reproduced`` or ``self-reported`` for a verified entry (no tier: self-reported); None
+    for a reported one."""
+    if entry["kind"] == "reported":
+        return None
+    return "reproduced" if entry.get("tier") == "reproduced" else "self-reported"
+
+
+def _number(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+@functools.lru_cache(maxsize=64)
+def _random_walk(rows: int, cols: int, budget: int, distances: tuple[int, ...]) -> dict[str, float]:
+    from agl_bench.protocol import Grid
+    from agl_bench.reference import random_walk_sr
+
+    sr = random_walk_sr(Grid(rows, cols), budget, distances)
+    return {str(c): round(float(sr[c]), 6) for c in distances}
+
+
+def track_reference(track: Track, entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """A track's references: the exact random-walk SR per C and its mean (computed here), and the
+    blind reference of the first entry that carries one (``reference.blind_sr``)."""
+    out: dict[str, Any] = {}
+    try:
+        random = _random_walk(track.rows, track.cols, track.budget, track.distances)
+    except (AglError, ValueError, KeyError):  # a track the reference cannot handle: none shown
+        random = {}
+    if random:
+        out["random_walk_sr"] = random
+        out["random_walk_sr_mean"] = round(sum(random.values()) / len(random), 6)
+    for entry in entries:
+        ref = entry.get("reference")
+        blind = ref.get("blind_sr") if isinstance(ref, dict) else None
+        if not isinstance(blind, dict) or not blind:
+            continue
+        per_c = {str(c): blind[str(c)] for c in track.distances if _number(blind.get(str(c)))}
+        if not per_c:
+            continue
+        out["blind_sr"] = per_c
+        mean = ref.get("blind_sr_mean") if isinstance(ref, dict) else None
+        out["blind_sr_mean"] = mean if _number(mean) else round(sum(per_c.values()) / len(per_c), 6)
+        if isinstance(ref, dict) and isinstance(ref.get("blind_exact"), bool):
+            out["blind_exact"] = ref["blind_exact"]
+        break
+    methods = sorted({e["ci_method"] for e in entries if isinstance(e.get("ci_method"), str)})
+    if methods:
+        out["ci_method"] = "; ".join(methods)
+    return out
+
+
 def ranked(entries: Iterable[dict[str, Any]], with_rank: bool = True) -> list[dict[str, Any]]:
     """Entries best first (mean SR, then name), each a copy with ``rank`` (ties share a rank)."""
     ordered = sorted(entries, key=lambda e: (-round(e["sr"], 6), e["name"].casefold(), e["id"]))
@@ -160,28 +227,25 @@ def build_view(
         if modality not in MODALITIES:
             raise unknown("modality", modality, MODALITIES)
         entries = [e for e in entries if e["track"]["modality"] == modality]
+    entries = [e if tier_of(e) is None else {**e, "tier": tier_of(e)} for e in entries]
     sections = []
     for kind, title, description in SECTIONS:
         mine = [e for e in entries if section_of(e) == kind]
         tracks = sorted({Track.of(e) for e in mine}, key=Track.sort_key)
-        sections.append(
-            {
-                "kind": kind,
-                "title": title,
-                "description": description,
-                "tracks": [
-                    {
-                        "label": track.label(),
-                        "track": track.to_json(),
-                        "entries": ranked(
-                            (e for e in mine if Track.of(e) == track),
-                            with_rank=kind != "privileged",
-                        ),
-                    }
-                    for track in tracks
-                ],
-            }
-        )
+        rows = []
+        for track in tracks:
+            ordered = ranked(
+                (e for e in mine if Track.of(e) == track), with_rank=kind != "privileged"
+            )
+            rows.append(
+                {
+                    "label": track.label(),
+                    "track": track.to_json(),
+                    "reference": track_reference(track, ordered),
+                    "entries": ordered,
+                }
+            )
+        sections.append({"kind": kind, "title": title, "description": description, "tracks": rows})
     citations: dict[str, str] = {}
     for e in entries:
         if "citation" in e:
@@ -190,6 +254,7 @@ def build_view(
         "leaderboard_schema_version": LEADERBOARD_SCHEMA_VERSION,
         "title": board.get("title", "agl-bench leaderboard"),
         "ranking": "mean SR over the track's distance set, best first; equal SRs share a rank",
+        "tiers": [{"tier": t, "description": d} for t, d in TIERS],
         "filters": {"dataset": dataset, "modality": modality},
         "sections": sections,
         "citations": [{"key": k, "text": v} for k, v in citations.items()],
@@ -245,20 +310,59 @@ def _rows(
                 + [source]
             )
         return headers, rows, "rl" + "r" * (len(per_c) + 1) + "l"
-    headers = ["rank", "name", "agent", "SR", *per_c, "trials", "n", "results"]
+    norm = has_normalized(track)
+    headers = ["rank", "name", "agent", "tier", "SR", *(["norm."] if norm else []), *per_c]
+    headers += ["trials", "n", "results"]
     for e in track["entries"]:
         rows.append(
             ["-" if e["rank"] is None else str(e["rank"]), e["name"], e["agent"]["name"]]
-            + [_mean_sr(e)]
+            + [str(tier_of(e)), _mean_sr(e)]
+            + ([_normalized(e)] if norm else [])
             + [_per_c(e, c) for c in distances]
             + [str(e["trials"]), str(e.get("n", "")), e["results_sha256"][:12]]
         )
-    return headers, rows, "rll" + "r" * (len(per_c) + 3) + "l"
+    return headers, rows, "rlll" + "r" * (len(per_c) + 3 + int(norm)) + "l"
+
+
+def has_normalized(track: dict[str, Any]) -> bool:
+    """True when some entry of a view's track carries a mean normalized score."""
+    return any(_number(e.get("normalized")) for e in track["entries"])
+
+
+def _normalized(entry: dict[str, Any]) -> str:
+    value = entry.get("normalized")
+    return f4(value) if _number(value) else "-"
+
+
+def _ref_values(values: dict[str, Any], mean: Any, distances: Sequence[int]) -> str:
+    per_c = ", ".join(f"C={c} {f4(values[str(c)])}" for c in distances if str(c) in values)
+    return f"{f4(mean)} ({per_c})" if _number(mean) else per_c
+
+
+def reference_lines(track: dict[str, Any]) -> list[str]:
+    """The track's references in words (random walk, blind, interval method); [] when none."""
+    ref = track.get("reference") or {}
+    distances = track["track"]["distances"]
+    parts = []
+    if ref.get("random_walk_sr"):
+        values = _ref_values(ref["random_walk_sr"], ref.get("random_walk_sr_mean"), distances)
+        parts.append(f"random walk (exact) SR {values}")
+    if ref.get("blind_sr"):
+        exact = ref.get("blind_exact")
+        kind = "exact" if exact is True else ("lower bound" if exact is False else "from results")
+        values = _ref_values(ref["blind_sr"], ref.get("blind_sr_mean"), distances)
+        parts.append(f"blind ({kind}) SR {values}")
+    lines = ["references: " + "; ".join(parts)] if parts else []
+    if ref.get("ci_method"):
+        lines.append(f"intervals: {ref['ci_method']}")
+    return lines
 
 
 _INTRO = (
-    "Ranked by mean SR over each track's distance set (SR per C, Wilson 95 % intervals; "
-    "± is the std over trials)."
+    "Ranked by mean SR over each track's distance set (SR per C with 95 % intervals; "
+    "± is the std over trials). Tier: reproduced = agl-bench re-ran the agent and every "
+    "record was identical; self-reported = consistent, legal records, not re-run. "
+    "norm. = mean of (SR - blind) / (1 - blind) over C, where shown."
 )
 _EMPTY = "no entries yet; add one with `agl-bench submit RESULTS.json`"
 
@@ -275,6 +379,7 @@ def render_table(view: dict[str, Any]) -> str:
             headers, rows, align = _rows(section["kind"], track, cites)
             safe = [[plain(cell) for cell in row] for row in rows]
             lines += ["", plain(track["label"]), table(headers, safe, align)]
+            lines += [plain(line) for line in reference_lines(track)]
     if view["citations"]:
         lines.append("")
         lines += [f"[{cites[c['key']]}] {plain(c['text'])}" for c in view["citations"]]
@@ -317,6 +422,9 @@ def render_markdown(view: dict[str, Any]) -> str:
             lines.append("| " + " | ".join(headers) + " |")
             lines.append("|" + "|".join(rule) + "|")
             lines += ["| " + " | ".join(md_escape(c) for c in row) + " |" for row in rows]
+            refs = reference_lines(track)
+            if refs:
+                lines += ["", *(f"_{md_escape(line)}_  " for line in refs)]
     if view["citations"]:
         lines += ["", "## References", ""]
         lines += [f"{cites[c['key']]}. {md_escape(c['text'])}" for c in view["citations"]]

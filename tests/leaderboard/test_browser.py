@@ -140,6 +140,8 @@ def test_page_loads_sorts_shows_sections_and_injection_is_inert(driver: Any, pag
         assert section.is_displayed()
     assert "GOMAA-Geo" in reported.text and "GOMAA-Geo" not in verified.text
     assert "oracle" in privileged.text
+    badges = verified.find_elements(By.CSS_SELECTOR, "tbody td span.tier")
+    assert badges and {b.text for b in badges} == {"self-reported"}  # plain submits: one tier
     assert len(reported.find_elements(By.CSS_SELECTOR, "table.board")) == 8
     assert len(driver.find_elements(By.CSS_SELECTOR, ".plot svg polyline")) >= 28
 

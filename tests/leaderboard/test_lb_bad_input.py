@@ -15,7 +15,7 @@ from lb_helpers import write_json
 from agl_bench.errors import LeaderboardError
 from agl_bench.leaderboard.submit import submit
 from agl_bench.manifest import Manifest
-from agl_bench.scoring import score
+from agl_bench.results import rescore
 
 Doc = dict[str, Any]
 
@@ -30,7 +30,7 @@ def _refused(
 
 
 def _rescore(doc: Doc) -> None:
-    doc["metrics"] = score(doc["episodes"], doc["protocol"]["distances"])
+    doc["metrics"] = rescore(doc)
 
 
 # -- raw files ------------------------------------------------------------------------------------

@@ -29,7 +29,14 @@ def test_accepted_entry_is_verified_and_recomputed(
     assert len(entries) == 1
     entry = entries[0]
     assert entry["name"] == "my random"
-    assert entry["agent"] == {"name": "random", "privileged": False, "stochastic": True}
+    assert entry["agent"] == {
+        "name": "random",
+        "privileged": False,
+        "stochastic": True,
+        "privilege_from": "registry",
+        "origin": "built-in",
+    }
+    assert entry["tier"] == "self-reported"
     assert entry["results_sha256"] == results_hash(doc)
     assert entry["id"] == "v-" + results_hash(doc)[:16]
     assert entry["track"]["manifest_sha256"] == lb_manifest.sha256

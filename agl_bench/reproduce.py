@@ -1,0 +1,397 @@
+"""``agl-bench reproduce``: run the agent of a results file again and compare every record.
+
+A results file records what a re-run needs (see :mod:`agl_bench.agent_record`): the agent's
+registry name, origin, package and constructor arguments, the checkpoint's sha256 for learned
+agents, and, in ``dataset`` and ``protocol``, the manifest hash, split, budget, distances, goal
+modality, trials, seeds and evaluator. :func:`reproduce`
+
+1. loads the manifest (by ``dataset.manifest_id``, or the one given) and checks its sha256;
+2. checks that the agent is installed here from the same origin and package version, and that
+   the checkpoint it loads has the recorded sha256 (the message names the value that differs and
+   what to install or pass);
+3. re-runs the agent with :func:`agl_bench.runner.run_agent` under the recorded protocol;
+4. compares every per-episode record, every key, in the order ``(trial, episode_id)``.
+
+The comparison is exact (JSON values, so ``true`` is not ``1``). It proves that this code and
+this agent produce these records; it needs a deterministic evaluator, not a particular one.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from agl_bench import __version__
+from agl_bench.agent_record import (
+    BUILT_IN,
+    CHECKPOINT_FILES,
+    DISTRIBUTION,
+    checkpoint_sha256,
+    loaded_checkpoint,
+    normalise_distribution,
+    package_of,
+)
+from agl_bench.errors import AglError, ResultsError
+from agl_bench.io import canonical_json
+from agl_bench.manifest import Manifest
+
+#: Keys of the ``agent`` block that a re-run needs.
+NEEDED = ("origin", "package", "kwargs")
+_SHOW = 160
+
+
+def _short(value: Any) -> str:
+    text = canonical_json(value) if _is_json(value) else repr(value)
+    return text if len(text) <= _SHOW else text[: _SHOW - 3] + "..."
+
+
+def _is_json(value: Any) -> bool:
+    try:
+        canonical_json(value)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+@dataclass(frozen=True)
+class Difference:
+    """The first place where the re-run differs from the results file.
+
+    Attributes:
+        episode_id: The episode.
+        trial: The trial.
+        key: The record's key that differs; None when the whole record is on one side only.
+        stated: The results file's value (None when absent).
+        rerun: The re-run's value (None when absent).
+        reason: What differs, in words.
+    """
+
+    episode_id: str
+    trial: int
+    key: str | None
+    stated: Any
+    rerun: Any
+    reason: str
+
+    def __str__(self) -> str:
+        return f"episode {self.episode_id!r}, trial {self.trial}: {self.reason}"
+
+
+@dataclass(frozen=True)
+class ReproduceReport:
+    """What a re-run showed.
+
+    Attributes:
+        agent: The agent's registry name.
+        n_records: Records in the results file.
+        n_rerun: Records of the re-run.
+        n_differing: Records (episode and trial) that differ or are on one side only.
+        difference: The first difference in ``(trial, episode_id)`` order; None when identical.
+        notes: Things worth knowing that do not decide the outcome (e.g. another agl-bench).
+        rerun: The re-run's results document.
+    """
+
+    agent: str
+    n_records: int
+    n_rerun: int
+    n_differing: int
+    difference: Difference | None
+    notes: tuple[str, ...] = ()
+    rerun: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def ok(self) -> bool:
+        """True when every record of the re-run is identical to the results file's."""
+        return self.difference is None
+
+    def summary(self) -> str:
+        if self.ok:
+            return f"reproduced: {self.n_records} records identical"
+        total = max(self.n_records, self.n_rerun)
+        return (
+            f"not reproduced: {self.n_differing} of {total} records differ; first difference: "
+            f"{self.difference}"
+        )
+
+
+# -- the checks before the re-run -----------------------------------------------------------------
+def _field(doc: dict[str, Any], block: str, where: str) -> dict[str, Any]:
+    value = doc.get(block)
+    if not isinstance(value, dict):
+        raise ResultsError(f"{where} has no {block!r} object; it is not an agl-bench results file")
+    return value
+
+
+def resolve_manifest_for(
+    doc: dict[str, Any], manifest: Manifest | str | None, where: str = "results file"
+) -> Manifest:
+    """The manifest of a results file (``dataset.manifest_id`` unless given), its sha256 checked."""
+    dataset = _field(doc, "dataset", where)
+    if isinstance(manifest, Manifest):
+        m = manifest
+    else:
+        from agl_bench.datasets import resolve_manifest
+
+        spec = manifest or dataset.get("manifest_id")
+        if not isinstance(spec, str):
+            raise ResultsError(f"{where} has no dataset.manifest_id; pass --manifest PATH")
+        m = resolve_manifest(spec, quiet=True)
+    sha = dataset.get("manifest_sha256")
+    if m.sha256 != sha:
+        raise AglError(
+            f"{where} was made on manifest {str(sha)[:12]} (dataset.manifest_sha256), but "
+            f"{m.path} has sha256 {m.sha256[:12]}; pass --manifest PATH with the manifest the "
+            f"run used"
+        )
+    return m
+
+
+def check_installed(
+    agent: dict[str, Any], where: str = "results file"
+) -> tuple[str, dict[str, Any]]:
+    """The registry name and constructor arguments of the recorded agent, after checking that it
+    is installed here from the same origin and package version."""
+    from agl_bench.agents import AGENTS, load_plugins
+
+    name = agent.get("registry_name") or agent.get("name")
+    if not isinstance(name, str):
+        raise ResultsError(f"{where} has no agent.name")
+    missing = [key for key in NEEDED if key not in agent]
+    if missing:
+        raise ResultsError(
+            f"{where}: agent.{missing[0]} is missing, so the run cannot be repeated (the file was "
+            f"written before agl-bench recorded {', '.join(NEEDED)}); run it again with "
+            f"`agl-bench run --agent {name}` and reproduce that file"
+        )
+    origin, package, kwargs = agent["origin"], agent["package"], agent["kwargs"]
+    if origin is None:
+        raise ResultsError(
+            f"{where}: agent.origin is null: agent {name!r} was an object passed to run_agent, "
+            f"not built from the agent registry, so it cannot be re-run by name; run it with "
+            f"`agl-bench run --agent NAME` (a built-in or an installed plug-in)"
+        )
+    if not isinstance(kwargs, dict):
+        raise ResultsError(
+            f"{where}: agent.kwargs is {kwargs!r}: the constructor arguments were not JSON, so "
+            f"the agent cannot be built again; pass JSON arguments (e.g. a checkpoint path)"
+        )
+    if not isinstance(package, dict) or not isinstance(package.get("name"), str):
+        raise ResultsError(f"{where}: agent.package={package!r} is not {{name, version}}")
+    stated_version = package.get("version")
+    install = f"pip install '{package['name']}=={stated_version}'"
+    load_plugins()
+    if name not in AGENTS:
+        if origin == BUILT_IN:
+            raise AglError(
+                f"{where}: agent {name!r} is a built-in agent of {package['name']} "
+                f"{stated_version}, but not of the agl-bench {__version__} installed here; "
+                f"{install}"
+            )
+        raise AglError(
+            f"{where}: agent {name!r} comes from the distribution {origin!r} "
+            f"(agent.origin), which is not installed here; {install}"
+        )
+    here_origin = AGENTS.entry(name).origin
+    if normalise_distribution(here_origin) != normalise_distribution(str(origin)):
+        raise AglError(
+            f"{where}: agent.origin={origin!r}, but agent {name!r} here comes from "
+            f"{here_origin!r}; {install} (and uninstall the other)"
+        )
+    here = package_of(here_origin)
+    assert here is not None
+    if normalise_distribution(str(here["name"])) != normalise_distribution(package["name"]):
+        raise AglError(
+            f"{where}: agent.package.name={package['name']!r}, but agent {name!r} is provided "
+            f"by {here['name']!r} here; {install}"
+        )
+    if here["version"] != stated_version:
+        raise AglError(
+            f"{where}: agent.package.version={stated_version!r}, but {here['name']} "
+            f"{here['version']} is installed here; install the version the run used: {install}"
+        )
+    return name, kwargs
+
+
+def check_checkpoint(agent_doc: dict[str, Any], agent: Any, where: str = "results file") -> None:
+    """The checkpoint the rebuilt agent loaded has the recorded sha256 (learned agents)."""
+    learned, folder = loaded_checkpoint(agent)
+    stated = agent_doc.get("checkpoint_sha256")
+    if not learned:
+        if stated is not None:
+            raise AglError(
+                f"{where} records agent.checkpoint_sha256, but agent {agent.name!r} as built here "
+                f"loads no checkpoint; install the agent version the run used"
+            )
+        return
+    if folder is None:
+        raise AglError(f"agent {agent.name!r} was built with an in-memory model; nothing to check")
+    if not isinstance(stated, dict):
+        raise ResultsError(
+            f"{where}: agent.checkpoint_sha256 is {stated!r}: the run used an in-memory model or "
+            f"an agl-bench that did not hash checkpoints, so its weights cannot be checked; run "
+            f"it again with `agl-bench run --agent {agent.name} --checkpoint DIR`"
+        )
+    here = checkpoint_sha256(folder)
+    for name in CHECKPOINT_FILES:
+        if here[name] != stated.get(name):
+            raise AglError(
+                f"{where}: agent.checkpoint_sha256[{name!r}]={str(stated.get(name))[:12]}..., but "
+                f"{folder / name} has sha256 {here[name][:12]}...: not the checkpoint the run "
+                f"loaded; pass --checkpoint DIR with that checkpoint (the run's "
+                f"agent.kwargs={agent_doc.get('kwargs')!r})"
+            )
+
+
+def _protocol(doc: dict[str, Any], where: str) -> dict[str, Any]:
+    protocol = _field(doc, "protocol", where)
+    dataset = _field(doc, "dataset", where)
+    seeds = protocol.get("seeds")
+    trials = protocol.get("trials")
+    if not isinstance(trials, int) or not isinstance(seeds, list) or len(seeds) != trials:
+        raise ResultsError(f"{where}: protocol.trials and protocol.seeds do not match")
+    if not seeds or seeds != [seeds[0] + t for t in range(trials)]:
+        raise ResultsError(
+            f"{where}: protocol.seeds={seeds} are not consecutive; `agl-bench run --seed S` "
+            f"runs trial t with seed S + t, so these records did not come from one run"
+        )
+    return {
+        "split": dataset.get("split"),
+        "budget": protocol.get("budget"),
+        "distances": protocol.get("distances"),
+        "modality": protocol.get("modality"),
+        "trials": trials,
+        "seed": seeds[0],
+        "mode": protocol.get("evaluator", "auto"),
+    }
+
+
+# -- the comparison -------------------------------------------------------------------------------
+def _keyed(records: Sequence[Any], side: str) -> tuple[dict[tuple[int, str], dict[str, Any]], Any]:
+    """Records by ``(trial, episode_id)``, and the first key that appears twice (or None)."""
+    out: dict[tuple[int, str], dict[str, Any]] = {}
+    twice = None
+    for i, rec in enumerate(records):
+        if not isinstance(rec, dict):
+            raise ResultsError(f"{side} episodes[{i}] is not an object")
+        trial, eid = rec.get("trial"), rec.get("episode_id")
+        if not isinstance(trial, int) or isinstance(trial, bool) or not isinstance(eid, str):
+            raise ResultsError(
+                f"{side} episodes[{i}] has no integer trial and string episode_id "
+                f"(trial={trial!r}, episode_id={eid!r})"
+            )
+        if (trial, eid) in out and twice is None:
+            twice = (trial, eid)
+        out[(trial, eid)] = rec
+    return out, twice
+
+
+def _record_difference(
+    key: tuple[int, str], stated: dict[str, Any] | None, rerun: dict[str, Any] | None
+) -> Difference | None:
+    trial, eid = key
+    if stated is None:
+        reason = "the re-run has this record; the results file does not"
+        return Difference(eid, trial, None, None, rerun, reason)
+    if rerun is None:
+        reason = "the results file has this record; the re-run does not"
+        return Difference(eid, trial, None, stated, None, reason)
+    keys = list(rerun) + [k for k in stated if k not in rerun]
+    for k in keys:
+        if k not in stated:
+            return Difference(
+                eid, trial, k, None, rerun[k], f"key {k!r} is missing from the results file"
+            )
+        if k not in rerun:
+            return Difference(
+                eid, trial, k, stated[k], None, f"key {k!r} is in the results file, not the re-run"
+            )
+        if canonical_json(stated[k]) != canonical_json(rerun[k]):
+            return Difference(
+                eid,
+                trial,
+                k,
+                stated[k],
+                rerun[k],
+                f"{k}: the results file states {_short(stated[k])}, the re-run gives "
+                f"{_short(rerun[k])}",
+            )
+    return None
+
+
+def compare_records(stated: Sequence[Any], rerun: Sequence[Any]) -> tuple[Difference | None, int]:
+    """``(first difference, records that differ)``, in ``(trial, episode_id)`` order."""
+    mine, twice = _keyed(stated, "the results file's")
+    theirs, _ = _keyed(json.loads(canonical_json(list(rerun))), "the re-run's")
+    if twice is not None:
+        trial, eid = twice
+        first = Difference(eid, trial, None, None, None, "the results file holds it twice")
+        return first, max(1, len(stated) - len(mine))
+    found: Difference | None = None
+    count = 0
+    for key in sorted(set(mine) | set(theirs)):
+        diff = _record_difference(key, mine.get(key), theirs.get(key))
+        if diff is not None:
+            count += 1
+            found = found or diff
+    return found, count
+
+
+# -- the whole ------------------------------------------------------------------------------------
+def reproduce(
+    doc: dict[str, Any],
+    manifest: Manifest | str | None = None,
+    *,
+    checkpoint: str | None = None,
+    progress: bool = False,
+    where: str = "results file",
+) -> ReproduceReport:
+    """Re-run the agent of a results document and compare every per-episode record.
+
+    Args:
+        doc: The parsed results file.
+        manifest: The manifest the run used (loaded, a path or an id); default
+            ``dataset.manifest_id``.
+        checkpoint: A checkpoint folder to load instead of ``agent.kwargs.checkpoint`` (e.g. the
+            same checkpoint downloaded elsewhere); its sha256 must still match.
+        progress: Show a progress bar.
+        where: How messages name the file.
+
+    Raises:
+        AglError: When the run cannot be repeated here: another manifest, the agent or its
+            package version not installed, another checkpoint. The message says which value
+            differs and what to install.
+    """
+    from agl_bench.agents import make_agent
+    from agl_bench.runner import run_agent
+
+    if not isinstance(doc, dict):
+        raise ResultsError(f"{where} must hold a JSON object (an agl-bench results file)")
+    agent_doc = _field(doc, "agent", where)
+    records = doc.get("episodes")
+    if not isinstance(records, list):
+        raise ResultsError(f"{where} has no 'episodes' list")
+    m = resolve_manifest_for(doc, manifest, where)
+    name, kwargs = check_installed(agent_doc, where)
+    if checkpoint is not None:
+        kwargs = {**kwargs, "checkpoint": str(checkpoint)}
+    settings = _protocol(doc, where)
+    agent = make_agent(name, **kwargs)
+    check_checkpoint(agent_doc, agent, where)
+    rerun = run_agent(agent, m, progress=progress, agent_kwargs=kwargs, **settings)
+    difference, n_differing = compare_records(records, rerun["episodes"])
+    notes: list[str] = []
+    prov = doc.get("provenance") if isinstance(doc.get("provenance"), dict) else {}
+    stated_version = (prov or {}).get("agl_bench_version")
+    if agent_doc.get("origin") != BUILT_IN and stated_version not in (None, __version__):
+        notes.append(f"the run used {DISTRIBUTION} {stated_version}; the re-run used {__version__}")
+    return ReproduceReport(
+        agent=name,
+        n_records=len(records),
+        n_rerun=len(rerun["episodes"]),
+        n_differing=n_differing,
+        difference=difference,
+        notes=tuple(notes),
+        rerun=dict(rerun),
+    )
