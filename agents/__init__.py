@@ -20,6 +20,11 @@ ENTRY_POINT_GROUP = "agl_bench.agents"
 AGENTS: Registry[Any] = Registry("agent")
 AGENTS.add("random", "agl_bench.agents.random_agent:RandomAgent", "uniform over valid actions")
 AGENTS.add(
+    "blind",
+    "agl_bench.agents.blind:BlindAgent",
+    "exact blind optimum: a fixed path per start; never looks",
+)
+AGENTS.add(
     "oracle",
     "agl_bench.agents.oracle:OracleAgent",
     "shortest path to the goal (privileged: reads the goal position)",
@@ -87,13 +92,35 @@ def load_plugins() -> list[str]:
 
 
 def make_agent(name: str, **kwargs: Any) -> Any:
-    """Build the agent registered as ``name`` (built-in or plug-in)."""
+    """Build the agent registered as ``name`` (built-in or plug-in).
+
+    A plug-in may be a class or a ready object; one that defines only ``act`` (and maybe
+    ``reset``) runs with the defaults of :func:`~agl_bench.agents.base.as_agent`: its
+    entry-point name, not privileged, stochastic.
+    """
+    from agl_bench.agents.base import as_agent
+
     load_plugins()
-    cls = AGENTS.get(name)
-    try:
-        return cls(**kwargs)
-    except TypeError as exc:
-        raise AglError(f"agent {name!r} cannot be built with {sorted(kwargs)}: {exc}") from None
+    target = AGENTS.get(name)
+    if isinstance(target, type) or (callable(target) and not hasattr(target, "act")):
+        try:
+            obj = target(**kwargs)
+        except TypeError as exc:
+            raise AglError(f"agent {name!r} cannot be built with {sorted(kwargs)}: {exc}") from None
+    else:
+        if kwargs:
+            raise AglError(
+                f"agent {name!r} is an object, not a class: it takes no {sorted(kwargs)}"
+            )
+        obj = target
+    return as_agent(obj, name)
+
+
+def check_agent(agent: Any, **kwargs: Any) -> Any:
+    """Run the agent checker (:func:`agl_bench.agents.check.check_agent`)."""
+    from agl_bench.agents.check import check_agent as run_checks
+
+    return run_checks(agent, **kwargs)
 
 
 def describe(name: str) -> str:

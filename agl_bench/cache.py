@@ -390,17 +390,3 @@ class SplitEmbeddings:
             size = tuple(self.store.area(episode.area_id).cell_px)
             self._ground[rel] = self.cache.ground(self.manifest, [rel], size)[0]  # type: ignore[arg-type]
         return self._ground[rel]
-
-    def batch_patches(self, batch: Any) -> np.ndarray:
-        """``(n, dim)`` vectors under the agents of a :class:`~agl_bench.evaluate.BatchState`."""
-        if getattr(batch, "_emb_area", None) is None:
-            batch._emb_area = np.array([self.cells.index_of(e.area_id) for e in batch.episodes])
-            batch._emb_win = np.array([e.window for e in batch.episodes], dtype=np.int64)
-        win = batch._emb_win
-        return self.cells.lookup(
-            batch._emb_area, batch.positions[:, 0] + win[:, 0], batch.positions[:, 1] + win[:, 1]
-        )
-
-    def batch_goals(self, batch: Any) -> np.ndarray:
-        """``(n, dim)`` goal vectors of a batch's episodes."""
-        return np.stack([self.goal(e) for e in batch.episodes])

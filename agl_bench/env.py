@@ -168,6 +168,7 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
         self._path = [self._cell_index(task.start)]
         self._done = False
         self._goal_obs = self._make_goal(task)
+        self._token = hashlib.sha256(f"{self._salt}|{task.episode_id}".encode()).hexdigest()[:16]
         return self._obs(), self._info()
 
     def step(self, action: int) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
@@ -302,10 +303,9 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
 
     def _info(self) -> dict[str, Any]:
         task = self.task
-        token = hashlib.sha256(f"{self._salt}|{task.episode_id}".encode()).hexdigest()[:16]
         info: dict[str, Any] = {
             "action_mask": self.grid.action_mask(*self._pos),
-            "episode": token,
+            "episode": self._token,
             "step": self._step,
             "position": self._pos,
         }

@@ -15,6 +15,7 @@ Rules (see ``docs/protocol.md``):
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -112,16 +113,33 @@ class Grid:
         return abs(a[0] - b[0]) + abs(a[1] - b[1])
 
     # -- moves -----------------------------------------------------------------------------------
+    @cached_property
+    def _tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per cell and action: the mask, the cell moved to and whether the move was valid, all
+        computed once from :func:`action_masks` / :func:`apply_actions` (one definition)."""
+        cells = np.array([(r, c) for r in range(self.rows) for c in range(self.cols)])
+        masks = action_masks(self, cells).reshape(self.rows, self.cols, N_ACTIONS)
+        moved = np.zeros((self.rows, self.cols, N_ACTIONS, 2), dtype=np.int64)
+        valid = np.zeros((self.rows, self.cols, N_ACTIONS), dtype=bool)
+        for a in range(N_ACTIONS):
+            new, ok = apply_actions(self, cells, np.full(len(cells), a))
+            moved[:, :, a] = new.reshape(self.rows, self.cols, 2)
+            valid[:, :, a] = ok.reshape(self.rows, self.cols)
+        return masks, moved, valid
+
     def action_mask(self, row: int, col: int) -> np.ndarray:
         """Valid actions at ``(row, col)`` as a bool array of length 4 (action order)."""
-        return action_masks(self, np.array([[row, col]]))[0]
+        return self._tables[0][row, col].copy()
 
     def move(self, row: int, col: int, action: int) -> tuple[int, int, bool]:
         """Apply ``action``; returns ``(new_row, new_col, valid)``. Invalid moves stay put."""
         if not 0 <= int(action) < N_ACTIONS:
             raise ProtocolError(f"action must be 0..3 (up, right, down, left), got action={action}")
-        new, valid = apply_actions(self, np.array([[row, col]]), np.array([int(action)]))
-        return int(new[0, 0]), int(new[0, 1]), bool(valid[0])
+        if not (0 <= row < self.rows and 0 <= col < self.cols):
+            raise ProtocolError(f"cell (row={row}, col={col}) is outside the {self.label()} grid")
+        _, moved, valid = self._tables
+        a = int(action)
+        return int(moved[row, col, a, 0]), int(moved[row, col, a, 1]), bool(valid[row, col, a])
 
     # -- pairs -------------------------------------------------------------------------------------
     def check_distance(self, distance: int) -> None:
@@ -261,14 +279,19 @@ def dense_reward(
         old_sq_dist: Squared Euclidean distance (in cells) to the goal before the step.
         new_sq_dist: Squared Euclidean distance after the step.
     """
-    one = dense_rewards(
-        np.array([reached_goal]),
-        np.array([moved]),
-        np.array([revisit]),
-        np.array([old_sq_dist]),
-        np.array([new_sq_dist]),
-    )
-    return float(one[0])
+    return _DENSE_TABLE()[bool(reached_goal), bool(moved), bool(revisit), new_sq_dist < old_sq_dist]
+
+
+@functools.cache
+def _DENSE_TABLE() -> dict[tuple[bool, ...], float]:
+    """:func:`dense_rewards` on every combination of its four conditions (scalar fast path)."""
+    out = {}
+    for combo in itertools.product([False, True], repeat=4):
+        reached, moved, revisit, closer = combo
+        old, new = (1, 0) if closer else (0, 1)
+        args = (np.array([reached]), np.array([moved]), np.array([revisit]))
+        out[combo] = float(dense_rewards(*args, np.array([old]), np.array([new]))[0])
+    return out
 
 
 def sparse_reward(reached_goal: bool) -> float:

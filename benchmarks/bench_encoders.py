@@ -45,33 +45,34 @@ class GreedyEmbeddingAgent(Agent):
     stochastic = False
 
     def __init__(self, features: Any) -> None:
-        self.features = features  # cold: an Encoder; cached: SplitEmbeddings
+        self.features = features  # cold: an Encoder; cached: an EmbeddingCache
 
     def reset_batch(self, batch: Any, seed: int) -> None:
-        self.rng = np.random.default_rng(seed)
+        self.rng = batch.rng
         self.goal = self._goals(batch)
         self.last = np.full(batch.n, -np.inf)
 
     def _goals(self, batch: Any) -> np.ndarray:
-        if isinstance(self.features, SplitEmbeddings):
-            return self.features.batch_goals(batch)
+        if isinstance(self.features, EmbeddingCache):
+            return np.asarray(batch.goal_vectors(self.features))
         goals = batch.goals()
         return self.features.encode(goals, batch.modality)
 
     def _patches(self, batch: Any) -> np.ndarray:
-        if isinstance(self.features, SplitEmbeddings):
-            return self.features.batch_patches(batch)
+        if isinstance(self.features, EmbeddingCache):
+            return np.asarray(batch.patch_vectors(self.features))
         return self.features.encode_aerial(batch.patches())
 
     def act_batch(self, batch: Any) -> np.ndarray:
         sim = (self._patches(batch) * self.goal).sum(1)
         keep = sim >= self.last
         self.last = sim
-        scores = self.rng.random((batch.n, 4)) + batch.action_mask * 2.0
-        prev = batch.last_actions
+        mask = np.asarray(batch.action_mask)
+        scores = self.rng.random(4) + mask * 2.0
+        prev = np.asarray(batch.last_actions)
         has_prev = prev >= 0
         scores[np.arange(batch.n)[keep & has_prev], prev[keep & has_prev]] += 1.0
-        scores[~batch.action_mask] = -1.0
+        scores[~mask] = -1.0
         return scores.argmax(1)
 
 
@@ -180,8 +181,9 @@ def main() -> None:
             t0 = time.perf_counter()
             SplitEmbeddings(cache, manifest, "test", modality)
             fill = time.perf_counter() - t0
-            feats = SplitEmbeddings(EmbeddingCache(enc, tmp / "cache"), manifest, "test", modality)
-            cached = run_eval(GreedyEmbeddingAgent(feats), manifest, modality)
+            cached = run_eval(
+                GreedyEmbeddingAgent(EmbeddingCache(enc, tmp / "cache")), manifest, modality
+            )
             print(
                 f"| {name} | {modality} | {cold:.2f} | {fill:.2f} | {cached:.3f} | "
                 f"{cold / cached:.0f}x |"

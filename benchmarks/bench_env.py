@@ -31,8 +31,9 @@ import numpy as np
 
 import agl_bench
 from agl_bench.agents import make_agent
+from agl_bench.agents.base import TaskSpec
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.evaluate import BatchState, evaluate, run_batched_arrays
+from agl_bench.evaluate import evaluate, run_batched_arrays
 from agl_bench.manifest import Manifest, load_manifest
 from agl_bench.specs import Episode
 
@@ -81,11 +82,10 @@ def bench_core(manifest: Manifest, n: int) -> float:
     starts, goals = rows[:, :2].copy(), rows[:, 2:].copy()
     agent = make_agent("random")
 
-    def factory(**arrays: np.ndarray) -> BatchState:
-        return BatchState(grid, 10, "aerial", [], goal_positions=None, _store=None, **arrays)  # type: ignore[arg-type]
-
+    spec = TaskSpec(grid, 10, "aerial", (32, 32, 3), (6,))
+    seeds = list(range(n))
     t0 = time.perf_counter()
-    _, steps, _ = run_batched_arrays(agent, grid, 10, starts, goals, factory, seed=0)
+    _, steps, _ = run_batched_arrays(agent, spec, starts, goals, None, seeds)
     return float(steps.sum()) / (time.perf_counter() - t0)
 
 

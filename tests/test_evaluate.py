@@ -88,8 +88,8 @@ def test_small_chunks_give_valid_runs(manifest: Manifest) -> None:
 
 
 def test_text_goals_reach_a_batched_agent(manifest: Manifest) -> None:
-    from agl_bench.agents.random_agent import RandomAgent
     from agl_bench.agents.base import BatchView as BatchState
+    from agl_bench.agents.random_agent import RandomAgent
 
     seen: list[object] = []
 

@@ -77,7 +77,7 @@ class ReadsEpisodeId(Agent):
     stochastic = False
 
     def act(self, observation: dict[str, Any], info: dict[str, Any]) -> int:
-        info["episode_id"]  # noqa: B018 (the attempt is the test)
+        info["episode_id"]
         return 0
 
 
@@ -245,7 +245,7 @@ def test_episode_random_streams_are_independent_of_their_neighbours() -> None:
     assert np.array_equal(together[1], alone[0])
     r = EpisodeRandom(list(range(20_000)))
     u = r.random(2)
-    assert 0 <= u.min() and u.max() < 1 and abs(u.mean() - 0.5) < 0.01
+    assert u.min() >= 0 and u.max() < 1 and abs(u.mean() - 0.5) < 0.01
     picks = r.choice(np.array([[True, False, True, True]] * 20_000))
     assert set(np.unique(picks)) == {0, 2, 3}
     counts = np.bincount(picks, minlength=4)[[0, 2, 3]] / 20_000

@@ -12,6 +12,7 @@ import pytest
 from agent_helpers import TinyEncoder
 
 from agl_bench.agents import make_agent
+from agl_bench.agents.check import check_agent
 from agl_bench.agents.gomaa.gasp import distance_reducing, position_features, sample_walks
 from agl_bench.agents.training import TrainJob, train_agent
 from agl_bench.errors import CheckpointError, TrainingError
@@ -175,6 +176,8 @@ def test_each_ablation_trains_and_runs(agent: str, trained: Path, tiny_manifest,
     built = make_agent(agent, checkpoint=str(tmp_path / agent), encoder=TinyEncoder())
     run = evaluate(built, tiny_manifest, split="test", trials=1)
     _check_valid(run, Grid(5, 5))
+    report = check_agent(built, tiny_manifest, budget=10, episodes=30, gym_episodes=8)
+    assert report.ok, report.failures()
     with pytest.raises(CheckpointError, match=agent):
         make_agent("gomaa", checkpoint=str(tmp_path / agent), encoder=TinyEncoder())
 
@@ -207,3 +210,11 @@ def test_sparse_reward_world() -> None:
         assert feats.shape == (16, 3 + 6)
         done = terminated | truncated
         world.reset(done)
+
+
+@pytest.mark.parametrize("agent", ["gomaa", "llm-geo"])
+def test_the_agent_checker_passes(agent: str, trained: Path, tiny_manifest) -> None:
+    built = make_agent(agent, checkpoint=str(trained), encoder=TinyEncoder())
+    report = check_agent(built, tiny_manifest, budget=10, episodes=30, gym_episodes=8)
+    assert report.ok, report.failures()
+    assert {r.name: r.status for r in report.results}["no-leak"] == "pass"

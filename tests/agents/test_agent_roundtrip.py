@@ -102,3 +102,14 @@ def test_airloc_is_aerial_only(trained, tiny_manifest, tiny_encoder) -> None:
     agent = make_agent("airloc", checkpoint=str(out), encoder=tiny_encoder)
     with pytest.raises(ProtocolError, match="not applicable"):
         evaluate(agent, tiny_manifest, split="test", modality="text", trials=1)
+
+
+@pytest.mark.parametrize("agent", ["ppo", "airloc", "dit"])
+def test_the_agent_checker_passes(agent, trained, tiny_manifest) -> None:
+    """Valid actions, determinism, batched = gym, order and batch independence, no leak."""
+    from agl_bench.agents.check import check_agent
+
+    built = make_agent(agent, checkpoint=str(trained[agent][0]), encoder=TinyEncoder())
+    report = check_agent(built, tiny_manifest, budget=10, episodes=30, gym_episodes=8)
+    assert report.ok, report.failures()
+    assert {r.name: r.status for r in report.results}["no-leak"] == "pass"
