@@ -91,6 +91,22 @@ def _splitmix(x: np.ndarray) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
+def splitmix_int(x: int) -> int:
+    """:func:`_splitmix` on one Python int (the same numbers, for the one-episode fast path)."""
+    z = (x + 0x9E3779B97F4A7C15) & _MASK64
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK64
+    return z ^ (z >> 31)
+
+
+_BITS = np.array([1, 2, 4, 8], dtype=np.int64)
+#: For each of the 16 masks (bit a = action a valid): how many actions are valid, and the k-th one.
+_COUNTS = np.array([bin(m).count("1") for m in range(16)], dtype=np.int64)
+_NTH_VALID = np.array(
+    [([a for a in range(4) if m >> a & 1] + [0] * 4)[:4] for m in range(16)], dtype=np.int64
+)
+
+
 class EpisodeRandom:
     """Counter-based uniform numbers, one independent stream per episode.
 
@@ -105,8 +121,11 @@ class EpisodeRandom:
     __slots__ = ("_count", "_keys")
 
     def __init__(self, seeds: Sequence[int] | np.ndarray | int) -> None:
-        raw = np.atleast_1d(np.asarray(seeds, dtype=object)).astype(object)
-        keys = np.array([int(s) & _MASK64 for s in raw], dtype=np.uint64)
+        try:  # the common case: seeds in 0 .. 2**63 - 1 (what the evaluator draws)
+            keys = np.atleast_1d(np.asarray(seeds, dtype=np.int64)).astype(np.uint64)
+        except (OverflowError, TypeError, ValueError):
+            raw = np.atleast_1d(np.asarray(seeds, dtype=object))
+            keys = np.array([int(s) & _MASK64 for s in raw], dtype=np.uint64)
         with np.errstate(over="ignore"):
             self._keys = _splitmix(keys)
         self._count = 0
@@ -117,6 +136,14 @@ class EpisodeRandom:
 
     def random(self, k: int = 1) -> np.ndarray:
         """``(n, k)`` float64 uniforms in ``[0, 1)``; each call advances every stream by ``k``."""
+        if len(self._keys) == 1:  # one episode (the gym loop): plain ints, same numbers
+            key = int(self._keys[0])
+            out = [
+                (splitmix_int((key + j * 0x9E3779B97F4A7C15) & _MASK64) >> 11) * (1.0 / (1 << 53))
+                for j in range(self._count, self._count + k)
+            ]
+            self._count += k
+            return np.array([out])
         j = np.arange(self._count, self._count + k, dtype=np.uint64)
         self._count += k
         with np.errstate(over="ignore"):
@@ -124,14 +151,15 @@ class EpisodeRandom:
         return (z >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
 
     def choice(self, mask: np.ndarray) -> np.ndarray:
-        """``(n,)`` actions uniform among the valid ones of each ``(n, 4)`` mask row."""
-        mask = np.asarray(mask, dtype=bool).reshape(self.n, -1)
+        """``(n,)`` actions uniform among the valid ones of each ``(n, 4)`` mask row: the
+        ``floor(u * count)``-th valid action, in action order, for one uniform ``u`` per episode
+        (action 0 where no action is valid)."""
+        mask = np.asarray(mask, dtype=bool).reshape(self.n, 4)
         u = self.random(1)[:, 0]
-        counts = mask.sum(axis=1)
+        code = mask @ _BITS
+        counts = _COUNTS[code]
         pick = np.minimum((u * counts).astype(np.int64), np.maximum(counts - 1, 0))
-        ranks = np.cumsum(mask, axis=1) - 1
-        hit = mask & (ranks == pick[:, None])
-        return np.where(counts > 0, hit.argmax(axis=1), 0)
+        return _NTH_VALID[code, pick]
 
 
 # -- the batched view ------------------------------------------------------------------------------

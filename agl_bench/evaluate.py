@@ -35,7 +35,9 @@ from agl_bench.agents.base import (
     EpisodeRandom,
     PrivilegedBatchView,
     TaskSpec,
+    _splitmix,
     as_agent,
+    splitmix_int,
     supports_batch,
 )
 from agl_bench.areas import AreaStore
@@ -65,11 +67,24 @@ def gc_paused() -> Iterator[None]:
             gc.enable()
 
 
+def episode_key(episode_id: str) -> int:
+    """A 64-bit hash of an episode id (sha256), the episode's part of its seed."""
+    digest = hashlib.sha256(f"agl-bench/v1|episode|{episode_id}".encode()).digest()
+    return int.from_bytes(digest[:8], "little")
+
+
 def episode_seed(trial_seed: int, episode_id: str) -> int:
     """The seed of one episode's random stream: a function of ``(trial seed, episode id)`` alone,
-    so no result depends on batch size, episode order or sharding."""
-    digest = hashlib.sha256(f"agl-bench/v1|episode|{int(trial_seed)}|{episode_id}".encode())
-    return int.from_bytes(digest.digest()[:8], "little") >> 2
+    so no result depends on batch size, episode order or sharding (``< 2**62``)."""
+    mixed = splitmix_int(episode_key(episode_id) ^ splitmix_int(int(trial_seed) & (2**64 - 1)))
+    return mixed >> 2
+
+
+def episode_seeds(trial_seed: int, keys: np.ndarray) -> np.ndarray:
+    """:func:`episode_seed` of many episodes at once, from their :func:`episode_key` values."""
+    t = np.uint64(splitmix_int(int(trial_seed) & (2**64 - 1)))
+    with np.errstate(over="ignore"):
+        return (_splitmix(keys ^ t) >> np.uint64(2)).astype(np.int64)
 
 
 class _World:
@@ -186,7 +201,7 @@ def make_view(
     source: Any,
     spec: TaskSpec,
     arrays: dict[str, np.ndarray],
-    seeds: Sequence[int],
+    seeds: Sequence[int] | np.ndarray,
     goals: np.ndarray | None = None,
 ) -> BatchView:
     """The view an agent gets; a privileged one (with the goals) only for a privileged run."""
@@ -301,6 +316,7 @@ def evaluate(
     spec = TaskSpec(manifest.grid, budget, modality, (*first.cell_px, 3), tuple(wanted), privileged)
     agent.setup(spec)
     seeds = [seed + t for t in range(n_trials)]
+    keys = np.array([episode_key(e.episode_id) for e in episodes], dtype=np.uint64)
     records: list[Record] = []
     bar = tqdm(total=len(episodes) * n_trials, unit="ep", disable=not progress, desc=agent.name)
     with gc_paused():
@@ -308,9 +324,17 @@ def evaluate(
             if mode == "batched":
                 for start in range(0, len(episodes), batch_size):
                     chunk = episodes[start : start + batch_size]
+                    chunk_seeds = episode_seeds(trial_seed, keys[start : start + batch_size])
                     records.extend(
                         _run_batched(
-                            agent, chunk, store, spec, trial, trial_seed, blank_observations
+                            agent,
+                            chunk,
+                            store,
+                            spec,
+                            trial,
+                            trial_seed,
+                            chunk_seeds,
+                            blank_observations,
                         )
                     )
                     bar.update(len(chunk))
@@ -385,7 +409,7 @@ def run_batched_arrays(
     starts: np.ndarray,
     goals: np.ndarray,
     source: Any,
-    seeds: Sequence[int],
+    seeds: Sequence[int] | np.ndarray,
     reset_seed: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The vectorised core: returns ``(success, steps, paths)``; ``paths`` is ``(n, B+1)`` cell
@@ -424,11 +448,12 @@ def run_batched_arrays(
         actions = actions.astype(np.int64)
         moved, _valid = apply_actions(grid, pos, actions)
         live = active.copy()
-        pos[live] = moved[live]
+        # Whole-array updates (np.where / in place), no boolean gather-scatter.
+        np.copyto(pos, moved, where=live[:, None])
         steps += live
-        arrays["last_actions"][live] = actions[live]
-        arrays["actions"][live, t] = actions[live]
-        paths[live, t + 1] = pos[live, 0] * grid.cols + pos[live, 1]
+        np.copyto(arrays["last_actions"], actions, where=live)
+        arrays["actions"][:, t] = np.where(live, actions, -1)
+        paths[:, t + 1] = np.where(live, pos[:, 0] * grid.cols + pos[:, 1], -1)
         reached = live & (pos[:, 0] == goals[:, 0]) & (pos[:, 1] == goals[:, 1])
         success |= reached
         active &= ~reached
@@ -445,12 +470,12 @@ def _run_batched(
     spec: TaskSpec,
     trial: int,
     trial_seed: int,
+    seeds: np.ndarray,
     blank: bool = False,
 ) -> list[Record]:
     grid = spec.grid
     starts = np.array([e.start for e in episodes], dtype=np.int64)
     goals = np.array([e.goal for e in episodes], dtype=np.int64)
-    seeds = [episode_seed(trial_seed, e.episode_id) for e in episodes]
     source = (_BlankWorld if blank else _World)(episodes, store, spec.modality)
     success, steps, paths = run_batched_arrays(
         agent, spec, starts, goals, source, seeds, reset_seed=trial_seed

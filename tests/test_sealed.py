@@ -241,8 +241,27 @@ def test_random_is_identical_on_both_paths(manifest: Manifest) -> None:
 
 def test_episode_random_streams_are_independent_of_their_neighbours() -> None:
     together = EpisodeRandom([1, 2, 3]).random(4)
-    alone = EpisodeRandom([2]).random(4)
+    alone = EpisodeRandom([2]).random(4)  # the one-episode fast path: the same numbers
     assert np.array_equal(together[1], alone[0])
+    pair = EpisodeRandom([5, 2**61 + 7])
+    one = EpisodeRandom([2**61 + 7])
+    for _ in range(3):
+        assert np.array_equal(pair.random(2)[1], one.random(2)[0])
+
+
+def test_episode_seeds_are_the_same_one_by_one_and_all_at_once() -> None:
+    from agl_bench.evaluate import episode_key, episode_seed, episode_seeds
+
+    ids = [f"test/a{i}/C{4 + i % 5}/{i % 5}" for i in range(50)]
+    keys = np.array([episode_key(e) for e in ids], dtype=np.uint64)
+    for trial_seed in (0, 1, 12345):
+        batch = episode_seeds(trial_seed, keys)
+        assert batch.tolist() == [episode_seed(trial_seed, e) for e in ids]
+        assert batch.min() >= 0 and batch.max() < 2**62
+    assert episode_seed(0, ids[0]) != episode_seed(1, ids[0])
+
+
+def test_episode_random_is_uniform_and_choice_only_picks_valid_actions() -> None:
     r = EpisodeRandom(list(range(20_000)))
     u = r.random(2)
     assert u.min() >= 0 and u.max() < 1 and abs(u.mean() - 0.5) < 0.01
