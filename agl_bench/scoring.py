@@ -238,7 +238,9 @@ def cluster_intervals(
             centre = float(np.mean([(estimate[j] - b) / (1.0 - b) for j, b in pairs]))
             half = z * math.sqrt(var) / len(pairs)
             lo, hi = min(lo, centre - half), max(hi, centre + half)
-        return lo, hi
+        # Stay inside what the score can be: SR in [0, 1] maps to [mean of -b / (1 - b), 1].
+        floor = float(np.mean([-b / (1.0 - b) for _, b in pairs]))
+        return max(lo, floor), min(hi, 1.0)
 
     sr_ci = joint(list(range(k)), [0.0] * k) if k else (0.0, 1.0)
     normalized_ci: tuple[float, float] | None = None
