@@ -12,8 +12,8 @@ Entries fall into three sections that are never mixed, in every view:
 Within a section, entries are grouped by *track* (dataset or manifest, split, grid, budget, goal
 modality, distance set): only entries of one track are comparable. Each track is ranked by mean
 SR over its distance set, best first; equal SRs share a rank. Each track carries its references:
-the exact random-walk SR (computed here from the grid, budget and distances) and, when its
-entries' results carried one, the blind reference; a ``norm.`` column (the mean normalized score)
+the exact random-walk SR and the exact blind optimum (both computed here from the grid, budget
+and distances, never taken from an entry); a ``norm.`` column (the mean normalized score)
 appears when entries carry ``normalized``. Keys an entry lacks are not shown.
 """
 
@@ -148,9 +148,21 @@ def _random_walk(rows: int, cols: int, budget: int, distances: tuple[int, ...]) 
     return {str(c): round(float(sr[c]), 6) for c in distances}
 
 
+@functools.lru_cache(maxsize=64)
+def _blind(
+    rows: int, cols: int, budget: int, distances: tuple[int, ...]
+) -> tuple[dict[str, float], float, bool]:
+    from agl_bench.protocol import Grid
+    from agl_bench.reference import blind_reference
+
+    ref = blind_reference(Grid(rows, cols), budget, distances)
+    per_c = {str(c): round(float(ref.sr[c]), 6) for c in distances}
+    return per_c, round(float(ref.mean), 6), bool(ref.exact)
+
+
 def track_reference(track: Track, entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """A track's references: the exact random-walk SR per C and its mean (computed here), and the
-    blind reference of the first entry that carries one (``reference.blind_sr``)."""
+    """A track's references, computed here from its grid, budget and distances: the exact
+    random-walk SR per C and its mean, and the exact blind optimum (or its proven lower bound)."""
     out: dict[str, Any] = {}
     try:
         random = _random_walk(track.rows, track.cols, track.budget, track.distances)
@@ -159,20 +171,12 @@ def track_reference(track: Track, entries: Sequence[dict[str, Any]]) -> dict[str
     if random:
         out["random_walk_sr"] = random
         out["random_walk_sr_mean"] = round(sum(random.values()) / len(random), 6)
-    for entry in entries:
-        ref = entry.get("reference")
-        blind = ref.get("blind_sr") if isinstance(ref, dict) else None
-        if not isinstance(blind, dict) or not blind:
-            continue
-        per_c = {str(c): blind[str(c)] for c in track.distances if _number(blind.get(str(c)))}
-        if not per_c:
-            continue
-        out["blind_sr"] = per_c
-        mean = ref.get("blind_sr_mean") if isinstance(ref, dict) else None
-        out["blind_sr_mean"] = mean if _number(mean) else round(sum(per_c.values()) / len(per_c), 6)
-        if isinstance(ref, dict) and isinstance(ref.get("blind_exact"), bool):
-            out["blind_exact"] = ref["blind_exact"]
-        break
+    try:
+        blind = _blind(track.rows, track.cols, track.budget, track.distances)
+    except (AglError, ValueError, KeyError):
+        blind = None
+    if blind is not None:
+        out["blind_sr"], out["blind_sr_mean"], out["blind_exact"] = blind
     methods = sorted({e["ci_method"] for e in entries if isinstance(e.get("ci_method"), str)})
     if methods:
         out["ci_method"] = "; ".join(methods)

@@ -103,6 +103,14 @@ def page(
     return out
 
 
+def _click(driver: Any, element: Any) -> None:
+    """Scroll the element into view first, as a person would (wide boards scroll sideways)."""
+    driver.execute_script(
+        "arguments[0].scrollIntoView({block: 'center', inline: 'center'})", element
+    )
+    element.click()
+
+
 def _open(driver: Any, path: Path) -> None:
     from selenium.webdriver.support.ui import WebDriverWait
 
@@ -149,14 +157,14 @@ def test_page_loads_sorts_shows_sections_and_injection_is_inert(driver: Any, pag
     start = _srs(table)
     assert start == sorted(start, reverse=True)  # ranked: best first
     sr_header = table.find_element(By.CSS_SELECTOR, 'th[data-key="sr"]')
-    sr_header.find_element(By.TAG_NAME, "button").click()
+    _click(driver, sr_header.find_element(By.TAG_NAME, "button"))
     assert sr_header.get_attribute("aria-sort") == "ascending"
     assert _srs(table) == sorted(start)
-    sr_header.find_element(By.TAG_NAME, "button").click()
+    _click(driver, sr_header.find_element(By.TAG_NAME, "button"))
     assert sr_header.get_attribute("aria-sort") == "descending"
     assert _srs(table) == sorted(start, reverse=True)
     name_header = table.find_element(By.CSS_SELECTOR, 'th[data-key="name"] button')
-    name_header.click()
+    _click(driver, name_header)
     names = _names(table)
     assert names == sorted(names, key=str.lower)
 

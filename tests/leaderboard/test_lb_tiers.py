@@ -184,9 +184,11 @@ def test_every_view_shows_the_tier(tiered: Path) -> None:
     assert "<em>reproduced</em>" in page and "<em>self-reported</em>" in page
 
 
-def test_references_are_shown_when_the_results_carry_them(
+def test_references_are_computed_for_every_track(
     tiered: Path, tmp_path: Path, lb_manifest: Manifest, docs: dict[str, Doc]
 ) -> None:
+    """Both references come from the track's grid, budget and distances, not from the entries:
+    an entry cannot change them, and reported rows (papers) get them too."""
     board = read_board(tiered)
     view = build_view(board)
     track = next(s for s in view["sections"] if s["kind"] == "verified")["tracks"][0]
@@ -194,22 +196,21 @@ def test_references_are_shown_when_the_results_carry_them(
     # The random walk is exact and always there (PROTOCOL.md: 0.1446 at C=4, 5x5, B=10).
     assert ref["random_walk_sr"]["4"] == pytest.approx(0.1446, abs=5e-5)
     assert "random walk (exact) SR" in render(view, "table")
-    blind = docs["random0"].get("reference", {}).get("blind_sr")
-    entry = next(e for e in board["entries"] if e["name"] == "alpha")
-    if blind:
-        assert entry["reference"]["blind_sr"]["4"] == blind["4"]
-        assert ref["blind_sr"] == entry["reference"]["blind_sr"]
-    # Generic: with the key removed, no blind reference is shown; with it, it is.
-    stripped = copy.deepcopy(board)
-    for e in stripped["entries"]:
+    stated = docs["random0"].get("reference", {}).get("blind_sr")
+    assert stated and ref["blind_sr"] == {c: stated[c] for c in ref["blind_sr"]}
+    assert ref["blind_exact"] is True
+    tampered = copy.deepcopy(board)
+    for e in tampered["entries"]:
         e.pop("reference", None)
-    text = render(build_view(stripped), "table")
-    assert "blind (" not in text
-    for e in stripped["entries"]:
         if e["kind"] == "verified":
-            e["reference"] = {"blind_sr": {"4": 0.4833, "5": 0.6}, "blind_sr_mean": 0.7967}
-    text = render(build_view(stripped), "table")
-    assert "blind (from results) SR 0.7967 (C=4 0.4833, C=5 0.6000)" in text
+            e["reference"] = {"blind_sr": {"4": 0.01}, "blind_sr_mean": 0.01}
+    again = next(s for s in build_view(tampered)["sections"] if s["kind"] == "verified")
+    assert again["tracks"][0]["reference"]["blind_sr"] == ref["blind_sr"]
+    reported = next(s for s in view["sections"] if s["kind"] == "reported")["tracks"][0]
+    t = reported["track"]
+    if (t["grid"]["rows"], t["grid"]["cols"], t["budget"]) == (5, 5, 10):
+        assert reported["reference"]["blind_sr_mean"] == pytest.approx(0.7967, abs=5e-5)
+    assert "blind (exact) SR 0.7967" in render(view, "table")
 
 
 def test_the_normalized_score_is_a_column_only_when_present(tiered: Path) -> None:
