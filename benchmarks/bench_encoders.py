@@ -119,10 +119,14 @@ def retrieval(encoder: Encoder, manifest: Manifest, split: str = "test") -> None
     print(f"\n{len(areas)} {split} areas, chance = 1/{keys.shape[1]} = {1 / keys.shape[1]:.3f}\n")
     print("| query | top-1 within the area |")
     print("|---|---|")
-    print(f"| aerial goal patch | {within_area_top1(keys, keys):.3f} |")
     for name, qs in queries.items():
         q = encoder.encode_text(qs).reshape(keys.shape)
         print(f"| {name} | {within_area_top1(q, keys):.3f} |")
+    # An aerial goal patch is the observed patch on this world, so patch -> patch retrieval is
+    # trivially 1.0 and measures nothing; the cross-modal direction does: each aerial patch
+    # retrieves its own cell's text among the area's 25 texts.
+    text_keys = encoder.encode_text(texts).reshape(keys.shape)
+    print(f"| aerial patch -> its cell's text | {within_area_top1(keys, text_keys):.3f} |")
 
 
 def main() -> None:

@@ -4,8 +4,9 @@ Runs the shipped ``gomaa`` checkpoint (and, with ``--agents``, any of its ablati
 split of the default synthetic world, one trial at a time. A warm-up trial fills the embedding
 cache and the page cache; the timed rounds then measure the agent (GASP forward with a key/value
 cache, two tokens per step, plus the planner MLP) and the batched evaluator together. The median
-over rounds is reported. For scale: the paper reports 890 episodes in 24.6 s on a V100 with a
-7B-parameter backbone. Usage::
+over rounds is reported. For scale: the paper reports 890 episodes in 24.6 s on a V100; the public
+code's model is a Falcon-config variant of width 1152 and 12 layers, about 237M parameters (not a
+7B model). Usage::
 
     python benchmarks/bench_gomaa.py
     python benchmarks/bench_gomaa.py --rounds 5 --agents gomaa llm-geo --json out.json

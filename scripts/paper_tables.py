@@ -2,10 +2,11 @@
 
 Writes, into ``--out`` (default ``docs/results``):
 
-* ``paper_tables.md``: agents x C (5 x 5, B = 10, test split, 5 trials) with Wilson 95 %
-  intervals and the mean and standard deviation of SR over trials; the ablations; text vs aerial
-  goals; the budget sweep for C = 5 and 6; the 10 x 10 grid (B = 20, C in 12..16) with the 5 x 5
-  models; and whether each goal of the GOMAA-Geo issue was met;
+* ``paper_tables.md``: agents x C (5 x 5, B = 10, test split, 5 trials) with 95 % area-cluster
+  bootstrap intervals, beside the exact random-walk and blind references, with the normalized
+  score ``(SR - blind) / (1 - blind)`` and its interval; the ablations; text vs aerial goals; the
+  budget sweep for C = 5 and 6; the 10 x 10 grid (B = 20, C in 12..16) with the 5 x 5 models;
+  and which comparisons the intervals support;
 * ``paper_tables.json``: the same numbers;
 * ``paper_tables.png``: SR per C for every agent (5 x 5) and on 10 x 10.
 
@@ -27,10 +28,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-MAIN = ["random", "ppo", "airloc", "dit", "gomaa"]
+MAIN = ["random", "blind", "ppo", "airloc", "dit", "gomaa", "oracle"]
 ABLATIONS = ["gomaa", "gomaa-mask", "llm-geo", "gomaa-sparse", "gomaa-nohistory"]
-SWEEP_AGENTS = ["random", "ppo", "dit", "gomaa"]
-GRID10_AGENTS = ["random", "dit", "gomaa"]
+SWEEP_AGENTS = ["random", "blind", "ppo", "dit", "gomaa"]
+#: DiT's position embedding is fixed to the 5 x 5 training budget, so it has no 10 x 10 row.
+GRID10_AGENTS = ["random", "blind", "gomaa"]
 BASELINES = ["ppo", "airloc", "dit"]
 
 
@@ -39,6 +41,7 @@ def run(agent: str, manifest: Any, trials: int, **kw: Any) -> dict[str, Any] | N
     from agl_bench.agents import make_agent
     from agl_bench.errors import AglError
     from agl_bench.evaluate import evaluate
+    from agl_bench.reference import blind_sr
     from agl_bench.scoring import score
 
     try:
@@ -54,7 +57,10 @@ def run(agent: str, manifest: Any, trials: int, **kw: Any) -> dict[str, Any] | N
         print(f"  {agent} {kw}: n/a, the agent failed: {exc!r}", file=sys.stderr)
         return None
     distances = kw.get("distances") or manifest.distances
-    metrics = score(result.records, distances)
+    budget = kw.get("budget", 10)
+    blind = blind_sr(manifest.grid, budget, tuple(distances))
+    metrics = score(result.records, distances, blind=blind)
+    metrics["blind_sr"] = {str(c): round(v, 6) for c, v in blind.items()}
     metrics["seconds"] = round(time.perf_counter() - t0, 2)
     metrics["trials_run"] = result.trials
     print(f"  {agent} {kw}: SR {metrics['sr']:.4f} ({metrics['seconds']} s)", file=sys.stderr)
@@ -71,51 +77,87 @@ def cell(m: dict[str, Any] | None, c: int) -> str:
 def overall(m: dict[str, Any] | None) -> str:
     if m is None:
         return "n/a"
-    if m["trials_run"] > 1:
-        return f"{m['sr']:.3f} ± {m['trial_sr_std']:.3f}"
-    return f"{m['sr']:.3f}"
+    return f"{m['sr']:.3f} [{m['sr_ci_low']:.3f}, {m['sr_ci_high']:.3f}]"
 
 
-def agents_table(results: dict[str, Any], distances: list[int], label: str = "agent") -> str:
+def norm_cell(m: dict[str, Any] | None) -> str:
+    if m is None or m.get("normalized") is None:
+        return "-"
+    return f"{m['normalized']:.3f} [{m['normalized_ci_low']:.3f}, {m['normalized_ci_high']:.3f}]"
+
+
+def reference_rows(distances: list[int], budget: int, grid: Any) -> list[list[str]]:
+    """The exact random walk and the exact blind optimum, as table rows."""
+    from agl_bench.reference import blind_reference, random_walk_sr
+
+    rw = random_walk_sr(grid, budget, tuple(distances))
+    bl = blind_reference(grid, budget, tuple(distances))
+    label = "blind optimum (exact)" if bl.exact else "blind (proven lower bound)"
+    return [
+        [
+            "random walk (exact)",
+            *(f"{rw[c]:.3f}" for c in distances),
+            f"{sum(rw.values()) / len(rw):.3f}",
+            "",
+        ],
+        [label, *(f"{bl.sr[c]:.3f}" for c in distances), f"{bl.mean:.3f}", "0 (by definition)"],
+    ]
+
+
+def agents_table(
+    results: dict[str, Any], distances: list[int], label: str = "agent", refs: Any = None
+) -> str:
     from agl_bench.tables import table
 
-    headers = [label, *(f"C={c}" for c in distances), "SR (mean ± sd over trials)"]
-    rows = [[a, *(cell(m, c) for c in distances), overall(m)] for a, m in results.items()]
-    return table(headers, rows)
+    headers = [label, *(f"C={c}" for c in distances), "SR (mean of C)", "normalized"]
+    rows = [
+        [a, *(cell(m, c) for c in distances), overall(m), norm_cell(m)] for a, m in results.items()
+    ]
+    return table(headers, [*(refs or []), *rows])
 
 
-def goals(main: dict[str, Any], abl: dict[str, Any], modal: dict[str, Any]) -> list[str]:
+def claims(main: dict[str, Any], abl: dict[str, Any], modal: dict[str, Any]) -> list[str]:
+    """What the intervals support, recomputed: each agent against the blind optimum, GOMAA-Geo
+    against the best baseline and its ablations, text against aerial goals."""
     lines = []
-    g = main.get("gomaa")
-    base = {a: main[a]["sr"] for a in BASELINES if main.get(a)}
-    if g and base:
-        best = max(base, key=lambda a: base[a])
-        ratio = g["sr"] / base[best] if base[best] else float("inf")
-        ok = "met" if ratio >= 1.5 else "missed"
-        lines.append(
-            f"- GOMAA-Geo mean SR {g['sr']:.3f} vs best baseline {best} {base[best]:.3f}: "
-            f"{ratio:.2f}x (goal >= 1.5x): **{ok}**"
+    for a, m in main.items():
+        if m is None or a in ("random", "blind", "oracle") or m.get("normalized") is None:
+            continue
+        lo, hi = m["normalized_ci_low"], m["normalized_ci_high"]
+        verdict = (
+            "above the blind optimum"
+            if lo > 0
+            else "BELOW the blind optimum"
+            if hi < 0
+            else "not separable from the blind optimum"
         )
-    for other in ("gomaa-mask", "llm-geo"):
+        lines.append(
+            f"- {a}: normalized {m['normalized']:.3f} [{lo:.3f}, {m['normalized_ci_high']:.3f}]: "
+            f"{verdict}"
+        )
+    g = main.get("gomaa")
+    base = {a: main[a] for a in BASELINES if main.get(a)}
+    if g and base:
+        best = max(base, key=lambda a: base[a]["sr"])
+        b = base[best]
+        apart = g["sr_ci_low"] > b["sr_ci_high"]
+        lines.append(
+            f"- GOMAA-Geo mean SR {g['sr']:.3f} [{g['sr_ci_low']:.3f}, {g['sr_ci_high']:.3f}] vs "
+            f"best baseline {best} {b['sr']:.3f} [{b['sr_ci_low']:.3f}, {b['sr_ci_high']:.3f}]: "
+            f"{'intervals apart' if apart else 'intervals OVERLAP'}"
+        )
+    for other in ("gomaa-mask", "llm-geo", "gomaa-sparse", "gomaa-nohistory"):
         o = abl.get(other)
         if g and o:
-            parts = []
-            for c in (6, 7, 8):
-                gd, od = g["per_distance"][str(c)], o["per_distance"][str(c)]
-                apart = gd["ci_low"] > od["ci_high"]
-                parts.append(f"C={c} {'separate' if apart else 'OVERLAP'}")
-            ok = "met" if all("separate" in p for p in parts) else "missed"
+            apart = g["sr_ci_low"] > o["sr_ci_high"]
             lines.append(
-                f"- GOMAA-Geo above {other}, intervals at C>=6: {', '.join(parts)}: **{ok}**"
+                f"- GOMAA-Geo vs {other}: mean SR {g['sr']:.3f} vs {o['sr']:.3f}: "
+                f"{'intervals apart' if apart else 'intervals OVERLAP'}"
             )
     t, a = modal.get("text"), modal.get("aerial")
     if t and a:
         ratio = t["sr"] / a["sr"] if a["sr"] else 0.0
-        ok = "met" if ratio >= 0.8 else "missed"
-        lines.append(
-            f"- text-goal SR {t['sr']:.3f} vs aerial {a['sr']:.3f}: {ratio:.2f}x (goal >= 0.8x): "
-            f"**{ok}**"
-        )
+        lines.append(f"- text-goal SR {t['sr']:.3f} vs aerial {a['sr']:.3f}: {ratio:.2f}x")
     return lines
 
 
@@ -174,6 +216,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trials", type=int, default=5, help="trials of stochastic agents")
     parser.add_argument("--skip-10x10", action="store_true", help="leave out the 10 x 10 table")
     parser.add_argument("--skip-sweep", action="store_true", help="leave out the budget sweep")
+    parser.add_argument(
+        "--main-only", action="store_true", help="only the agents x C table (what the tests check)"
+    )
     args = parser.parse_args(argv)
     out = Path(args.out)
     m5 = resolve_manifest(None, Grid.square(5))
@@ -182,10 +227,16 @@ def main(argv: list[str] | None = None) -> int:
 
     print("main table (5x5, B=10)", file=sys.stderr)
     main_r = {a: run(a, m5, args.trials) for a in MAIN}
-    print("ablations", file=sys.stderr)
-    abl = {a: (main_r[a] if a in main_r else run(a, m5, args.trials)) for a in ABLATIONS}
-    print("goal modalities", file=sys.stderr)
-    modal = {"aerial": main_r["gomaa"], "text": run("gomaa", m5, args.trials, modality="text")}
+    if args.main_only:
+        args.skip_sweep = args.skip_10x10 = True
+        abl: dict[str, Any] = {}
+        modal: dict[str, Any] = {}
+    else:
+        print("ablations", file=sys.stderr)
+        abl = {a: (main_r[a] if a in main_r else run(a, m5, args.trials)) for a in ABLATIONS}
+        print("goal modalities", file=sys.stderr)
+        text = run("gomaa", m5, args.trials, modality="text")
+        modal = {"aerial": main_r["gomaa"], "text": text}
     sweep: dict[str, Any] = {}
     if not args.skip_sweep:
         print("budget sweep", file=sys.stderr)
@@ -198,6 +249,7 @@ def main(argv: list[str] | None = None) -> int:
         print("10x10 (B=20) with the 5x5 models", file=sys.stderr)
         m10 = resolve_manifest(None, Grid.square(10))
         grid10 = {a: run(a, m10, args.trials, budget=20) for a in GRID10_AGENTS}
+        d10 = list(m10.distances)
     doc.update(main=main_r, ablations=abl, modalities=modal, sweep=sweep, grid10=grid10)
 
     d5 = list(m5.distances)
@@ -206,43 +258,63 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"Manifest `{m5.id}` (sha256 `{m5.sha256[:12]}`), test split, {args.trials} trials for "
         "stochastic agents (seeds 0..T-1), 1 for deterministic ones. Cells: SR pooled over trials "
-        "with its Wilson 95 % interval. These are numbers on the synthetic world, **not** on the "
-        "paper's datasets. Made by `python scripts/paper_tables.py`.",
+        "with its 95 % area-cluster bootstrap interval (50 test areas; trials kept inside their "
+        "area; docs/protocol.md, Intervals). Beside them: the exact random walk and the exact "
+        "blind optimum (the best agent that never looks). normalized = (SR - blind) / "
+        "(1 - blind), averaged over the C where blind < 1 (on 5 x 5, B = 10: C = 4, 5, 6). "
+        "These are numbers on the synthetic world, **not** on the paper's datasets. Made by "
+        "`python scripts/paper_tables.py`.",
         "",
         "## Agents x C (5 x 5, B = 10, aerial goals)",
         "",
-        agents_table(main_r, d5),
-        "",
-        "## Ablations",
-        "",
-        agents_table(abl, d5, "variant"),
-        "",
-        "## Goal modality (zero-shot: trained with aerial goals only)",
-        "",
-        agents_table(modal, d5, "goal"),
+        agents_table(main_r, d5, refs=reference_rows(d5, 10, m5.grid)),
         "",
     ]
+    if abl:
+        md += ["## Ablations", "", agents_table(abl, d5, "variant"), ""]
+    if modal:
+        md += [
+            "## Goal modality (zero-shot: trained with aerial goals only)",
+            "",
+            agents_table(modal, d5, "goal"),
+            "",
+        ]
     if sweep:
         from agl_bench.tables import table
 
         md += ["## Budget sweep", ""]
         for c in (5, 6):
             budgets = list(range(c, c + 9, 2))
-            rows = [[a, *(cell(sweep[f"{a}|{c}|{b}"], c) for b in budgets)] for a in SWEEP_AGENTS]
-            md += [f"C = {c}", "", table(["agent", *(f"B={b}" for b in budgets)], rows), ""]
+            from agl_bench.reference import blind_sr, random_walk_sr
+
+            rows = [
+                ["random walk (exact)"]
+                + [f"{random_walk_sr(m5.grid, b, (c,))[c]:.3f}" for b in budgets],
+                ["blind optimum (exact)"]
+                + [f"{blind_sr(m5.grid, b, (c,))[c]:.3f}" for b in budgets],
+            ]
+            rows += [[a, *(cell(sweep[f"{a}|{c}|{b}"], c) for b in budgets)] for a in SWEEP_AGENTS]
+            md += [
+                f"C = {c} (every episode at this C: the blind optimum knows C, so it is high)",
+                "",
+                table(["agent", *(f"B={b}" for b in budgets)], rows),
+                "",
+            ]
     if grid10:
         md += [
             "## 10 x 10 grid (B = 20), models trained on 5 x 5",
             "",
-            agents_table(grid10, list(range(12, 17))),
+            agents_table(grid10, d10, refs=reference_rows(d10, 20, m10.grid)),
             "",
         ]
-    md += ["## Goals of the GOMAA-Geo issue", "", *goals(main_r, abl, modal), ""]
+    md += ["## What the intervals support", "", *claims(main_r, abl, modal), ""]
     md += [f"Total time: {time.perf_counter() - t0:.0f} s.", ""]
     out.mkdir(parents=True, exist_ok=True)
     (out / "paper_tables.md").write_text("\n".join(md), encoding="utf-8")
     (out / "paper_tables.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
-    panels = [("5x5, B=10: agents", main_r, d5), ("5x5: ablations", abl, d5)]
+    panels = [("5x5, B=10: agents", main_r, d5)]
+    if abl:
+        panels.append(("5x5: ablations", abl, d5))
     if grid10:
         panels.append(("10x10, B=20 (5x5 models)", grid10, list(range(12, 17))))
     plot(out / "paper_tables.png", panels)

@@ -1,0 +1,58 @@
+"""The shipped checkpoints still give the README's table.
+
+`python scripts/paper_tables.py` writes `docs/results/paper_tables.json`; the README's agents x C
+table is copied from it. Here the default world is built from scratch (as a user's first run does),
+every agent of that table is evaluated with its shipped checkpoint, and each SR(C) must come out as
+the table states. On the machine that made the table the values are identical; the margin of 0.01
+per C (12 of 1,250 records) leaves room for float differences of another CPU's BLAS flipping a few
+sampled actions, and is far below the gaps the README discusses.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+TABLE = ROOT / "docs" / "results" / "paper_tables.json"
+MARGIN_PER_C = 0.01
+MARGIN_MEAN = 0.005
+
+
+@pytest.mark.skipif(not TABLE.is_file(), reason="docs/results/paper_tables.json is not in the tree")
+def test_shipped_checkpoints_reproduce_the_readme_table(_data_home: Path) -> None:
+    pytest.importorskip("torch")
+    from agl_bench.agents import make_agent
+    from agl_bench.datasets import resolve_manifest
+    from agl_bench.evaluate import evaluate
+
+    doc = json.loads(TABLE.read_text(encoding="utf-8"))
+    manifest = resolve_manifest(None, quiet=True)  # the default world, built in this data home
+    assert manifest.sha256 == doc["manifest_sha256"], (
+        f"the default world built here has sha256 {manifest.sha256[:12]}, the table was made on "
+        f"{doc['manifest_sha256'][:12]}: re-run `python scripts/paper_tables.py`"
+    )
+    problems: list[str] = []
+    checked = 0
+    for name, stated in doc["main"].items():
+        if stated is None:
+            continue
+        agent = make_agent(name)
+        trials = doc["trials"] if agent.stochastic else 1
+        run = evaluate(agent, manifest, split="test", trials=trials)
+        per_c: dict[str, list[bool]] = {}
+        for r in run.records:
+            per_c.setdefault(str(r["distance"]), []).append(bool(r["success"]))
+        got: dict[str, Any] = {c: sum(v) / len(v) for c, v in per_c.items()}
+        for c, want in stated["per_distance"].items():
+            if abs(got[c] - want["sr"]) > MARGIN_PER_C:
+                problems.append(f"{name} C={c}: {got[c]:.4f}, the table says {want['sr']:.4f}")
+        mean = sum(got.values()) / len(got)
+        if abs(mean - stated["sr"]) > MARGIN_MEAN:
+            problems.append(f"{name} mean: {mean:.4f}, the table says {stated['sr']:.4f}")
+        checked += 1
+    assert checked >= 6, f"only {checked} agents in the table"
+    assert not problems, "; ".join(problems)
