@@ -28,23 +28,29 @@ from typing import Any
 import numpy as np
 
 from agl_bench.errors import ProtocolError
-from agl_bench.protocol import ACTION_DELTAS, Grid, check_budget, default_distances
+from agl_bench.protocol import Grid, apply_actions, check_budget, default_distances
 
 
 def transition_matrix(grid: Grid) -> np.ndarray:
     """Row-stochastic ``(n, n)`` matrix of the uniform-valid-action random walk."""
+    nbr = neighbours(grid)
     n = grid.n_cells
     matrix = np.zeros((n, n))
     for k in range(n):
-        row, col = grid.coords(k)
-        mask = grid.action_mask(row, col)
-        targets = [
-            grid.index(row + int(dr), col + int(dc))
-            for (dr, dc), ok in zip(ACTION_DELTAS, mask, strict=True)
-            if ok
-        ]
+        targets = nbr[k][nbr[k] >= 0]
         matrix[k, targets] = 1.0 / len(targets)
     return matrix
+
+
+def neighbours(grid: Grid) -> np.ndarray:
+    """``(n_cells, 4)`` the cell each action moves to, -1 where the action is invalid (from the
+    protocol's :func:`~agl_bench.protocol.apply_actions`: one definition of the moves)."""
+    cells = np.array([grid.coords(k) for k in range(grid.n_cells)], dtype=np.int64)
+    out = np.full((grid.n_cells, 4), -1, dtype=np.int64)
+    for a in range(4):
+        moved, valid = apply_actions(grid, cells, np.full(len(cells), a))
+        out[valid, a] = moved[valid, 0] * grid.cols + moved[valid, 1]
+    return out
 
 
 def hit_probabilities(grid: Grid, budget: int) -> np.ndarray:
@@ -180,12 +186,7 @@ class _Problem:
         self.bit = np.where(live, np.cumsum(live, axis=1) - 1, -1).astype(np.int64)
         self.n_bits = int(live.sum(axis=1).max(initial=0))
         self.words = max(1, -(-self.n_bits // _BITS))
-        self.nbr = np.full((n, 4), -1, dtype=np.int64)
-        for k in range(n):
-            r, c = divmod(k, grid.cols)
-            for a, (dr, dc) in enumerate(ACTION_DELTAS.tolist()):
-                if 0 <= r + dr < grid.rows and 0 <= c + dc < grid.cols:
-                    self.nbr[k, a] = (r + dr) * grid.cols + c + dc
+        self.nbr = neighbours(grid)
         self.rest = self._rest_bounds()
 
     def _rest_bounds(self) -> np.ndarray:
