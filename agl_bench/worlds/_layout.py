@@ -257,6 +257,103 @@ def sample_geometry(rng: np.random.Generator, g: int) -> Geometry:
     )
 
 
+def sample_window_geometry(rng: np.random.Generator, g: int) -> Geometry:
+    """Draw the layout of a ``g x g`` window of a larger, continuous world (world v2).
+
+    Nothing is tied to the window's frame, so no cell position is special: the town centre is
+    uniform over a square reaching ``0.75 g`` beyond every edge (so most windows show only its
+    outskirts, roads or nothing of it), the coastline is a half-plane whose line lies uniformly
+    within a window's width of the edge on its side (so, averaged over the four sides, every
+    cell is sea with the same probability), the river passes through a point uniform over the window
+    and half a window around it, and lake centres are uniform over the window and one cell
+    beyond. What remains are cues *relative* to the agent: roads lead to the town, density
+    rises toward it, the shore, the river's course.
+
+    Args:
+        rng: Layout generator.
+        g: Window side length in cells.
+    """
+    season = R.SEASONS[int(rng.integers(len(R.SEASONS)))]
+    water_mode = ("river", "coast", "estuary")[int(rng.choice(3, p=[0.4, 0.3, 0.3]))]
+    side = None if water_mode == "river" else _SIDES[int(rng.integers(4))]
+    # The coastline lies uniformly within a window's width on either side of the far edge's
+    # opposite: in half the coastal windows the sea stays out of view. For a cell at inward
+    # distance d, P(sea) = (g - d) / 2g, and the opposite side gives d / 2g: averaged over the
+    # four sides every cell is sea with probability 1/4, wherever it is.
+    depth = float(rng.uniform(-g, g)) if side else 0.0
+    margin = 0.75 * g
+    for _ in range(50):
+        tx, ty = (float(v) for v in rng.uniform(-margin, g + margin, size=2))
+        if inward(side, tx, ty, g) > depth + 0.9:
+            break
+    radius = float(rng.uniform(0.2, 0.28) * min(g, 8))
+
+    river = None
+    river_angle = float(rng.uniform(0, math.pi))
+    if water_mode != "coast":
+        if water_mode == "estuary":
+            base = math.pi / 2 if side in ("north", "south") else 0.0
+            river_angle = base + float(rng.uniform(-0.35, 0.35))
+        rx, ry = (float(v) for v in rng.uniform(-0.25 * g, 1.25 * g, size=2))
+        river = Curve(
+            rx,
+            ry,
+            river_angle,
+            (float(rng.uniform(0.15, 0.4)), float(rng.uniform(0.03, 0.1))),
+            (
+                2 * math.pi / float(rng.uniform(2.5, 4.5)),
+                2 * math.pi / float(rng.uniform(0.8, 1.4)),
+            ),
+            tuple(float(p) for p in rng.uniform(0, 2 * math.pi, size=2)),
+            float(rng.uniform(0.09, 0.15)),
+        )
+
+    n_roads = 3 + int(rng.integers(0, 2))
+    gap = math.pi / n_roads
+    theta0 = river_angle + gap / 2 + float(rng.uniform(-1, 1)) * max(0.0, gap / 2 - 0.35)
+    roads = tuple(
+        Curve(
+            tx,
+            ty,
+            theta0 + k * gap + float(np.clip(rng.normal(0, 0.05), -0.05, 0.05)),
+            (float(rng.uniform(0.03, 0.18)),),
+            (2 * math.pi / float(rng.uniform(3.0, 6.0)),),
+            (float(rng.uniform(0, 2 * math.pi)),),
+            0.055,
+        )
+        for k in range(n_roads)
+    )
+
+    lakes: list[tuple[float, float, float, float, float]] = []
+    for _ in range(int(rng.integers(0, 2 + g * g // 25))):
+        for _ in range(20):
+            lx, ly = (float(v) for v in rng.uniform(-1.0, g + 1.0, size=2))
+            ra, rb = (float(v) for v in rng.uniform(0.22, 0.5, size=2))
+            ang = float(rng.uniform(0, math.pi))
+            rr = max(ra, rb)
+            ok = math.hypot(lx - tx, ly - ty) > radius * 1.1 + rr
+            ok &= inward(side, lx, ly, g) > depth + rr + 0.3
+            ok &= river is None or abs(float(river.offset(lx, ly)[1])) > rr + 0.3
+            ok &= all(abs(float(r.offset(lx, ly)[1])) > rr + 0.15 for r in roads)
+            ok &= all(math.hypot(lx - o[0], ly - o[1]) > rr + 0.6 for o in lakes)
+            if ok:
+                lakes.append((lx, ly, ra, rb, ang))
+                break
+    return Geometry(
+        season,
+        water_mode,
+        (tx, ty),
+        radius,
+        side,
+        depth,
+        river,
+        roads,
+        roads[0].angle,
+        float(rng.uniform(0.22, 0.3)),
+        tuple(lakes),
+    )
+
+
 def bbox(mask: np.ndarray, pad: int) -> tuple[slice, slice]:
     """Bounding box (rows, cols) of a mask, padded; empty slices if the mask is empty."""
     rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
@@ -460,7 +557,10 @@ def rasterise(
     street &= ~(road | water | sea | beach)
 
     ps = sp / 2
-    m_half = int(g * 1.5 / ps) + 2
+    # Enough plots to reach every pixel from the town centre (world v2's town may lie outside
+    # the area; for world v1's, inside it, the first term is always the larger).
+    reach = max(math.hypot(cx - tx, cy - ty) for cx in (0.0, g) for cy in (0.0, g))
+    m_half = max(int(g * 1.5 / ps) + 2, int(reach / ps) + 2)
     side = 2 * m_half + 1
     ia = np.floor(ut * (1 / ps)).astype(np.int32) + m_half
     ib = np.floor(vt * (1 / ps)).astype(np.int32) + m_half

@@ -259,8 +259,16 @@ def _check_int(name: str, value: Any) -> int:
         raise TypeError(f"{name} must be an integer, got {value!r}") from None
 
 
-def generate_area(seed: int, grid: int = 5, cell_px: int = 64) -> SyntheticArea:
+WORLDS = ("v1", "v2")
+
+
+def generate_area(seed: int, grid: int = 5, cell_px: int = 64, world: str = "v1") -> SyntheticArea:
     """Generate one synthetic search area.
+
+    ``world="v1"`` (the paper track's world) lays each area out in its own frame: the town near
+    the middle, a coast along one edge. ``world="v2"`` (the search track's) cuts the area as a
+    window of a larger continuous world (:func:`~agl_bench.worlds._layout.sample_window_geometry`),
+    so no edge or centre is special and a patch's content says nothing about its absolute cell.
 
     The result is fully determined by ``(seed, grid, cell_px)``; the large-scale layout only
     depends on ``(seed, grid)``, so the same seed at another ``cell_px`` shows the same world
@@ -287,8 +295,14 @@ def generate_area(seed: int, grid: int = 5, cell_px: int = 64) -> SyntheticArea:
         raise ValueError(f"grid must be >= 2, got {grid}")
     if not 16 <= cell_px <= 512:
         raise ValueError(f"cell_px must be between 16 and 512 (inclusive), got {cell_px}")
-    layout_rng = np.random.default_rng([seed, grid, 0])
-    geo = L.sample_geometry(layout_rng, grid)
+    if world not in WORLDS:
+        raise ValueError(f"world must be one of {WORLDS}, got {world!r}")
+    if world == "v1":
+        layout_rng = np.random.default_rng([seed, grid, 0])
+        geo = L.sample_geometry(layout_rng, grid)
+    else:
+        layout_rng = np.random.default_rng([seed, grid, 0, 2])
+        geo = L.sample_window_geometry(layout_rng, grid)
     layers, extras = L.rasterise(geo, layout_rng, grid, cell_px)
     landmarks = R.place_landmarks(
         np.random.default_rng([seed, grid, 1]),
@@ -301,12 +315,16 @@ def generate_area(seed: int, grid: int = 5, cell_px: int = 64) -> SyntheticArea:
         coast_side=geo.coast_side,
         shore=extras["shore"],
     )
+    if world == "v2":  # the market square of a town outside the window is not in it
+        landmarks = [lm for lm in landmarks if 0 <= lm.x < grid and 0 <= lm.y < grid]
     palette = R.make_palette(geo.season, np.random.default_rng([seed, grid, 2]))
     image = R.render(
         layers, palette, landmarks, cell_px, np.random.default_rng([seed, grid, cell_px, 3])
     )
     cells = _cell_semantics(geo, layers, extras, landmarks, grid, cell_px)
     area = _area_semantics(geo, layers, landmarks, cells, seed, grid, cell_px)
+    if world != "v1":  # v1 areas stay byte-identical to the first release's
+        area["world"] = world
     text_rng = np.random.default_rng([seed, grid, 4])
     texts = tuple(describe_cell(s, text_rng) for s in cells)
     return SyntheticArea(image, texts, tuple(cells), area)
