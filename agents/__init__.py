@@ -52,9 +52,14 @@ AGENTS.add(
     "GOMAA-Geo (Sarkar et al. 2024): GASP transformer over the history + PPO planner",
 )
 AGENTS.add(
-    "gomaa-mask",
+    "mask-gomaa",
     "agl_bench.agents.gomaa.agent:MaskGomaaAgent",
-    "ablation: GOMAA-Geo with the goal token masked",
+    "ablation (the paper's Mask-GOMAA): trained GOMAA-Geo, goal token masked at test time",
+)
+AGENTS.add(
+    "gomaa-goalblind",
+    "agl_bench.agents.gomaa.agent:GoalBlindGomaaAgent",
+    "ablation: GOMAA-Geo retrained with the goal token masked (goal-blind)",
 )
 AGENTS.add(
     "llm-geo",

@@ -164,7 +164,7 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
     p.add_argument(
         "--agent",
         required=True,
-        help="ppo, airloc, dit, gomaa, gomaa-mask, llm-geo, gomaa-sparse or gomaa-nohistory",
+        help="ppo, airloc, dit, gomaa, gomaa-goalblind, llm-geo, gomaa-sparse or gomaa-nohistory",
     )
     p.add_argument(
         "--manifest", metavar="PATH|ID", help="manifest (default: the synthetic world, 5x5)"

@@ -46,7 +46,11 @@ TRAINERS.add("ppo", "agl_bench.agents.ppo:train", "MaskablePPO on the current ob
 TRAINERS.add("airloc", "agl_bench.agents.airloc:train", "AiRLoc: LSTM policy, REINFORCE")
 TRAINERS.add("dit", "agl_bench.agents.dit:train", "Decision Transformer on shortest paths")
 TRAINERS.add("gomaa", "agl_bench.agents.gomaa.train:train", "GOMAA-Geo: GASP, then the planner")
-TRAINERS.add("gomaa-mask", "agl_bench.agents.gomaa.train:train", "GOMAA-Geo, goal token masked")
+TRAINERS.add(
+    "gomaa-goalblind",
+    "agl_bench.agents.gomaa.train:train",
+    "GOMAA-Geo retrained with the goal token masked (goal-blind)",
+)
 TRAINERS.add("llm-geo", "agl_bench.agents.gomaa.train:train", "GOMAA-Geo's GASP stage alone")
 TRAINERS.add("gomaa-sparse", "agl_bench.agents.gomaa.train:train", "GOMAA-Geo, sparse reward")
 TRAINERS.add("gomaa-nohistory", "agl_bench.agents.gomaa.train:train", "GOMAA-Geo, no history")

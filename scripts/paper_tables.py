@@ -29,7 +29,14 @@ from pathlib import Path
 from typing import Any
 
 MAIN = ["random", "blind", "ppo", "airloc", "dit", "gomaa", "oracle"]
-ABLATIONS = ["gomaa", "gomaa-mask", "llm-geo", "gomaa-sparse", "gomaa-nohistory"]
+ABLATIONS = [
+    "gomaa",
+    "mask-gomaa",
+    "gomaa-goalblind",
+    "llm-geo",
+    "gomaa-sparse",
+    "gomaa-nohistory",
+]
 SWEEP_AGENTS = ["random", "blind", "ppo", "dit", "gomaa"]
 #: DiT's position embedding is fixed to the 5 x 5 training budget, so it has no 10 x 10 row.
 GRID10_AGENTS = ["random", "blind", "gomaa"]
@@ -146,7 +153,7 @@ def claims(main: dict[str, Any], abl: dict[str, Any], modal: dict[str, Any]) -> 
             f"best baseline {best} {b['sr']:.3f} [{b['sr_ci_low']:.3f}, {b['sr_ci_high']:.3f}]: "
             f"{'intervals apart' if apart else 'intervals OVERLAP'}"
         )
-    for other in ("gomaa-mask", "llm-geo", "gomaa-sparse", "gomaa-nohistory"):
+    for other in ("mask-gomaa", "gomaa-goalblind", "llm-geo", "gomaa-sparse", "gomaa-nohistory"):
         o = abl.get(other)
         if g and o:
             apart = g["sr_ci_low"] > o["sr_ci_high"]

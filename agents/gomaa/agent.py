@@ -9,7 +9,8 @@ the GASP model (``gasp.*`` tensors) and, after the planner stage, the planner (`
 | agent | GASP | planner | context | reward |
 |---|---|---|---|---|
 | ``gomaa`` | goal token | PPO | full history | dense |
-| ``gomaa-mask`` | goal token masked (pretrained so too) | PPO | full history | dense |
+| ``mask-gomaa`` | ``gomaa``'s; goal hidden from attention at test | PPO | full history | dense |
+| ``gomaa-goalblind`` | goal token masked (pretrained so too) | PPO | full history | dense |
 | ``llm-geo`` | goal token | none: argmax of the GASP head | full history | - |
 | ``gomaa-sparse`` | goal token | PPO | full history | sparse |
 | ``gomaa-nohistory`` | goal token | PPO | goal + current cell | dense |
@@ -42,7 +43,14 @@ from agl_bench.errors import CheckpointError
 #: Variant settings by agent name.
 VARIANTS: dict[str, dict[str, Any]] = {
     "gomaa": {"mask_goal": False, "planner": True, "context": "full", "reward": "dense"},
-    "gomaa-mask": {"mask_goal": True, "planner": True, "context": "full", "reward": "dense"},
+    "mask-gomaa": {
+        "mask_goal": False,
+        "hide_goal_at_test": True,
+        "planner": True,
+        "context": "full",
+        "reward": "dense",
+    },
+    "gomaa-goalblind": {"mask_goal": True, "planner": True, "context": "full", "reward": "dense"},
     "llm-geo": {"mask_goal": False, "planner": False, "context": "full", "reward": None},
     "gomaa-sparse": {"mask_goal": False, "planner": True, "context": "full", "reward": "sparse"},
     "gomaa-nohistory": {
@@ -105,6 +113,10 @@ class GomaaAgent(LearnedAgent):
     shipped: ClassVar[str] = "gomaa"
     #: Acts from the planner (True) or from the GASP head (False).
     uses_planner: ClassVar[bool] = True
+    #: The agent a usable checkpoint was trained as (None: this agent's own name).
+    checkpoint_agent: ClassVar[str | None] = None
+    #: Mask the goal token out of attention at test time (Mask-GOMAA).
+    hide_goal: ClassVar[bool] = False
 
     def __init__(
         self,
@@ -158,7 +170,7 @@ class GomaaAgent(LearnedAgent):
                 f"--agent llm-geo, or train the planner with `agl-bench train --agent {c.agent} "
                 f'--options \'{{"stage": "planner"}}\'`'
             )
-        if self.uses_planner and c.agent != self.name:
+        if self.uses_planner and c.agent != (self.checkpoint_agent or self.name):
             raise CheckpointError(
                 f"checkpoint {folder} was trained as {c.agent!r}, not {self.name!r}; run it with "
                 f"--agent {c.agent}, or train one with `agl-bench train --agent {self.name}`"
@@ -196,7 +208,12 @@ class GomaaAgent(LearnedAgent):
         from agl_bench.agents.gomaa.gasp import Context
 
         self.context = Context(
-            self.model.gasp, goals, self.spec.grid, self.context_mode, self.device
+            self.model.gasp,
+            goals,
+            self.spec.grid,
+            self.context_mode,
+            self.device,
+            hide_goal=self.hide_goal,
         )
 
     def logits(self, latent: Any) -> np.ndarray:
@@ -240,11 +257,23 @@ class GomaaAgent(LearnedAgent):
 
 
 class MaskGomaaAgent(GomaaAgent):
-    """Mask-GOMAA ablation: the goal token is masked in GASP pretraining and in planning."""
+    """Mask-GOMAA, as the paper and its public code run it: the trained ``gomaa`` checkpoint
+    with the goal token masked out of attention at test time (nothing retrained)."""
 
-    name = "gomaa-mask"
-    summary = "ablation: GOMAA-Geo with the goal token masked (GASP and planner)"
-    shipped = "gomaa-mask"
+    name = "mask-gomaa"
+    summary = "ablation (paper): trained GOMAA-Geo with the goal token masked at test time"
+    shipped = "gomaa"
+    checkpoint_agent = "gomaa"
+    hide_goal = True
+
+
+class GoalBlindGomaaAgent(GomaaAgent):
+    """A goal-blind GOMAA-Geo: GASP pretrained and the planner trained with the goal token
+    replaced by a learned mask vector (another ablation than the paper's Mask-GOMAA)."""
+
+    name = "gomaa-goalblind"
+    summary = "ablation: GOMAA-Geo retrained with the goal token masked (GASP and planner)"
+    shipped = "gomaa-goalblind"
 
 
 class SparseGomaaAgent(GomaaAgent):
@@ -275,7 +304,14 @@ class LlmGeoAgent(GomaaAgent):
 
 AGENT_CLASSES: dict[str, type[GomaaAgent]] = {
     cls.name: cls
-    for cls in (GomaaAgent, MaskGomaaAgent, SparseGomaaAgent, NoHistoryGomaaAgent, LlmGeoAgent)
+    for cls in (
+        GomaaAgent,
+        MaskGomaaAgent,
+        GoalBlindGomaaAgent,
+        SparseGomaaAgent,
+        NoHistoryGomaaAgent,
+        LlmGeoAgent,
+    )
 }
 
 

@@ -212,8 +212,13 @@ def gasp_network(embed_dim: int, settings: dict[str, Any], load_pretrained: bool
         def action_tokens(self, actions: Any) -> Any:
             return self.action(actions) + self.kind.weight[2]
 
-        def run(self, tokens: Any, cache: Any = None) -> tuple[Any, Any]:
-            out = self.backbone(inputs_embeds=tokens, cache=cache, use_cache=cache is not None)
+        def run(
+            self, tokens: Any, cache: Any = None, attention_mask: Any = None
+        ) -> tuple[Any, Any]:
+            extra = {} if attention_mask is None else {"attention_mask": attention_mask}
+            out = self.backbone(
+                inputs_embeds=tokens, cache=cache, use_cache=cache is not None, **extra
+            )
             cache = out["cache"] if "cache" in out else out.get("past_key_values")
             return out["last_hidden_state"], cache
 
@@ -255,15 +260,28 @@ class Context:
         grid: The grid the episodes run on.
         context: ``full`` or ``current``.
         device: Torch device of ``gasp``.
+        hide_goal: Mask the goal token out of attention at every step (the paper's Mask-GOMAA:
+            the trained model run with the goal unseen, as the public code's
+            ``validate_mask_goal`` does with ``attention_mask[:, 0] = 0``).
     """
 
-    def __init__(self, gasp: Any, goals: np.ndarray, grid: Grid, context: str, device: Any) -> None:
+    def __init__(
+        self,
+        gasp: Any,
+        goals: np.ndarray,
+        grid: Grid,
+        context: str,
+        device: Any,
+        hide_goal: bool = False,
+    ) -> None:
         import torch
 
         self.gasp, self.grid, self.context, self.device = gasp, grid, context, device
         self.goal = torch.as_tensor(np.asarray(goals, dtype=np.float32), device=device)
         self.cache: Any = None
         self.t = 0
+        self.hide_goal = hide_goal
+        self.seen = 0  # tokens fed so far (the attention mask covers them all)
 
     def latent(self, obs: np.ndarray, positions: np.ndarray, last_actions: np.ndarray) -> Any:
         """``(n, width)`` latent after observing ``obs`` at ``positions``; ``last_actions`` are
@@ -284,7 +302,14 @@ class Context:
                 a = torch.as_tensor(np.array(last_actions, dtype=np.int64), device=self.device)
                 tokens = torch.cat([g.action_tokens(a)[:, None], obs_tok], dim=1)
                 cache = self.cache
-            hidden, self.cache = g.run(tokens, cache)
+            if self.context == "current" or self.t == 0:
+                self.seen = 0
+            self.seen += int(tokens.shape[1])
+            mask = None
+            if self.hide_goal:
+                mask = torch.ones(len(tokens), self.seen, dtype=torch.long, device=self.device)
+                mask[:, 0] = 0  # the goal token, first of every context
+            hidden, self.cache = g.run(tokens, cache, mask)
         self.t += 1
         return hidden[:, -1]
 

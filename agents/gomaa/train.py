@@ -8,10 +8,11 @@ Stages (``--options '{"stage": ...}'``):
 * ``planner``: only the planner, on the GASP of ``OUT/gasp`` or of ``gasp_from`` (any folder
   holding GASP weights: a GASP-stage or full checkpoint of the same encoder).
 
-Variants: ``gomaa-mask`` pretrains its own GASP with the goal token masked; ``gomaa-sparse`` and
-``gomaa-nohistory`` differ from ``gomaa`` only in the planner stage, so they can reuse a GASP with
-``"gasp_from"`` (the same seed and settings train the same GASP anyway); ``llm-geo`` is the GASP
-stage alone, written to ``OUT`` itself.
+Variants: ``gomaa-goalblind`` pretrains its own GASP with the goal token masked;
+``gomaa-sparse`` and ``gomaa-nohistory`` differ from ``gomaa`` only in the planner stage, so
+they can reuse a GASP with ``"gasp_from"`` (the same seed and settings train the same GASP
+anyway); ``llm-geo`` is the GASP stage alone, written to ``OUT`` itself. ``mask-gomaa`` trains
+nothing: it runs ``gomaa``'s checkpoint with the goal hidden.
 
 Other options: ``backbone`` (a transformers ``model_type``, default ``gpt2``),
 ``backbone_config`` (sizes), ``pretrained`` (a name or folder of pretrained backbone weights),

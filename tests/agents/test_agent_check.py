@@ -14,7 +14,8 @@ CHECKED = {
     "dit": "tests/agents/test_agent_roundtrip.py",
     "gomaa": "tests/agents/test_agent_gomaa.py",
     "llm-geo": "tests/agents/test_agent_gomaa.py",
-    "gomaa-mask": "tests/agents/test_agent_gomaa.py",
+    "gomaa-goalblind": "tests/agents/test_agent_gomaa.py",
+    "mask-gomaa": "tests/agents/test_agent_gomaa.py",
     "gomaa-sparse": "tests/agents/test_agent_gomaa.py",
     "gomaa-nohistory": "tests/agents/test_agent_gomaa.py",
 }

@@ -160,13 +160,13 @@ def test_llm_geo_runs_on_the_gasp_stage_and_is_greedy(trained: Path, tiny_manife
         make_agent("gomaa", checkpoint=str(trained / "gasp"), encoder=TinyEncoder())
 
 
-@pytest.mark.parametrize("agent", ["gomaa-sparse", "gomaa-nohistory", "gomaa-mask"])
+@pytest.mark.parametrize("agent", ["gomaa-sparse", "gomaa-nohistory", "gomaa-goalblind"])
 def test_each_ablation_trains_and_runs(agent: str, trained: Path, tiny_manifest, tmp_path) -> None:
-    extra = {} if agent == "gomaa-mask" else {"gasp_from": str(trained / "gasp")}
+    extra = {} if agent == "gomaa-goalblind" else {"gasp_from": str(trained / "gasp")}
     _train(agent, tiny_manifest, tmp_path / agent, **extra)
     config = json.loads((tmp_path / agent / "config.json").read_text())
     assert config["agent"] == agent
-    assert config["model"]["gasp"]["mask_goal"] == (agent == "gomaa-mask")
+    assert config["model"]["gasp"]["mask_goal"] == (agent == "gomaa-goalblind")
     assert config["model"]["planner"]["context"] == (
         "current" if agent == "gomaa-nohistory" else "full"
     )
@@ -218,3 +218,33 @@ def test_the_agent_checker_passes(agent: str, trained: Path, tiny_manifest) -> N
     report = check_agent(built, tiny_manifest, budget=10, episodes=30, gym_episodes=8)
     assert report.ok, report.failures()
     assert {r.name: r.status for r in report.results}["no-leak"] == "pass"
+
+
+def test_mask_gomaa_hides_the_goal_of_the_trained_model(trained: Path, tiny_manifest) -> None:
+    """The paper's Mask-GOMAA: gomaa's own checkpoint, the goal token masked from attention."""
+    import torch
+
+    from agl_bench.agents.gomaa.gasp import Context
+
+    masked = make_agent("mask-gomaa", checkpoint=str(trained), encoder=TinyEncoder())
+    plain = make_agent("gomaa", checkpoint=str(trained), encoder=TinyEncoder())
+    assert masked.ckpt_config.agent == "gomaa" and masked.hide_goal and not plain.hide_goal
+    gasp = masked.model.gasp
+    rng = np.random.default_rng(0)
+    dim = int(masked.ckpt_config.embed_dim)
+    goals_a, goals_b = rng.normal(size=(2, 3, dim)).astype(np.float32)
+    obs = rng.normal(size=(3, dim)).astype(np.float32)
+    pos = np.array([[0, 0], [1, 2], [3, 4]])
+    latents = {}
+    for hide in (True, False):
+        for name, goals in (("a", goals_a), ("b", goals_b)):
+            ctx = Context(gasp, goals, Grid(5, 5), "full", torch.device("cpu"), hide_goal=hide)
+            first = ctx.latent(obs, pos, np.full(3, -1))
+            second = ctx.latent(obs, pos, np.array([1, 2, 3]))
+            latents[hide, name] = torch.cat([first, second]).numpy()
+    np.testing.assert_allclose(latents[True, "a"], latents[True, "b"], atol=1e-6)
+    assert not np.allclose(latents[False, "a"], latents[False, "b"], atol=1e-4)
+    run = evaluate(masked, tiny_manifest, split="test", trials=1)
+    _check_valid(run, Grid(5, 5))
+    report = check_agent(masked, tiny_manifest, budget=10, episodes=30, gym_episodes=8)
+    assert report.ok, report.failures()
