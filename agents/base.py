@@ -65,8 +65,11 @@ class TaskSpec:
         budget: Step budget B.
         modality: Goal modality (``aerial``, ``ground``, ``text``).
         patch_shape: ``(h, w, 3)`` of an observed patch.
-        distances: The run's distance set (episodes are drawn over it, each C equally weighted).
+        distances: The run's distance set (episodes are drawn over it: on the paper track each C
+            equally weighted, on the search track ordered pairs uniform).
         privileged: The run is a privileged one (only for agents that declare ``privileged``).
+        track: The protocol track (``paper`` or ``search``): the episode distribution, a rule
+            of the run like the distance set (:mod:`agl_bench.tracks`).
     """
 
     grid: Grid
@@ -75,6 +78,7 @@ class TaskSpec:
     patch_shape: tuple[int, int, int]
     distances: tuple[int, ...] = ()
     privileged: bool = False
+    track: str = "paper"
 
 
 # -- per-episode random streams ------------------------------------------------------------------

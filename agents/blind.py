@@ -1,7 +1,8 @@
 """Blind: the exact blind optimum, a fixed path per start; it never looks at a patch or the goal.
 
-A blind agent knows only its position, the step and the episode distribution (C uniform over the
-run's distance set, pairs uniform at each C). Its only feedback is the episode ending, so the best
+A blind agent knows only its position, the step and the episode distribution (the paper track: C
+uniform over the run's distance set, pairs uniform at each C; the search track: ordered pairs
+uniform). Its only feedback is the episode ending, so the best
 it can do is one fixed (open-loop) action sequence per start cell; this agent plays the optimal
 one that :func:`agl_bench.reference.blind_reference` computes. Its SR is therefore known exactly,
 and any agent that uses what it sees should beat it (see ``docs/protocol.md``, "The blind
@@ -17,6 +18,7 @@ import numpy as np
 from agl_bench.agents.base import Agent
 from agl_bench.protocol import Grid, default_distances
 from agl_bench.reference import BlindReference, blind_reference
+from agl_bench.tracks import get_track
 
 
 class BlindAgent(Agent):
@@ -34,7 +36,13 @@ class BlindAgent(Agent):
             grid.rows, grid.cols
         )
         self.grid = grid
-        self.reference: BlindReference = blind_reference(grid, int(spec.budget), distances)
+        track = get_track(str(getattr(spec, "track", "paper") or "paper"))
+        if track.pooled:
+            self.reference: BlindReference = blind_reference(
+                grid, int(spec.budget), distances, objective=track.aggregation
+            )
+        else:
+            self.reference = blind_reference(grid, int(spec.budget), distances)
         budget = int(spec.budget)
         # (cells, B) table of the open-loop action sequence of every start.
         self.table = np.array(
@@ -45,11 +53,14 @@ class BlindAgent(Agent):
 
     def config(self) -> dict[str, Any]:
         ref = self.reference
-        return {
+        out: dict[str, Any] = {
             "distances": list(ref.distances),
             "exact": ref.exact,
             "blind_sr_mean": round(ref.mean, 6),
         }
+        if ref.objective != "mean-over-C":  # the paper track's config stays as it was
+            out["objective"] = ref.objective
+        return out
 
     # -- gym loop ---------------------------------------------------------------------------------
     def reset(self, observation: dict[str, Any], info: dict[str, Any], seed: int) -> None:

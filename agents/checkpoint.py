@@ -94,8 +94,22 @@ class CheckpointConfig:
             raise CheckpointError(f"{where} is malformed ({exc}); retrain it") from None
 
 
-def shipped_checkpoint(agent: str) -> Path:
-    return SHIPPED / agent
+def shipped_checkpoint(agent: str, track: str = "paper") -> Path:
+    """The checkpoint shipped for ``agent`` on ``track``: ``checkpoints/<agent>`` for the paper
+    track, ``checkpoints/<track>/<agent>`` for the others."""
+    return SHIPPED / agent if track == "paper" else SHIPPED / track / agent
+
+
+def shipped_for_track(agent: str, folder_name: str, track: str) -> Path:
+    """The shipped checkpoint of ``folder_name`` for ``track``, or a clear error."""
+    folder = shipped_checkpoint(folder_name, track)
+    if not (folder / "config.json").is_file():
+        raise CheckpointError(
+            f"agl-bench ships no {agent!r} checkpoint for the {track} track ({folder} is "
+            f"missing); train one with `agl-bench train --agent {agent} --manifest M` on a "
+            f"{track}-track manifest and pass it with --checkpoint DIR"
+        )
+    return folder
 
 
 def read_config(folder: str | Path) -> CheckpointConfig:
@@ -204,31 +218,46 @@ class LearnedAgent(Agent):
         import torch
 
         torch.set_num_threads(min(2, torch.get_num_threads()))
+        #: No checkpoint given: the shipped one of the run's track is used (see ``setup``).
+        self.default_checkpoint = checkpoint is None and model is None
+        self.loaded_track = "paper"
         if model is not None:
             if config is None:
                 raise CheckpointError("an in-memory model needs its CheckpointConfig")
             self.where = "(in memory)"
             self.ckpt_config = config
             self.model = model
+            self.model.eval()
         else:
-            folder = Path(checkpoint) if checkpoint is not None else shipped_checkpoint(self.name)
-            self.where = str(folder)
-            self.ckpt_config, state = load_weights(folder)
-            if self.ckpt_config.agent != self.name:
-                raise CheckpointError(
-                    f"checkpoint {folder} is for agent {self.ckpt_config.agent!r}, not "
-                    f"{self.name!r}; run it with --agent {self.ckpt_config.agent}"
-                )
-            self.model = self.build(self.ckpt_config)
-            missing, unexpected = self.model.load_state_dict(state, strict=False)
-            if missing or unexpected:
-                raise CheckpointError(
-                    f"{folder} does not fit the {self.name} network (missing {list(missing)[:3]}, "
-                    f"unexpected {list(unexpected)[:3]}); retrain it with `agl-bench train`"
-                )
-        self.model.eval()
+            self.load(Path(checkpoint) if checkpoint is not None else shipped_checkpoint(self.name))
         self._encoder = encoder
         self.featuriser: Any = None
+
+    def load(self, folder: Path) -> None:
+        """Load the checkpoint in ``folder`` (weights and config), checking it is this agent's."""
+        self.where = str(folder)
+        self.ckpt_config, state = load_weights(folder)
+        if self.ckpt_config.agent != self.name:
+            raise CheckpointError(
+                f"checkpoint {folder} is for agent {self.ckpt_config.agent!r}, not "
+                f"{self.name!r}; run it with --agent {self.ckpt_config.agent}"
+            )
+        self.model = self.build(self.ckpt_config)
+        missing, unexpected = self.model.load_state_dict(state, strict=False)
+        if missing or unexpected:
+            raise CheckpointError(
+                f"{folder} does not fit the {self.name} network (missing {list(missing)[:3]}, "
+                f"unexpected {list(unexpected)[:3]}); retrain it with `agl-bench train`"
+            )
+        self.model.eval()
+
+    def follow_track(self, spec: TaskSpec) -> None:
+        """With no checkpoint given, switch to the one shipped for the run's track."""
+        track = getattr(spec, "track", "paper")
+        if self.default_checkpoint and track != self.loaded_track:
+            self.load(shipped_for_track(self.name, self.name, track))
+            self.loaded_track = track
+            self.featuriser = None
 
     # -- to implement ------------------------------------------------------------------------------
     @classmethod
@@ -254,6 +283,7 @@ class LearnedAgent(Agent):
     def setup(self, spec: TaskSpec) -> None:
         from agl_bench.agents._features import Featuriser
 
+        self.follow_track(spec)
         check_task(self.ckpt_config, spec, self.where)
         self.spec = spec
         if self.featuriser is None or self.featuriser.modality != spec.modality:

@@ -64,7 +64,11 @@ def cmd_train(args: argparse.Namespace) -> int:
 
         raise unknown("trainable agent", args.agent, TRAINERS)
     manifest = resolve_manifest(args.manifest, quiet=args.quiet)
-    budget = args.budget if args.budget is not None else default_budget(manifest.grid)
+    track = getattr(manifest, "track", None)  # the manifest's track sets the budget it trains for
+    default = (
+        track.budget_for(manifest.grid) if track is not None else default_budget(manifest.grid)
+    )
+    budget = args.budget if args.budget is not None else default
     out = Path(args.out) if args.out else Path("checkpoints") / args.agent
     steps = args.steps if args.steps is not None else DEFAULT_STEPS.get(args.agent, 100_000)
     job = TrainJob(

@@ -6,8 +6,10 @@ by a lazy ``"module:function"`` target, so a later agent (GOMAA-Geo) plugs in wi
 
     TRAINERS.add("gomaa", "my_package.gomaa:train", "GOMAA-Geo planner")
 
-Every trainer follows the protocol (PROTOCOL.md): tasks on the **train** split with
-distance-uniform sampling, the dense reward, and checkpoints selected on **val** only, by the
+Every trainer follows the protocol (PROTOCOL.md): tasks on the **train** split drawn from the
+manifest's track's training distribution (distance-uniform on the paper track, uniform ordered
+pairs of distinct cells on the search track: :meth:`~agl_bench.episodes.TaskSampler.for_track`),
+the dense reward, and checkpoints selected on **val** only, by the
 official evaluator (:func:`agl_bench.evaluate.evaluate`, one trial). The test split is never read.
 
 :class:`VectorWorld` runs ``n`` training episodes at once as numpy arrays over the cached encoder
@@ -109,7 +111,9 @@ class VectorWorld:
         grid: The grid.
         budget: Step budget B.
         n: Episodes run at once.
-        rng: Random generator for tasks (distance-uniform) and areas.
+        rng: Random generator for tasks and areas.
+        sampler: The training tasks (default distance-uniform, the paper track's;
+            :meth:`from_split` passes the manifest's track's).
     """
 
     def __init__(
@@ -120,6 +124,7 @@ class VectorWorld:
         budget: int,
         n: int,
         rng: np.random.Generator,
+        sampler: TaskSampler | None = None,
     ) -> None:
         self.cells, self.goal_cells, self.grid, self.budget, self.n = (
             cells,
@@ -129,7 +134,7 @@ class VectorWorld:
             n,
         )
         self.rng = rng
-        self.sampler = TaskSampler(grid)
+        self.sampler = sampler if sampler is not None else TaskSampler(grid)
         self.area = np.zeros(n, dtype=np.int64)
         self.pos = np.zeros((n, 2), dtype=np.int64)
         self.goal = np.zeros((n, 2), dtype=np.int64)
@@ -155,10 +160,11 @@ class VectorWorld:
         cells = np.stack([np.asarray(emb.cells.area(a), dtype=np.float32) for a in ids])
         assert emb.goal_cells is not None
         goals = np.stack([np.asarray(emb.goal_cells.area(a), dtype=np.float32) for a in ids])
-        return cls(cells, goals, manifest.grid, budget, n, rng)
+        sampler = TaskSampler.for_track(manifest.grid, manifest.track)
+        return cls(cells, goals, manifest.grid, budget, n, rng, sampler=sampler)
 
     def reset(self, which: np.ndarray) -> None:
-        """Draw fresh distance-uniform tasks on random areas for the episodes in ``which``."""
+        """Draw fresh tasks (:attr:`sampler`) on random areas for the episodes in ``which``."""
         idx = np.flatnonzero(which)
         if not len(idx):
             return
@@ -201,7 +207,8 @@ def val_sr(agent: Any, manifest: Manifest, budget: int) -> dict[str, Any]:
     from agl_bench.scoring import score
 
     run = evaluate(agent, manifest, split="val", budget=budget, trials=1, seed=0)
-    metrics = score(run.records, manifest.distances)
+    # The track decides what "SR" is: the mean over C (paper) or pooled (search).
+    metrics = score(run.records, manifest.distances, track=getattr(manifest, "track", None))
     per = {c: m["sr"] for c, m in metrics["per_distance"].items()}
     return {"sr": metrics["sr"], "per_distance": per}
 
@@ -273,7 +280,7 @@ class Selector:
             "options": self.job.options,
             "split_trained": "train",
             "split_selected": "val",
-            "task_sampling": "distance-uniform",
+            "task_sampling": self.job.manifest.track.training,
         }
         return CheckpointConfig(**{**self.base.to_json(), "grid": self.base.grid, "train": train})
 

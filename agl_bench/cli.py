@@ -43,12 +43,25 @@ def _parser(sub: Any, name: str, help: str, examples: Sequence[str]) -> argparse
     return parser
 
 
+def _add_track(g: Any, default: str | None, help: str) -> None:
+    from agl_bench.tracks import TRACKS
+
+    g.add_argument("--track", default=default, choices=sorted(TRACKS), help=help)
+
+
 def _add_protocol(p: argparse.ArgumentParser, with_budget: bool = True) -> None:
     g = p.add_argument_group("protocol")
     g.add_argument(
         "--manifest",
         metavar="PATH|ID",
-        help="manifest folder or id (default: the synthetic world for --grid, built on first use)",
+        help="manifest folder or id (default: the synthetic world for --track and --grid, built "
+        "on first use)",
+    )
+    _add_track(
+        g,
+        None,
+        "paper or search: the default manifest's track (default paper; with --manifest it must "
+        "be the manifest's)",
     )
     g.add_argument("--split", default="test", help="split to evaluate (default: test)")
     g.add_argument(
@@ -56,7 +69,11 @@ def _add_protocol(p: argparse.ArgumentParser, with_budget: bool = True) -> None:
     )
     if with_budget:
         g.add_argument(
-            "--budget", type=int, default=None, help="step budget B (default 2 x grid: 10 on 5x5)"
+            "--budget",
+            type=int,
+            default=None,
+            help="step budget B (default: the track's, 10 on the paper track's 5x5, 14 on the "
+            "search track's 8x8)",
         )
     g.add_argument("--distances", default=None, help="distances C, e.g. 4-8 (default: manifest's)")
     g.add_argument(
@@ -117,10 +134,19 @@ def cmd_datasets(args: argparse.Namespace) -> int:
 # -- run / show / render / plot -------------------------------------------------------------------
 def _manifest_and_protocol(args: argparse.Namespace) -> tuple[Any, int, tuple[int, ...] | None]:
     from agl_bench.datasets import resolve_manifest
-    from agl_bench.protocol import Grid, check_budget, default_budget, parse_distances
+    from agl_bench.protocol import Grid, check_budget, parse_distances
+    from agl_bench.tracks import get_track
 
     grid = Grid.square(args.grid) if args.grid is not None else None
-    manifest = resolve_manifest(args.manifest, grid, quiet=getattr(args, "quiet", False))
+    track = get_track(args.track) if getattr(args, "track", None) else None
+    manifest = resolve_manifest(
+        args.manifest, grid, quiet=getattr(args, "quiet", False), track=track
+    )
+    if track is not None and manifest.track.name != track.name:
+        raise AglError(
+            f"--track {track.name}, but manifest {manifest.id} holds {manifest.track.name}-track "
+            f"episodes; drop --track or pass a {track.name}-track manifest"
+        )
     if grid is not None and manifest.grid != grid:
         raise AglError(
             f"--grid {args.grid} does not match manifest {manifest.id} (grid "
@@ -128,7 +154,7 @@ def _manifest_and_protocol(args: argparse.Namespace) -> tuple[Any, int, tuple[in
         )
     budget = getattr(args, "budget", None)
     if budget is None:
-        budget = default_budget(manifest.grid)
+        budget = manifest.track.budget_for(manifest.grid)
     check_budget(budget)
     distances = parse_distances(args.distances) if args.distances else None
     for d in distances or ():
@@ -256,13 +282,22 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from agl_bench.render import plot_sr
+    from agl_bench.render import check_one_track, plot_sr
     from agl_bench.results import load_results
     from agl_bench.tables import blind_of
+    from agl_bench.tracks import track_from
 
     docs = [load_results(p) for p in args.results]
-    ref = docs[0].get("reference", {}).get("random_walk_sr") if not args.no_reference else None
-    blind = None if args.no_reference else blind_of(docs[0])
+    check_one_track(docs, [str(p) for p in args.results])
+    ref: dict[str, float] | None = None
+    blind: dict[str, Any] | None = None
+    if not args.no_reference:
+        blind = blind_of(docs[0])
+        if track_from(docs[0].get("protocol")).pooled:  # per bin of C
+            ref = docs[0].get("reference", {}).get("random_walk_sr_bins")
+            blind = {**blind, "sr": blind.get("bins") or {}}
+        else:
+            ref = docs[0].get("reference", {}).get("random_walk_sr")
     plot_sr(
         args.out,
         docs,
@@ -293,12 +328,22 @@ def cmd_reference(args: argparse.Namespace) -> int:
             f"exact reference values exist for 'random' and 'blind', got {args.agent!r}."
             f"{closest(args.agent, REFERENCE_AGENTS)}"
         )
-    grid = Grid.square(args.grid)
-    budget = args.budget if args.budget is not None else 2 * args.grid
+    from agl_bench.tracks import get_track
+
+    track = get_track(args.track)
+    grid = Grid.square(args.grid) if args.grid is not None else track.grid
+    budget = args.budget if args.budget is not None else track.budget_for(grid)
     check_budget(budget)
-    distances = parse_distances(args.distances) if args.distances else default_distances(grid.rows)
+    if args.distances:
+        distances = parse_distances(args.distances)
+    elif track.pooled:
+        distances = track.distances_for(grid)
+    else:
+        distances = default_distances(grid.rows)
     for d in distances:
         grid.check_distance(d)
+    if track.pooled:
+        return _reference_pooled(args, track, grid, budget, distances)
     if args.agent == "random":
         sr = random_walk_sr(grid, budget, distances)
         rows = [[d, len(grid.pairs_at(d)), f"{v:.4f}"] for d, v in sr.items()]
@@ -327,6 +372,54 @@ def cmd_reference(args: argparse.Namespace) -> int:
         print("lower: a real blind policy achieves it; upper: no blind policy exceeds it")
     import textwrap
 
+    print(textwrap.fill(f"method: {ref.method}", width=96, subsequent_indent="  "))
+    return 0
+
+
+def _reference_pooled(
+    args: argparse.Namespace, track: Any, grid: Any, budget: int, distances: tuple[int, ...]
+) -> int:
+    """``agl-bench reference random|blind --track search``: pooled and per bin of C."""
+    import textwrap
+
+    from agl_bench.reference import blind_reference, random_walk_bins, random_walk_pooled
+    from agl_bench.tables import table
+
+    bins = track.bin_labels(distances)
+    n_pairs = {label: sum(len(grid.pairs_at(c)) for c in cs) for label, cs in bins.items()}
+    total = sum(len(grid.pairs_at(c)) for c in distances)
+    where = (
+        f"track {track.label()}, {grid.label()}, B={budget}: ordered pairs (start, goal != start) "
+        f"uniform over all pairs at C = {distances[0]}..{distances[-1]}, SR pooled"
+    )
+    if args.agent == "random":
+        per_bin = random_walk_bins(grid, budget, bins)
+        rows = [[label, n_pairs[label], f"{per_bin[label]:.4f}"] for label in bins]
+        rows.append(["pooled", total, f"{random_walk_pooled(grid, budget, distances):.4f}"])
+        print(f"exact SR of the uniform-valid-action random walk, {where}")
+        print("(dynamic programming over every pair; no sampling)")
+        print(table(["C", "pairs", "SR"], rows))
+        return 0
+    kwargs = {"max_states": args.max_states} if args.max_states is not None else {}
+    ref = blind_reference(grid, budget, distances, objective=track.aggregation, **kwargs)
+    per_bin = ref.bin_sr(bins)
+    what = "exact" if ref.exact else "bound"
+    print(f"blind reference ({what}), {where}:")
+    print("the best SR of an agent that never looks at a patch or the goal (one fixed path per")
+    print("start); per bin, the split of that one policy")
+    if ref.exact:
+        rows = [[label, n_pairs[label], f"{per_bin[label]:.4f}"] for label in bins]
+        rows.append(["pooled", total, f"{ref.mean:.4f}"])
+        print(table(["C", "pairs", "SR (exact)"], rows))
+    else:
+        upper = ref.bin_upper(bins) or {}
+        rows = [
+            [label, n_pairs[label], f"{per_bin[label]:.4f}", f"{upper.get(label, 1.0):.4f}"]
+            for label in bins
+        ]
+        rows.append(["pooled", total, f"{ref.mean:.4f}", f"{ref.upper_mean or 1.0:.4f}"])
+        print(table(["C", "pairs", "SR lower (bound)", "upper (bound)"], rows))
+        print("lower: a real blind policy achieves it; upper: no blind policy exceeds it")
     print(textwrap.fill(f"method: {ref.method}", width=96, subsequent_indent="  "))
     return 0
 
@@ -435,6 +528,7 @@ def build_parser() -> argparse.ArgumentParser:
         [
             "agl-bench build                              # synthetic, 5x5, 300/50/50 areas",
             "agl-bench build synthetic --grid 10          # the 10x10 variant",
+            "agl-bench build synthetic --track search     # the search track: 8x8, B=14",
             "agl-bench build synthetic --areas 20,5,5 --out /tmp/m --version 2",
             "agl-bench build DATASET --help               # a builder's own flags",
         ],
@@ -482,6 +576,7 @@ def build_parser() -> argparse.ArgumentParser:
             "agl-bench run --agent oracle --distances 4-8 --out oracle.json",
             "agl-bench run --agent random --grid 10 --budget 20 --trials 5",
             "agl-bench run --agent random --modality text --split val",
+            "agl-bench run --agent random --track search   # synthetic-search-8x8-v1, B=14",
         ],
     )
     p.add_argument("--agent", required=True, help="agent name (see `agl-bench agents`)")
@@ -568,6 +663,8 @@ def build_parser() -> argparse.ArgumentParser:
             "agl-bench reference random --grid 10",
             "agl-bench reference blind --grid 5 --budget 10",
             "agl-bench reference blind --grid 10 --budget 20 --distances 12-16",
+            "agl-bench reference blind --track search        # 8x8, B=14: 14/63 = 0.2222",
+            "agl-bench reference random --track search",
         ],
     )
     p.add_argument(
@@ -576,9 +673,21 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="random (uniform valid actions) or blind (best agent that never looks)",
     )
-    p.add_argument("--grid", type=int, default=5, help="cells per side (default 5)")
-    p.add_argument("--budget", type=int, default=None, help="step budget (default 2 x grid)")
-    p.add_argument("--distances", default=None, help="distances (default: the protocol's set)")
+    _add_track(
+        p,
+        "paper",
+        "paper (default: C uniform over the distance set, pairs uniform at each C, SR the mean "
+        "over C) or search (ordered pairs uniform, SR pooled, per bin of C)",
+    )
+    p.add_argument(
+        "--grid", type=int, default=None, help="cells per side (default: the track's, 5 or 8)"
+    )
+    p.add_argument(
+        "--budget", type=int, default=None, help="step budget (default: the track's for the grid)"
+    )
+    p.add_argument(
+        "--distances", default=None, help="distances (default: the track's set for the grid)"
+    )
     p.add_argument(
         "--max-states",
         type=int,

@@ -3,7 +3,8 @@
 Manifests are kept under ``$AGL_BENCH_HOME/manifests`` (default ``~/.agl-bench/manifests``).
 ``--manifest`` accepts a folder, a ``manifest.json``, or a manifest id such as
 ``synthetic-5x5-v1``. With no ``--manifest``, commands use the embedded synthetic world for the
-grid asked for, and build it on first use.
+grid (and track) asked for, and build it on first use; so do the default ids
+(``synthetic-5x5-v1``, ``synthetic-10x10-v1``, ``synthetic-search-8x8-v1``, any square grid).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from agl_bench.errors import ManifestError
 from agl_bench.manifest import Manifest, load_manifest, manifest_id
 from agl_bench.protocol import Grid
 from agl_bench.registry import Registry
+from agl_bench.tracks import PAPER, TRACKS, Track
 
 #: Dataset builders, by dataset name. Targets are imported only when used.
 DATASETS: Registry[Any] = Registry("dataset")
@@ -43,23 +45,30 @@ def manifests_dir() -> Path:
     return data_home() / "manifests"
 
 
-def default_manifest_path(grid: Grid) -> Path:
-    return manifests_dir() / manifest_id(DEFAULT_DATASET, grid, SYNTHETIC_VERSION)
+def default_manifest_path(grid: Grid, track: Track = PAPER) -> Path:
+    return manifests_dir() / manifest_id(DEFAULT_DATASET, grid, SYNTHETIC_VERSION, track.name)
 
 
-def ensure_default_manifest(grid: Grid, quiet: bool = False) -> Path:
-    """The synthetic manifest for ``grid``, built on first use."""
-    path = default_manifest_path(grid)
+def default_builder(grid: Grid, track: Track = PAPER) -> Any:
+    """The builder of the default synthetic manifest of ``grid`` and ``track``."""
+    from agl_bench.dataset_builders.synthetic import SyntheticBuilder
+
+    return SyntheticBuilder(grid=grid.rows, track=track.name)
+
+
+def ensure_default_manifest(grid: Grid, quiet: bool = False, track: Track = PAPER) -> Path:
+    """The synthetic manifest for ``grid`` and ``track``, built on first use."""
+    path = default_manifest_path(grid, track)
     if not (path / "manifest.json").exists():
-        from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-
         if not quiet:
+            what = "" if track.name == PAPER.name else f" ({track.name} track)"
+            flag = "" if track.name == PAPER.name else f" --track {track.name}"
             print(
-                f"Building the default synthetic world for {grid.label()} into {path} "
-                "(once; `agl-bench build` does the same)...",
+                f"Building the default synthetic world for {grid.label()}{what} into {path} "
+                f"(once; `agl-bench build{flag}` does the same)...",
                 file=sys.stderr,
             )
-        SyntheticBuilder(grid=grid.rows).build(manifests_dir(), progress=not quiet)
+        default_builder(grid, track).build(manifests_dir(), progress=not quiet)
     return path
 
 
@@ -98,10 +107,18 @@ def warn_if_stale(manifest: Manifest) -> None:
         )
 
 
-def resolve_manifest(spec: str | None, grid: Grid | None = None, quiet: bool = False) -> Manifest:
-    """Turn a ``--manifest`` value (or None: the default) into a loaded manifest."""
+def resolve_manifest(
+    spec: str | None,
+    grid: Grid | None = None,
+    quiet: bool = False,
+    track: Track | None = None,
+) -> Manifest:
+    """Turn a ``--manifest`` value (or None: the default of ``track``, the paper track unless
+    given, on ``grid``, the track's grid unless given) into a loaded manifest."""
     if spec is None:
-        manifest = load_manifest(ensure_default_manifest(grid or Grid.square(5), quiet=quiet))
+        track = track or PAPER
+        path = ensure_default_manifest(grid or track.grid, quiet=quiet, track=track)
+        manifest = load_manifest(path)
         warn_if_stale(manifest)
         return manifest
     path = Path(spec).expanduser()
@@ -111,11 +128,18 @@ def resolve_manifest(spec: str | None, grid: Grid | None = None, quiet: bool = F
         candidate = manifests_dir() / spec
         if candidate.exists():
             return load_manifest(candidate)
-        # The default synthetic manifests (any square grid) are built on first use, by id.
-        match = re.fullmatch(rf"{DEFAULT_DATASET}-(\d+)x\1-v{SYNTHETIC_VERSION}", spec)
+        # The default synthetic manifests (any square grid, any track) are built on first use,
+        # by id: synthetic-5x5-v1 (paper), synthetic-search-8x8-v1 (search).
+        others = "|".join(re.escape(t) for t in sorted(TRACKS) if t != PAPER.name)
+        match = re.fullmatch(
+            rf"{DEFAULT_DATASET}-(?:(?P<track>{others})-)?(?P<n>\d+)x(?P=n)-v{SYNTHETIC_VERSION}",
+            spec,
+        )
         if match:
-            default_grid = Grid.square(int(match.group(1)))
-            manifest = load_manifest(ensure_default_manifest(default_grid, quiet=quiet))
+            default_grid = Grid.square(int(match.group("n")))
+            default_track = TRACKS[match.group("track") or PAPER.name]
+            path = ensure_default_manifest(default_grid, quiet=quiet, track=default_track)
+            manifest = load_manifest(path)
             warn_if_stale(manifest)
             return manifest
     root = manifests_dir()

@@ -64,7 +64,10 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
         distances: Restrict fixed episodes to these distances (evaluation splits).
         task_sampling: ``"episodes"`` draws one of the split's fixed episodes on a plain reset;
             ``"distance-uniform"`` draws a fresh distance-uniform task on a random area of the
-            split (the training default; the only choice on ``train``).
+            split, ``"uniform-pairs"`` a task uniform among ordered pairs of distinct cells
+            (the only choices on ``train``; the default there is the manifest's track's
+            training distribution: distance-uniform on the paper track, uniform-pairs on the
+            search track).
         privileged: Put the goal position in ``info`` (for privileged agents such as the oracle).
         render_mode: ``None`` or ``"rgb_array"``.
     """
@@ -104,10 +107,11 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
         if not self.area_ids:
             raise ManifestError(f"split {split!r} of manifest {self.manifest.id} has no areas")
         if task_sampling is None:
-            task_sampling = "episodes" if info.episodes else "distance-uniform"
-        if task_sampling not in ("episodes", "distance-uniform"):
+            task_sampling = "episodes" if info.episodes else self.manifest.track.training
+        if task_sampling not in ("episodes", "distance-uniform", "uniform-pairs"):
             raise ProtocolError(
-                f"task_sampling must be 'episodes' or 'distance-uniform', got {task_sampling!r}"
+                f"task_sampling must be 'episodes', 'distance-uniform' or 'uniform-pairs', got "
+                f"{task_sampling!r}"
             )
         self.task_sampling = task_sampling
         self.episode_list: list[Episode] = []
@@ -123,9 +127,12 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
                     )
                 self.episode_list = [e for e in self.episode_list if e.distance in wanted]
         elif task_sampling == "episodes":
-            raise ProtocolError(f"split {split!r} has no fixed episodes; use distance-uniform")
+            raise ProtocolError(
+                f"split {split!r} has no fixed episodes; use distance-uniform or uniform-pairs"
+            )
         self._episode_index = {e.episode_id: i for i, e in enumerate(self.episode_list)}
-        self.sampler = TaskSampler(self.grid)
+        sampling = "uniform-pairs" if task_sampling == "uniform-pairs" else "distance-uniform"
+        self.sampler = TaskSampler(self.grid, sampling=sampling)
 
         first = self.manifest.areas(split)[self.area_ids[0]]
         self.patch_shape = (first.cell_px[0], first.cell_px[1], 3)

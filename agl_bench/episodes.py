@@ -1,22 +1,35 @@
 """Drawing episodes: fixed evaluation episodes at build time, training tasks at run time.
 
-* Evaluation: for each area and each distance ``C`` of the distance set, ``K`` ordered pairs are
-  drawn uniformly, with replacement, from all pairs of the grid at distance exactly ``C``. The
-  random stream of each (area, C) is derived from ``(protocol seed, area id, C)`` alone, so adding
-  or removing an area never changes the episodes of another.
-* Training: distance-uniform sampling, first ``C`` uniformly among the distances that exist on
-  the grid, then a pair uniformly among those at that ``C``.
+* Evaluation, paper track: for each area and each distance ``C`` of the distance set, ``K``
+  ordered pairs are drawn uniformly, with replacement, from all pairs of the grid at distance
+  exactly ``C``. The random stream of each (area, C) is derived from ``(protocol seed, area id,
+  C)`` alone, so adding or removing an area never changes the episodes of another.
+* Evaluation, search track (:func:`draw_search_episodes`): for each area, ``K`` ordered pairs
+  ``(start, goal)`` with ``start != goal``, uniformly with replacement among all ordered pairs of
+  distinct cells, from a stream derived from ``(protocol seed, area id, "search")`` alone.
+* Training: the paper track's tasks are distance-uniform, first ``C`` uniformly among the
+  distances that exist on the grid, then a pair uniformly among those at that ``C``; the search
+  track's are its own distribution, ordered pairs of distinct cells uniform
+  (:meth:`TaskSampler.for_track`).
 """
 
 from __future__ import annotations
 
 import hashlib
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from agl_bench.errors import ProtocolError, unknown
 from agl_bench.protocol import Grid
 from agl_bench.specs import Episode
+
+if TYPE_CHECKING:
+    from agl_bench.tracks import Track
+
+#: Training-task distributions of :class:`TaskSampler`.
+SAMPLINGS = ("distance-uniform", "uniform-pairs")
 
 DEFAULT_K = 5
 DEFAULT_PROTOCOL_SEED = 0
@@ -57,23 +70,103 @@ def draw_area_episodes(
     return episodes
 
 
+def search_pair(grid: Grid, index: int) -> tuple[tuple[int, int], tuple[int, int]]:
+    """The ordered pair of distinct cells numbered ``index`` in ``0 .. N (N - 1) - 1``:
+    start cell ``index // (N - 1)``, goal the ``(index mod (N - 1))``-th other cell in index
+    order (cells ``k = row * cols + col``)."""
+    n = grid.n_cells
+    s, rest = divmod(int(index), n - 1)
+    g = rest + (rest >= s)
+    return grid.coords(s), grid.coords(g)
+
+
+def draw_search_episodes(
+    grid: Grid,
+    area_id: str,
+    split: str,
+    k: int = DEFAULT_K,
+    seed: int = DEFAULT_PROTOCOL_SEED,
+) -> list[Episode]:
+    """The search track's evaluation episodes of one area: ``k`` ordered pairs ``(start, goal)``,
+    ``start != goal``, uniform with replacement among all ordered pairs of distinct cells (the
+    goal is uniform over the area), from the stream of ``(seed, area_id, "search")`` alone.
+
+    Ids keep the form ``<split>/<area>/C<distance>/<i>``, ``i`` the draw's index in the area.
+    """
+    if grid.n_cells < 2:
+        raise ProtocolError("the search track needs a grid of at least two cells")
+    rng = stream(seed, area_id, "search")
+    picks = rng.integers(0, grid.n_cells * (grid.n_cells - 1), size=k)
+    episodes: list[Episode] = []
+    for i, pick in enumerate(picks):
+        start, goal = search_pair(grid, int(pick))
+        distance = Grid.manhattan(start, goal)
+        episodes.append(
+            Episode(
+                episode_id=f"{split}/{area_id}/C{distance}/{i}",
+                area_id=area_id,
+                start=start,
+                goal=goal,
+                distance=distance,
+            )
+        )
+    return episodes
+
+
+def draw_track_episodes(
+    track: Track,
+    grid: Grid,
+    area_id: str,
+    split: str,
+    distances: Sequence[int],
+    k: int = DEFAULT_K,
+    seed: int = DEFAULT_PROTOCOL_SEED,
+) -> list[Episode]:
+    """The evaluation episodes of one area under ``track``'s episode distribution."""
+    if track.episodes == "uniform-pairs":
+        return draw_search_episodes(grid, area_id, split, k, seed)
+    return draw_area_episodes(grid, area_id, split, distances, k, seed)
+
+
 class TaskSampler:
-    """Distance-uniform training tasks: ``C`` uniform over the grid's distances, then a pair.
+    """Training tasks: distance-uniform (``C`` uniform over the distances, then a pair; the paper
+    track's), or uniform ordered pairs (the search track's).
 
     Args:
         grid: The agent's grid.
         distances: Distances to draw from; default every distance that exists on the grid.
+        sampling: ``distance-uniform`` (default) or ``uniform-pairs`` (pairs uniform among all
+            ordered pairs of distinct cells at one of ``distances``).
     """
 
-    def __init__(self, grid: Grid, distances: Sequence[int] | None = None) -> None:
+    def __init__(
+        self,
+        grid: Grid,
+        distances: Sequence[int] | None = None,
+        sampling: str = "distance-uniform",
+    ) -> None:
+        if sampling not in SAMPLINGS:
+            raise unknown("task sampling", sampling, SAMPLINGS)
         self.grid = grid
+        self.sampling = sampling
         self.distances = tuple(distances) if distances is not None else grid.distances()
         for d in self.distances:
             grid.check_distance(d)
         self._pairs = [grid.pairs_at(d) for d in self.distances]
+        self._all = np.concatenate(self._pairs) if sampling == "uniform-pairs" else None
+
+    @classmethod
+    def for_track(cls, grid: Grid, track: Track) -> TaskSampler:
+        """The training tasks of ``track`` on ``grid``: distance-uniform for the paper track
+        (exactly ``TaskSampler(grid)``, the same random draws), uniform ordered pairs of distinct
+        cells for the search track."""
+        return cls(grid, sampling=track.training)
 
     def sample(self, rng: np.random.Generator) -> tuple[tuple[int, int], tuple[int, int], int]:
         """One ``(start, goal, distance)``."""
+        if self._all is not None:
+            sr, sc, gr, gc = (int(v) for v in self._all[int(rng.integers(len(self._all)))])
+            return (sr, sc), (gr, gc), abs(sr - gr) + abs(sc - gc)
         i = int(rng.integers(len(self.distances)))
         pairs = self._pairs[i]
         sr, sc, gr, gc = (int(v) for v in pairs[int(rng.integers(len(pairs)))])
@@ -81,6 +174,9 @@ class TaskSampler:
 
     def sample_batch(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
         """``n`` tasks as ``(starts, goals)`` arrays of shape ``(n, 2)``."""
+        if self._all is not None:
+            rows = self._all[rng.integers(len(self._all), size=n)].astype(np.int64)
+            return rows[:, :2].copy(), rows[:, 2:].copy()
         which = rng.integers(len(self.distances), size=n)
         starts = np.empty((n, 2), dtype=np.int64)
         goals = np.empty((n, 2), dtype=np.int64)

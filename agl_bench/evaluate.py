@@ -313,7 +313,15 @@ def evaluate(
     privileged = bool(agent.privileged)
     store = AreaStore(manifest)
     first = store.area(episodes[0].area_id)
-    spec = TaskSpec(manifest.grid, budget, modality, (*first.cell_px, 3), tuple(wanted), privileged)
+    spec = TaskSpec(
+        manifest.grid,
+        budget,
+        modality,
+        (*first.cell_px, 3),
+        tuple(wanted),
+        privileged,
+        manifest.track.name,
+    )
     agent.setup(spec)
     seeds = [seed + t for t in range(n_trials)]
     keys = np.array([episode_key(e.episode_id) for e in episodes], dtype=np.uint64)

@@ -9,10 +9,12 @@ A manifest is a folder::
         images/...               # area images (or per-cell patches) written by the builder
 
 ``manifest.json`` holds ``schema_version``, ``dataset``, ``version``, ``id``, ``grid``,
-``protocol`` (seed, K, distances), ``modalities``, ``splits``, ``builder`` (name and parameters),
-``sources`` (checksums of the source files), ``files`` (sha256 per file) and ``sha256``: the hash of
-the canonical JSON of everything else, so it changes whenever anything that can change a result
-(source checksums, cell geometry, episodes, pixels) changes.
+``protocol`` (seed, K, distances; ``track`` {name, version} for every track but the paper track,
+whose manifests keep the bytes they had before tracks existed), ``modalities``, ``splits``,
+``builder`` (name and parameters), ``sources`` (checksums of the source files), ``files`` (sha256
+per file) and ``sha256``: the hash of the canonical JSON of everything else, so it changes
+whenever anything that can change a result (source checksums, cell geometry, episodes, pixels)
+changes.
 
 Builds are deterministic and atomic: the writer fills a temporary sibling folder, then renames it.
 A version that exists with other content is never overwritten.
@@ -35,6 +37,7 @@ from agl_bench.errors import ManifestError, ManifestExistsError, NotFoundError, 
 from agl_bench.io import atomic_write_bytes, canonical_json, read_json, sha256_bytes, sha256_file
 from agl_bench.protocol import Grid
 from agl_bench.specs import SPLITS, Area, Episode
+from agl_bench.tracks import PAPER, Track, track_from
 
 MANIFEST_SCHEMA_VERSION = 1
 MANIFEST_FILE = "manifest.json"
@@ -44,9 +47,13 @@ REQUIRED_KEYS = ("schema_version", "dataset", "version", "grid", "splits", "sha2
 ID_RE = re.compile(r"^(?:(?P<namespace>[\w.-]+)/)?(?P<name>[\w.-]+?)(?:-v(?P<version>\d+))?$")
 
 
-def manifest_id(dataset: str, grid: Grid, version: int) -> str:
-    """``<dataset>-<rows>x<cols>-v<version>``, the folder name of a manifest."""
-    return f"{dataset}-{grid.label()}-v{version}"
+def manifest_id(dataset: str, grid: Grid, version: int, track: str | None = None) -> str:
+    """``<dataset>-<rows>x<cols>-v<version>``, the folder name of a manifest; for a track other
+    than the paper's, ``<dataset>-<track>-<rows>x<cols>-v<version>`` (``synthetic-search-8x8-v1``).
+    """
+    if track is None or track == PAPER.name:
+        return f"{dataset}-{grid.label()}-v{version}"
+    return f"{dataset}-{track}-{grid.label()}-v{version}"
 
 
 def parse_id(text: str) -> tuple[str | None, str, int | None]:
@@ -104,6 +111,11 @@ class Manifest:
     @property
     def distances(self) -> tuple[int, ...]:
         return tuple(int(d) for d in self.doc["protocol"]["distances"])
+
+    @property
+    def track(self) -> Track:
+        """The manifest's track (``protocol.track``; a manifest without one is the paper's)."""
+        return track_from(self.doc.get("protocol"))
 
     @property
     def modalities(self) -> tuple[str, ...]:
@@ -292,6 +304,10 @@ class ManifestWriter:
         seed: Protocol seed of the per-(area, C) streams.
         modalities: Goal modalities the manifest supports.
         builder: Builder name and parameters (recorded, and part of the hash).
+        track: The track whose episodes the manifest holds (default the paper track). Any other
+            track is written as ``protocol.track`` {name, version} and named in the id
+            (:func:`manifest_id`); the paper track writes nothing, so paper manifests keep the
+            content hash they had before tracks existed.
     """
 
     def __init__(
@@ -305,6 +321,7 @@ class ManifestWriter:
         seed: int,
         modalities: Iterable[str],
         builder: dict[str, Any],
+        track: Track = PAPER,
     ) -> None:
         if not re.fullmatch(r"[a-z][a-z0-9_.]*", dataset):
             raise ManifestError(f"dataset name {dataset!r} must be lower-case letters/digits")
@@ -312,7 +329,8 @@ class ManifestWriter:
             raise ManifestError(f"manifest version must be >= 1, got version={version}")
         self.root = Path(root)
         self.grid = grid
-        self.id = manifest_id(dataset, grid, int(version))
+        self.track = track
+        self.id = manifest_id(dataset, grid, int(version), track.name)
         self.target = self.root / self.id
         self.doc: dict[str, Any] = {
             "schema_version": MANIFEST_SCHEMA_VERSION,
@@ -331,6 +349,8 @@ class ManifestWriter:
             "sources": {},
             "splits": {},
         }
+        if track.name != PAPER.name:
+            self.doc["protocol"]["track"] = track.ref()
         self._files: dict[str, str] = {}
         self._tmp: Path | None = None
 

@@ -12,6 +12,9 @@ No sampling.
 **Blind optimum** (:func:`blind_reference`). The best SR of an agent that never looks at a patch
 or the goal: one fixed action sequence per start, found by exhaustive search over
 (position, covered set) states with branch and bound, or a proven bound where that is too large.
+The objective is a pair-weight matrix ``P(start, goal)``, the track's episode distribution
+(:meth:`agl_bench.tracks.Track.pair_weights`): C uniform then pairs uniform at each C (the paper
+track), or pairs uniform (the search track), or any matrix given.
 :func:`normalized` puts a score on the scale 0 = blind optimum, 1 = perfect;
 :func:`reference_section` builds the ``reference`` block of a results file.
 See ``docs/protocol.md``, "The blind reference".
@@ -21,14 +24,25 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from agl_bench.errors import ProtocolError
+from agl_bench.errors import ProtocolError, unknown
 from agl_bench.protocol import Grid, apply_actions, check_budget, default_distances
+
+if TYPE_CHECKING:
+    from agl_bench.tracks import Track
+
+#: How the blind reference's objective weights the pairs: the paper track's (C uniform over the
+#: distance set, then pairs uniform at each C), the search track's (pairs uniform among those at
+#: the distances), or a matrix given by the caller.
+MEAN_OVER_C = "mean-over-C"
+POOLED = "pooled"
+WEIGHTS = "weights"
+BLIND_OBJECTIVES = (MEAN_OVER_C, POOLED, WEIGHTS)
 
 
 def transition_matrix(grid: Grid) -> np.ndarray:
@@ -87,6 +101,24 @@ def random_walk_episode_sr(grid: Grid, budget: int, starts: np.ndarray, goals: n
     return float(probs[np.asarray(starts), np.asarray(goals)].mean())
 
 
+def random_walk_pooled(grid: Grid, budget: int, distances: Sequence[int]) -> float:
+    """Exact SR of the random walk over all ordered pairs at any of ``distances``, pooled (each
+    pair counts once: the search track's distribution)."""
+    probs = hit_probabilities(grid, budget)
+    parts = [grid.pairs_at(int(d)) for d in sorted({int(d) for d in distances})]
+    pairs = np.concatenate(parts)
+    starts = pairs[:, 0] * grid.cols + pairs[:, 1]
+    goals = pairs[:, 2] * grid.cols + pairs[:, 3]
+    return float(probs[starts, goals].mean())
+
+
+def random_walk_bins(
+    grid: Grid, budget: int, bins: Mapping[str, Sequence[int]]
+) -> dict[str, float]:
+    """Exact pooled SR of the random walk per bin of C (label -> the distances in it)."""
+    return {label: random_walk_pooled(grid, budget, cs) for label, cs in bins.items() if cs}
+
+
 # == The exact blind reference ====================================================================
 #
 # A blind agent never looks at a patch or at the goal. It knows its position, the step and the
@@ -114,17 +146,23 @@ class BlindReference:
     Attributes:
         grid: The grid.
         budget: Step budget B.
-        distances: The distance set D (C uniform over it, pairs uniform at each C).
-        sr: SR(C) of the returned policy, per C. When ``exact`` it is the blind optimum (its
-            split over C follows the documented tie-break); otherwise a proven lower bound
-            (the policy in ``actions`` achieves it).
-        mean: Mean of ``sr`` over D: the blind optimum's mean SR (or a lower bound of it).
+        distances: The distance set D.
+        sr: SR(C) of the returned policy, per C, over all pairs at C. When ``exact`` the policy
+            is a blind optimum (its split over C follows the documented tie-break); otherwise it
+            is a proven lower bound (the policy in ``actions`` achieves it).
+        mean: The overall SR the objective scores: ``mean-over-C`` (the paper track: C uniform
+            over D, pairs uniform at each C) the mean of ``sr`` over D; ``pooled`` (the search
+            track: pairs uniform among all pairs at the distances of D) successes / pairs;
+            ``weights`` the covered weight over the total. The blind optimum's (or a lower bound).
         exact: True when ``mean`` is the proven optimum; False for a bound.
         upper: For a bound, per C an upper bound on SR(C) of any blind policy; None when exact.
-        upper_mean: For a bound, an upper bound on the mean SR of any blind policy; None when
+        upper_mean: For a bound, an upper bound on ``mean`` for any blind policy; None when
             exact.
         method: How the numbers were obtained, in words.
         actions: Start cell index -> the open-loop action sequence (length B) of the policy.
+        objective: ``mean-over-C``, ``pooled`` or ``weights``: how pairs are weighted.
+        hits: Per C, how many of the pairs at C the policy reaches.
+        pairs: Per C, the number of ordered pairs at C.
     """
 
     grid: Grid
@@ -137,6 +175,30 @@ class BlindReference:
     upper_mean: float | None
     method: str
     actions: dict[int, tuple[int, ...]]
+    objective: str = MEAN_OVER_C
+    hits: dict[int, int] = field(default_factory=dict)
+    pairs: dict[int, int] = field(default_factory=dict)
+
+    def bin_sr(self, bins: Mapping[str, Sequence[int]]) -> dict[str, float]:
+        """The policy's SR per bin of C (label -> distances), pooled over the pairs in the bin."""
+        out = {}
+        for label, cs in bins.items():
+            n = sum(self.pairs[int(c)] for c in cs)
+            if n:
+                out[label] = sum(self.hits[int(c)] for c in cs) / n
+        return out
+
+    def bin_upper(self, bins: Mapping[str, Sequence[int]]) -> dict[str, float] | None:
+        """For a bound, per bin an upper bound on the pooled SR of any blind policy (from the
+        per-C bounds); None when exact."""
+        if self.upper is None:
+            return None
+        out = {}
+        for label, cs in bins.items():
+            n = sum(self.pairs[int(c)] for c in cs)
+            if n:
+                out[label] = min(1.0, sum(self.upper[int(c)] * self.pairs[int(c)] for c in cs) / n)
+        return out
 
     def covered(self, start: int) -> frozenset[int]:
         """Cells the policy's path from ``start`` stands on after steps 1..B (a goal there is
@@ -162,24 +224,58 @@ class _Solved:
     upper_mean: float | None
     method: str
     actions: tuple[tuple[int, ...], ...]
+    hits: tuple[tuple[int, int], ...] = ()
 
 
 class _Problem:
-    """Weights, move table and per-(start, position, steps left) upper bounds of one instance."""
+    """Weights, move table and per-(start, position, steps left) upper bounds of one instance.
 
-    def __init__(self, grid: Grid, budget: int, distances: tuple[int, ...]) -> None:
+    The pair weights are ``weights`` when given (an ``(n, n)`` matrix, ``P(s, g)`` proportional
+    to it; integers make ties exact), else those of ``objective`` over ``distances``:
+    ``mean-over-C`` gives ``lcm / N_C`` to every pair at a C of D (C uniform, pairs uniform at
+    each C), ``pooled`` gives 1 to every pair at a distance of D (pairs uniform). ``total`` is
+    the weight of all pairs: a set of paths scores (covered weight) / ``total``.
+    """
+
+    def __init__(
+        self,
+        grid: Grid,
+        budget: int,
+        distances: tuple[int, ...],
+        objective: str = MEAN_OVER_C,
+        weights: np.ndarray | None = None,
+    ) -> None:
         self.grid, self.budget, self.distances = grid, budget, distances
+        self.objective = objective
         n = self.n = grid.n_cells
         rows, cols = np.divmod(np.arange(n), grid.cols)
         self.dist = np.abs(rows[:, None] - rows[None, :]) + np.abs(cols[:, None] - cols[None, :])
         self.n_pairs = {c: len(grid.pairs_at(c)) for c in distances}
-        lcm = math.lcm(*self.n_pairs.values())
-        # Integer weights (lcm / N_C) make ties exact; floats only when they would overflow.
-        self.integer = lcm * budget < 2**62
-        self.scale = float(lcm) if self.integer else 1.0
-        self.weight = np.zeros((n, n), dtype=np.int64 if self.integer else np.float64)
-        for c, count in self.n_pairs.items():
-            self.weight[self.dist == c] = lcm // count if self.integer else 1.0 / count
+        if objective == MEAN_OVER_C:
+            lcm = math.lcm(*self.n_pairs.values())
+            # Integer weights (lcm / N_C) make ties exact; floats only when they would overflow.
+            self.integer = lcm * budget < 2**62
+            self.scale = float(lcm) if self.integer else 1.0
+            self.weight = np.zeros((n, n), dtype=np.int64 if self.integer else np.float64)
+            for c, count in self.n_pairs.items():
+                self.weight[self.dist == c] = lcm // count if self.integer else 1.0 / count
+            self.total = self.scale * len(distances)
+        else:
+            if weights is None:
+                weights = np.isin(self.dist, distances).astype(np.int64)
+            matrix = np.asarray(weights)
+            if matrix.shape != (n, n) or not np.all(np.isfinite(matrix)) or (matrix < 0).any():
+                raise ProtocolError(
+                    f"pair weights must be a finite non-negative {n} x {n} matrix, got shape "
+                    f"{matrix.shape}"
+                )
+            self.integer = bool(np.issubdtype(matrix.dtype, np.integer))
+            self.weight = matrix.astype(np.int64 if self.integer else np.float64).copy()
+            np.fill_diagonal(self.weight, 0)  # the goal is never the start
+            self.scale = 1.0
+            self.total = float(self.weight.sum())
+            if not self.total > 0:
+                raise ProtocolError("the pair weights give no pair a positive weight")
         self.tol = 0 if self.integer else 1e-12
         # Only weighted cells within reach need a bit in a state's covered set.
         live = (self.weight > 0) & (self.dist <= budget)
@@ -332,69 +428,123 @@ def _best_paths(
     return best, [tuple(reversed(a)) for a in actions]
 
 
-def _split(prob: _Problem, paths: Sequence[tuple[int, ...]]) -> dict[int, float]:
-    """SR(C) of the open-loop policy ``paths`` over all pairs at each C."""
+def _hits(prob: _Problem, paths: Sequence[tuple[int, ...]]) -> dict[int, int]:
+    """Per C, how many pairs at C the open-loop policy ``paths`` reaches."""
     hits = {c: 0 for c in prob.distances}
     for s, seq in enumerate(paths):
         for g in set(_path_cells(prob.grid, s, seq)):
             c = int(prob.dist[s, g])
             if c in hits:
                 hits[c] += 1
+    return hits
+
+
+def _split(prob: _Problem, paths: Sequence[tuple[int, ...]]) -> dict[int, float]:
+    """SR(C) of the open-loop policy ``paths`` over all pairs at each C."""
+    hits = _hits(prob, paths)
     return {c: hits[c] / prob.n_pairs[c] for c in prob.distances}
+
+
+def _overall(prob: _Problem, sr: dict[int, float], value: np.ndarray) -> float:
+    """The objective's overall SR of a policy: the mean of SR(C) (``mean-over-C``), else the
+    covered weight (``value`` per start) over the total weight."""
+    if prob.objective == MEAN_OVER_C:
+        return sum(sr.values()) / len(sr)
+    return float(value.sum()) / prob.total
+
+
+_EXACT = (
+    "exact: every open-loop path, as (position, covered set) states expanded level by "
+    "level with duplicates removed and branch-and-bound pruning; among optimal paths the "
+    "first in action order (0 up < 1 right < 2 down < 3 left, valid moves only)"
+)
+_MET = (
+    "exact: the bounds meet: a beam search ({beam} states per start) finds, from every start, a "
+    "path reaching the upper bound {where}, so no blind policy does better; the policy is the "
+    "first such path in action order among those the beam keeps"
+)
+
+
+def _solved(
+    prob: _Problem,
+    paths: Sequence[tuple[int, ...]],
+    value: np.ndarray,
+    method: str,
+    upper: dict[int, float] | None = None,
+    upper_mean: float | None = None,
+) -> _Solved:
+    hits = _hits(prob, paths)
+    sr = {c: hits[c] / prob.n_pairs[c] for c in prob.distances}
+    mean = _overall(prob, sr, value)
+    return _Solved(
+        tuple(sr.items()),
+        mean,
+        upper is None,
+        tuple(upper.items()) if upper is not None else None,
+        max(upper_mean, mean) if upper_mean is not None else None,
+        method,
+        tuple(paths),
+        tuple(hits.items()),
+    )
 
 
 @functools.lru_cache(maxsize=64)
 def _solve(
-    rows: int, cols: int, budget: int, distances: tuple[int, ...], max_states: int, beam: int
+    rows: int,
+    cols: int,
+    budget: int,
+    distances: tuple[int, ...],
+    max_states: int,
+    beam: int,
+    objective: str = MEAN_OVER_C,
+    weights: tuple[str, tuple[int, ...], bytes] | None = None,
 ) -> _Solved:
     grid = Grid(rows, cols)
-    prob = _Problem(grid, budget, distances)
+    matrix = None
+    if weights is not None:
+        dtype, shape, data = weights
+        matrix = np.frombuffer(data, dtype=dtype).reshape(shape)
+    prob = _Problem(grid, budget, distances, objective, matrix)
     level, history, _ = _search(prob, None, beam, max_states=2**62)
     lower, lower_paths = _best_paths(prob, level, history)
+    n = prob.n
+    if objective != MEAN_OVER_C:
+        # Under uniform-like weights the parity bound from the start is often reached (the
+        # search track: B new cells per start, any self-avoiding walk): then no search is needed.
+        top = prob.rest[np.arange(n), np.arange(n), budget]
+        if np.all(top <= lower + prob.tol):
+            where = "from the start (largest weights within reach, by parity)"
+            return _solved(prob, lower_paths, lower, _MET.format(beam=beam, where=where))
     level, history, done = _search(prob, lower, None, max_states)
     if done == budget:
-        _, paths = _best_paths(prob, level, history)
-        sr = _split(prob, paths)
-        method = (
-            "exact: every open-loop path, as (position, covered set) states expanded level by "
-            "level with duplicates removed and branch-and-bound pruning; among optimal paths the "
-            "first in action order (0 up < 1 right < 2 down < 3 left, valid moves only)"
-        )
-        return _Solved(
-            tuple(sr.items()),
-            sum(sr.values()) / len(sr),
-            True,
-            None,
-            None,
-            method,
-            tuple(paths),
-        )
+        best, paths = _best_paths(prob, level, history)
+        return _solved(prob, paths, best, _EXACT)
     # Bound: every state still alive after `done` levels, plus what its remaining steps can add
     # at most; pruned states could not reach `lower`, which a real path reaches.
     left = budget - done
     reach = level.val + prob.rest[level.sid, level.pos, left]
     upper = lower.copy()
     np.maximum.at(upper, level.sid, reach.astype(upper.dtype))
+    if np.all(upper <= lower + prob.tol):  # the bounds meet: the beam's paths are optimal
+        where = f"of an exhaustive branch-and-bound search to step {done} of {budget}"
+        return _solved(prob, lower_paths, lower, _MET.format(beam=beam, where=where))
     ring = prob.ring_upper()
-    sr = _split(prob, lower_paths)
-    upper_mean = min(
-        float(upper.sum()) / (prob.scale * len(distances)), sum(ring.values()) / len(ring)
-    )
+    if objective == MEAN_OVER_C:
+        upper_mean = min(
+            float(upper.sum()) / (prob.scale * len(distances)), sum(ring.values()) / len(ring)
+        )
+    else:
+        upper_mean = float(upper.sum()) / prob.total
+        if objective == POOLED:
+            ring_hits = sum(ring[c] * prob.n_pairs[c] for c in distances)
+            upper_mean = min(upper_mean, ring_hits / sum(prob.n_pairs.values()))
     method = (
         f"bound: lower = a beam search keeping {beam} states per start (a real policy); upper = "
         f"exhaustive branch-and-bound search to step {done} of {budget} plus, per state, the most "
         "the remaining steps can add (largest weights within reach, by parity); per C, at most "
         "1 + (B - C) // 2 cells at distance C per start"
     )
-    return _Solved(
-        tuple(sr.items()),
-        sum(sr.values()) / len(sr),
-        False,
-        tuple(ring.items()),
-        max(upper_mean, sum(sr.values()) / len(sr)),
-        method,
-        tuple(lower_paths),
-    )
+    return _solved(prob, lower_paths, lower, method, ring, upper_mean)
 
 
 def blind_reference(
@@ -404,26 +554,71 @@ def blind_reference(
     *,
     max_states: int = BLIND_MAX_STATES,
     beam: int = BLIND_BEAM,
+    objective: str | None = None,
+    track: Track | None = None,
+    weights: np.ndarray | None = None,
 ) -> BlindReference:
     """The exact blind optimum (or, above ``max_states`` states in a level, a proven bound).
+
+    The objective weights each ordered pair ``(s, g)`` by its probability under the episode
+    distribution: by default the paper track's (C uniform over ``distances``, then pairs uniform
+    at each C: ``mean-over-C``), or ``track``'s, or ``pooled`` (pairs uniform among those at the
+    distances of ``distances``: the search track's), or ``weights`` (any ``(n, n)`` matrix,
+    ``P(s, g)`` proportional to it; integer weights make ties exact).
 
     Args:
         grid: The grid.
         budget: Step budget B.
-        distances: The distance set D (default: :func:`default_distances` of the grid).
+        distances: The distance set D (default: ``track``'s for the grid; else every distance
+            for ``pooled``, :func:`default_distances` of the grid otherwise); SR(C) is reported
+            for each C of it.
         max_states: Largest number of states one level of the exact search may hold; beyond it
-            the result is a bound (``exact`` False) with ``upper`` / ``upper_mean``.
+            the result is a bound (``exact`` False) with ``upper`` / ``upper_mean``, unless the
+            bounds meet.
         beam: States kept per start by the beam search that gives the lower bound.
+        objective: ``mean-over-C`` or ``pooled`` (default: ``track``'s aggregation, else
+            ``mean-over-C``); ``weights`` is implied by ``weights``.
+        track: The track (:mod:`agl_bench.tracks`) whose episode distribution weights the pairs.
+        weights: A pair-weight matrix; its positive-weight distances are the default ``D``.
     """
     check_budget(budget)
+    if objective is None:
+        objective = track.aggregation if track is not None else MEAN_OVER_C
+    key: tuple[str, tuple[int, ...], bytes] | None = None
+    if weights is not None:
+        objective = WEIGHTS
+        matrix = np.ascontiguousarray(weights)
+        if matrix.dtype.kind in "iub":
+            matrix = matrix.astype(np.int64)
+        else:
+            matrix = matrix.astype(np.float64)
+        if matrix.shape != (grid.n_cells, grid.n_cells):
+            raise ProtocolError(
+                f"pair weights for a {grid.label()} grid are {grid.n_cells} x {grid.n_cells}, "
+                f"got shape {matrix.shape}"
+            )
+        key = (matrix.dtype.str, matrix.shape, matrix.tobytes())
+        if distances is None:
+            rows, cols = np.divmod(np.arange(grid.n_cells), grid.cols)
+            dist = np.abs(rows[:, None] - rows[None, :]) + np.abs(cols[:, None] - cols[None, :])
+            distances = sorted({int(d) for d in dist[matrix > 0] if d > 0})
+    if objective not in BLIND_OBJECTIVES:
+        raise unknown("objective", objective, (MEAN_OVER_C, POOLED))
     if distances is None:
-        distances = default_distances(grid.rows, grid.cols)
+        if track is not None:
+            distances = track.distances_for(grid)
+        elif objective == POOLED:
+            distances = grid.distances()
+        else:
+            distances = default_distances(grid.rows, grid.cols)
     dist = tuple(sorted({int(d) for d in distances}))
     if not dist:
         raise ProtocolError("the blind reference needs at least one distance C")
     for d in dist:
         grid.check_distance(d)
-    solved = _solve(grid.rows, grid.cols, int(budget), dist, int(max_states), int(beam))
+    args: tuple[Any, ...] = (grid.rows, grid.cols, int(budget), dist, int(max_states), int(beam))
+    # The paper track's call keeps its old cache key (and its old code path: same numbers).
+    solved = _solve(*args) if objective == MEAN_OVER_C else _solve(*args, objective, key)
     return BlindReference(
         grid=grid,
         budget=int(budget),
@@ -435,6 +630,9 @@ def blind_reference(
         upper_mean=solved.upper_mean,
         method=solved.method,
         actions=dict(enumerate(solved.actions)),
+        objective=objective,
+        hits=dict(solved.hits),
+        pairs={c: len(grid.pairs_at(c)) for c in dist},
     )
 
 
@@ -475,28 +673,40 @@ def _cell_indices(grid: Grid, cells: Sequence[tuple[int, int]]) -> np.ndarray:
 
 
 def reference_section(
-    grid: Grid, budget: int, distances: Sequence[int], episodes: Sequence[Any]
+    grid: Grid,
+    budget: int,
+    distances: Sequence[int],
+    episodes: Sequence[Any],
+    track: Track | None = None,
 ) -> dict[str, Any]:
     """The ``reference`` block of a results document.
 
     Args:
         grid: The run's grid.
         budget: Its step budget B.
-        distances: Its distance set (the blind optimum is computed for C uniform over it).
+        distances: Its distance set (the blind optimum is computed for the track's distribution
+            over it).
         episodes: The evaluated episodes: objects with ``.start``, ``.goal`` (row, col) and
             ``.distance``.
+        track: The run's track (default the paper track). A pooled track (search) adds the
+            pooled and per-bin values (``*_pooled``, ``*_bins``) and ``aggregation``.
     """
     wanted = tuple(int(c) for c in distances)
     by_c = {c: [e for e in episodes if int(e.distance) == c] for c in wanted}
     by_c = {c: eps for c, eps in by_c.items() if eps}
-    blind = blind_reference(grid, budget, wanted)
+    pooled = track is not None and track.pooled
+    blind = (
+        blind_reference(grid, budget, wanted, objective=POOLED)
+        if pooled
+        else blind_reference(grid, budget, wanted)
+    )
 
     def starts_goals(eps: list[Any]) -> tuple[np.ndarray, np.ndarray]:
         return _cell_indices(grid, [e.start for e in eps]), _cell_indices(
             grid, [e.goal for e in eps]
         )
 
-    return {
+    out: dict[str, Any] = {
         "random_walk_sr": {
             str(k): round(v, 6) for k, v in random_walk_sr(grid, budget, wanted).items()
         },
@@ -536,3 +746,64 @@ def reference_section(
             ]
         ),
     }
+    if not pooled:
+        return out
+    assert track is not None
+    bins = track.bin_labels(wanted)
+    eps_all = [e for eps in by_c.values() for e in eps]
+    eps_bins = {label: [e for c in cs for e in by_c.get(c, [])] for label, cs in bins.items()}
+    eps_bins = {label: eps for label, eps in eps_bins.items() if eps}
+    del out["blind_sr_mean"], out["blind_upper_mean"]
+    bin_upper = blind.bin_upper(bins)
+    out.update(
+        {
+            "aggregation": track.aggregation,
+            "bins": {label: list(cs) for label, cs in bins.items()},
+            "random_walk_sr_pooled": round(random_walk_pooled(grid, budget, wanted), 6),
+            "random_walk_sr_bins": {
+                k: round(v, 6) for k, v in random_walk_bins(grid, budget, bins).items()
+            },
+            "random_walk_sr_episodes_pooled": (
+                round(random_walk_episode_sr(grid, budget, *starts_goals(eps_all)), 6)
+                if eps_all
+                else None
+            ),
+            "random_walk_sr_episodes_bins": {
+                k: round(random_walk_episode_sr(grid, budget, *starts_goals(eps)), 6)
+                for k, eps in eps_bins.items()
+            },
+            "blind_sr_pooled": round(blind.mean, 6),
+            "blind_sr_bins": {k: round(v, 6) for k, v in blind.bin_sr(bins).items()},
+            "blind_upper_pooled": (
+                round(blind.upper_mean, 6) if blind.upper_mean is not None else None
+            ),
+            "blind_upper_bins": (
+                {k: round(v, 6) for k, v in bin_upper.items()} if bin_upper is not None else None
+            ),
+            "blind_sr_episodes_pooled": (
+                round(blind_episode_sr(blind, grid, *starts_goals(eps_all)), 6) if eps_all else None
+            ),
+            "blind_sr_episodes_bins": {
+                k: round(blind_episode_sr(blind, grid, *starts_goals(eps)), 6)
+                for k, eps in eps_bins.items()
+            },
+            "note": " ".join(
+                [
+                    f"Track {track.label()}: episodes are ordered pairs (start, goal != start)",
+                    "uniform among all pairs at the run's distances, and SR is pooled",
+                    "(successes / episodes). *_pooled: over all those pairs (or, *_episodes_*,",
+                    "the evaluated episodes); *_bins: the same per bin of C (bins: the",
+                    "distances of each). random_walk_sr*: the exact SR of the",
+                    "uniform-valid-action random walk. blind_sr*: the SR of the best blind",
+                    "agent (never looks at a patch or the goal; knows its position, the step",
+                    "and this distribution); per C and per bin it is the split of that one",
+                    "optimal policy (the documented tie-break). blind_exact: true when",
+                    "blind_sr_pooled is the proven optimum; false when it is a lower bound and",
+                    "blind_upper_pooled (and per C, per bin) bound every blind policy from",
+                    "above. The normalized score is (SR - blind) / (1 - blind): 0 = the blind",
+                    "optimum, 1 = perfect.",
+                ]
+            ),
+        }
+    )
+    return out

@@ -122,6 +122,22 @@ def save_episode_png(
     _save_figure(fig, path)
 
 
+def check_one_track(runs: Sequence[dict[str, Any]], names: Sequence[str] | None = None) -> None:
+    """Raise :class:`~agl_bench.errors.AglError` when ``runs`` (results documents) are of more
+    than one track: their scores are not comparable, so one figure or table never mixes them."""
+    from agl_bench.errors import AglError
+    from agl_bench.tracks import track_from
+
+    labels = [track_from(doc.get("protocol")).label() for doc in runs]
+    if len(set(labels)) > 1:
+        names = list(names) if names is not None else [str(i) for i in range(len(runs))]
+        which = ", ".join(f"{n}: {t}" for n, t in zip(names, labels, strict=True))
+        raise AglError(
+            f"these results are of different tracks ({which}); scores of different tracks are "
+            f"not comparable, so plot each track in its own figure"
+        )
+
+
 def plot_sr(
     path: str | os.PathLike[str],
     runs: Sequence[dict[str, Any]],
@@ -133,8 +149,16 @@ def plot_sr(
 
     ``reference`` (the exact random-walk SR per C) is drawn as a black dashed line and ``blind``
     (the blind reference SR per C, string keys) as a red dashed line, labelled exact or a lower
-    bound (``blind_exact``).
+    bound (``blind_exact``). Search-track runs (pooled SR) are drawn per bin of C instead
+    (``metrics.per_bin``; ``reference`` and ``blind`` then keyed by bin label). All runs must be
+    of one track (:func:`check_one_track`).
     """
+    check_one_track(runs)
+    from agl_bench.tracks import track_from
+
+    if runs and track_from(runs[0].get("protocol")).pooled:
+        _plot_bins(path, runs, reference, blind, blind_exact)
+        return
     import matplotlib
 
     matplotlib.use("Agg")
@@ -167,6 +191,66 @@ def plot_sr(
     first = runs[0]
     ax.set_title(
         f"{first['dataset']['manifest_id']} / {first['dataset']['split']}, "
+        f"B={first['protocol']['budget']}, {first['protocol']['modality']} goals",
+        fontsize=9,
+    )
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    _save_figure(fig, path)
+
+
+def _plot_bins(
+    path: str | os.PathLike[str],
+    runs: Sequence[dict[str, Any]],
+    reference: dict[str, float] | None,
+    blind: dict[str, float] | None,
+    blind_exact: bool,
+) -> None:
+    """:func:`plot_sr` for search-track runs: pooled SR per bin of C, with intervals."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels: list[str] = []
+    for doc in runs:
+        for label in doc["metrics"].get("per_bin") or {}:
+            if label not in labels:
+                labels.append(label)
+    x_of = {label: i for i, label in enumerate(labels)}
+    fig, ax = plt.subplots(figsize=(6.4, 4), dpi=110)
+    for i, doc in enumerate(runs):
+        per = doc["metrics"].get("per_bin") or {}
+        keys = [b for b in labels if b in per]
+        sr = np.array([per[b]["sr"] for b in keys])
+        lo = np.array([per[b]["ci_low"] for b in keys])
+        hi = np.array([per[b]["ci_high"] for b in keys])
+        offset = (i - (len(runs) - 1) / 2) * 0.06
+        xs = np.array([x_of[b] for b in keys]) + offset
+        label = f"{doc['agent']['name']} (pooled SR {doc['metrics']['sr']:.3f})"
+        ax.errorbar(xs, sr, yerr=[sr - lo, hi - sr], marker="o", capsize=3, label=label)
+    for values, style, colour, name in (
+        (reference, "--", "black", "exact random walk"),
+        (blind, "--", "tab:red", "blind optimum (exact)" if blind_exact else "blind (lower bound)"),
+    ):
+        if values:
+            keys = [b for b in labels if b in values]
+            ax.plot(
+                [x_of[b] for b in keys],
+                [values[b] for b in keys],
+                style,
+                color=colour,
+                lw=1.1,
+                label=name,
+            )
+    ax.set_xticks(range(len(labels)))
+    ax.set_xticklabels([f"C={b}" for b in labels])
+    ax.set_xlabel("start-to-goal distance C (bins; SR pooled within each)")
+    ax.set_ylabel("success ratio (95 % CI)")
+    ax.set_ylim(0, 1.02)
+    first = runs[0]
+    ax.set_title(
+        f"{first['dataset']['manifest_id']} / {first['dataset']['split']}, search track, "
         f"B={first['protocol']['budget']}, {first['protocol']['modality']} goals",
         fontsize=9,
     )

@@ -6,11 +6,14 @@ Top-level keys (``ResultsDoc``):
 * ``agent``: ``name``, ``privileged``, ``stochastic``, ``config``, and what a re-run needs:
   ``origin``, ``package``, ``kwargs``, ``checkpoint_sha256`` (:mod:`agl_bench.agent_record`).
 * ``dataset``: ``name``, ``version``, ``manifest_id``, ``manifest_sha256``, ``split``.
-* ``protocol``: ``grid`` (rows, cols), ``budget``, ``distances``, ``modality``, ``reward``,
-  ``trials``, ``seeds``, ``protocol_version``.
+* ``protocol``: ``track`` {``name``, ``version``} (a file without it is a paper-track run),
+  ``grid`` (rows, cols), ``budget``, ``distances``, ``modality``, ``reward``, ``trials``,
+  ``seeds``, ``protocol_version``.
 * ``metrics``: see :func:`agl_bench.scoring.score`: ``per_distance`` {"<C>": {``sr``, ``n``,
-  ``ci_low``, ``ci_high``, ``spl``, ...}}, ``sr``, per-trial numbers.
-* ``reference``: exact random-walk SR per C for this grid and budget (for comparison).
+  ``ci_low``, ``ci_high``, ``spl``, ...}}, ``sr`` (the track's aggregation: the mean over C, or
+  pooled with ``aggregation`` = ``pooled`` and ``per_bin``), per-trial numbers.
+* ``reference``: the exact random-walk SR and blind optimum for this grid, budget and track
+  (:func:`agl_bench.reference.reference_section`).
 * ``episodes``: one record per episode and trial (``episode_id``, ``distance``, ``success``,
   ``steps``, ``path``, ``trial``, ...).
 * ``provenance``: package version, git commit when known, python / numpy / gymnasium / torch
@@ -115,23 +118,57 @@ def load_results(path: str | os.PathLike[str]) -> dict[str, Any]:
     return doc
 
 
-def blind_for(protocol: dict[str, Any]) -> dict[str, float]:
-    """The exact blind reference SR per C (rounded as results files store it) for a results
-    file's ``protocol`` block: what its normalized scores are measured against."""
+def blind_refs_for(protocol: dict[str, Any]) -> dict[str, Any]:
+    """The exact blind reference of a results file's ``protocol`` block (its track, grid, budget
+    and distances), rounded as results files store it: ``sr`` per C, and for a pooled track
+    (search) ``pooled`` and ``bins`` (per bin of C); for the paper track those two are None."""
     from agl_bench.protocol import Grid
     from agl_bench.reference import blind_reference
+    from agl_bench.tracks import track_from
 
+    track = track_from(protocol)
     grid = Grid(int(protocol["grid"]["rows"]), int(protocol["grid"]["cols"]))
-    ref = blind_reference(
-        grid, int(protocol["budget"]), tuple(int(c) for c in protocol["distances"])
-    )
-    return {str(c): round(v, 6) for c, v in ref.sr.items()}
+    distances = tuple(int(c) for c in protocol["distances"])
+    if not track.pooled:
+        ref = blind_reference(grid, int(protocol["budget"]), distances)
+        return {
+            "sr": {str(c): round(v, 6) for c, v in ref.sr.items()},
+            "pooled": None,
+            "bins": None,
+        }
+    ref = blind_reference(grid, int(protocol["budget"]), distances, objective=track.aggregation)
+    return {
+        "sr": {str(c): round(v, 6) for c, v in ref.sr.items()},
+        "pooled": round(ref.mean, 6),
+        "bins": {k: round(v, 6) for k, v in ref.bin_sr(track.bin_labels(distances)).items()},
+    }
+
+
+def blind_for(protocol: dict[str, Any]) -> dict[str, float]:
+    """The exact blind reference SR per C (rounded as results files store it) for a results
+    file's ``protocol`` block (its track's distribution): what its normalized scores per C are
+    measured against."""
+    sr: dict[str, float] = blind_refs_for(protocol)["sr"]
+    return sr
 
 
 def rescore(doc: dict[str, Any]) -> dict[str, Any]:
     """The metrics of a results document, recomputed from its per-episode records alone
-    (against the blind reference of its protocol), exactly as ``agl-bench run`` computed them."""
+    (against the blind reference of its protocol, with its track's aggregation), exactly as
+    ``agl-bench run`` computed them."""
     from agl_bench.scoring import score
+    from agl_bench.tracks import track_from
 
     protocol = doc["protocol"]
-    return score(doc["episodes"], protocol["distances"], blind=blind_for(protocol))
+    track = track_from(protocol)
+    refs = blind_refs_for(protocol)
+    if not track.pooled:
+        return score(doc["episodes"], protocol["distances"], blind=refs["sr"])
+    return score(
+        doc["episodes"],
+        protocol["distances"],
+        blind=refs["sr"],
+        track=track,
+        blind_pooled=refs["pooled"],
+        blind_bins=refs["bins"],
+    )

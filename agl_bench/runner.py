@@ -20,7 +20,7 @@ def run_agent(
     agent: Any | str,
     manifest: Manifest,
     split: str = "test",
-    budget: int = 10,
+    budget: int | None = None,
     distances: Sequence[int] | None = None,
     modality: str = "aerial",
     trials: int | None = None,
@@ -34,10 +34,18 @@ def run_agent(
     ``agent_kwargs`` are the constructor arguments: with a name, the agent is built with them;
     with an instance, pass the ones it was built with. Either way the results record them
     (``agent.kwargs``) so that ``agl-bench reproduce`` can build the same agent again.
+
+    The manifest's track (:attr:`~agl_bench.manifest.Manifest.track`) sets the default budget
+    (the track's for the grid: 10 on the paper track's 5 x 5, 14 on the search track's 8 x 8),
+    how SR aggregates and which references the results carry; the results record it as
+    ``protocol.track``.
     """
     registry_name = agent if isinstance(agent, str) else None
     if isinstance(agent, str):
         agent = make_agent(agent, **(agent_kwargs or {}))
+    track = manifest.track
+    if budget is None:
+        budget = track.budget_for(manifest.grid)
     episodes, wanted = select_episodes(manifest, split, distances)
     started = datetime.now(timezone.utc).isoformat(timespec="seconds")
     t0 = time.perf_counter()
@@ -51,11 +59,23 @@ def run_agent(
         seed=seed,
         mode=mode,
         episodes=episodes,
+        distances=wanted,  # the run's distance set (a search split may lack some C)
         progress=progress,
     )
     duration = time.perf_counter() - t0
     grid = manifest.grid
-    reference = reference_section(grid, budget, wanted, episodes)
+    reference = reference_section(grid, budget, wanted, episodes, track=track)
+    if track.pooled:
+        metrics = score(
+            run.records,
+            wanted,
+            blind=reference["blind_sr"],
+            track=track,
+            blind_pooled=reference["blind_sr_pooled"],
+            blind_bins=reference["blind_sr_bins"],
+        )
+    else:
+        metrics = score(run.records, wanted, blind=reference["blind_sr"])
     return {
         "schema_version": RESULTS_SCHEMA_VERSION,
         # name, privileged, stochastic, config, and what a re-run needs: origin, package, kwargs,
@@ -70,6 +90,7 @@ def run_agent(
         },
         "protocol": {
             "protocol_version": 1,
+            "track": track.ref(),
             "grid": {"rows": grid.rows, "cols": grid.cols},
             "budget": budget,
             "distances": list(wanted),
@@ -78,7 +99,7 @@ def run_agent(
             "seeds": run.seeds,
             "evaluator": run.mode,
         },
-        "metrics": score(run.records, wanted, blind=reference["blind_sr"]),
+        "metrics": metrics,
         "reference": reference,
         "episodes": run.records,
         "provenance": provenance(started, duration, run.seeds),

@@ -1,7 +1,9 @@
 """Scores from per-episode records, per the protocol.
 
 * ``SR(C)`` = successes / episodes at ``C`` (the real count); ``SR`` = the mean of ``SR(C)`` over
-  the distance set.
+  the distance set (the paper track), or, for a pooled track (the search track), successes /
+  episodes over all distances, with the same numbers per bin of C in ``per_bin``
+  (:func:`score` with ``track``).
 * Intervals: ``ci_low`` / ``ci_high`` per ``C`` and ``sr_ci_low`` / ``sr_ci_high`` for ``SR`` come
   from a 95 % percentile cluster bootstrap over areas (:func:`cluster_intervals`). Areas are the
   independent units: the episodes of one area are correlated, and the trials of a stochastic agent
@@ -28,9 +30,12 @@ import re
 from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
 from statistics import NormalDist
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from agl_bench.tracks import Track
 
 Z95 = 1.959963984540054
 CI_LEVEL = 0.95
@@ -279,6 +284,9 @@ def score(
     *,
     replicates: int = BOOTSTRAP_REPLICATES,
     seed: int = BOOTSTRAP_SEED,
+    track: Track | None = None,
+    blind_pooled: float | None = None,
+    blind_bins: Mapping[str, float] | None = None,
 ) -> dict[str, Any]:
     """All metrics of a run: pooled per distance, overall, and per trial.
 
@@ -286,8 +294,31 @@ def score(
     with it, ``normalized`` is filled in per distance and overall. The intervals are those of
     :func:`cluster_intervals`; the defaults of ``replicates`` and ``seed`` are the ones results
     files and the leaderboard use.
+
+    ``track`` (default: the paper track) sets the aggregation. For a pooled track (the search
+    track) ``sr`` is successes / records over all the distances, with its area-bootstrap interval
+    (areas resampled, pooled successes over pooled records), ``spl`` the mean over records, each
+    trial's SR pooled too, and ``per_bin`` the pooled numbers of each bin of C
+    (:meth:`~agl_bench.tracks.Track.bin_labels`); ``normalized`` is then
+    ``(SR - blind_pooled) / (1 - blind_pooled)`` and, per bin, against ``blind_bins``.
     """
     records = list(records)
+    metrics = _score_mean_over_c(records, distances, blind, replicates, seed)
+    if track is None or not track.pooled:
+        return metrics
+    return _score_pooled(
+        metrics, records, distances, track, blind_pooled, blind_bins, replicates, seed
+    )
+
+
+def _score_mean_over_c(
+    records: list[dict[str, Any]],
+    distances: Sequence[int],
+    blind: Mapping[Any, float] | None,
+    replicates: int,
+    seed: int,
+) -> dict[str, Any]:
+    """The paper track's metrics (SR = the mean of SR(C)); also the per-C part of every track."""
     by_distance: dict[int, list[dict[str, Any]]] = defaultdict(list)
     by_trial: dict[int, dict[int, list[bool]]] = defaultdict(lambda: defaultdict(list))
     column = {int(d): j for j, d in enumerate(distances)}
@@ -377,4 +408,108 @@ def score(
         "trial_sr_mean": _round(mean),
         "trial_sr_std": _round(std),
         "trial_per_distance": per_c_std,
+    }
+
+
+def _score_pooled(
+    metrics: dict[str, Any],
+    records: list[dict[str, Any]],
+    distances: Sequence[int],
+    track: Track,
+    blind_pooled: float | None,
+    blind_bins: Mapping[str, float] | None,
+    replicates: int,
+    seed: int,
+) -> dict[str, Any]:
+    """Replace the overall numbers of ``metrics`` by the pooled ones and add ``per_bin``."""
+    wanted = {int(d) for d in distances}
+    bins = track.bin_labels(sorted(wanted))
+    labels = list(bins)
+    column = {int(c): j for j, cs in enumerate(bins.values()) for c in cs}
+    kept = [(i, r) for i, r in enumerate(records) if int(r["distance"]) in wanted]
+    k = len(labels)
+    clusters: dict[str, list[int]] = {}
+    by_bin: dict[int, list[dict[str, Any]]] = defaultdict(list)
+    by_trial: dict[int, list[bool]] = defaultdict(list)
+    by_trial_bin: dict[int, dict[int, list[bool]]] = defaultdict(lambda: defaultdict(list))
+    for i, r in kept:
+        j = column[int(r["distance"])]
+        by_bin[j].append(r)
+        by_trial[int(r["trial"])].append(bool(r["success"]))
+        by_trial_bin[int(r["trial"])][j].append(bool(r["success"]))
+        totals = clusters.setdefault(cluster_of(r, i), [0] * (2 * k))
+        totals[j] += 1 if r["success"] else 0
+        totals[k + j] += 1
+    table = np.array(list(clusters.values()), dtype=np.int64).reshape(len(clusters), 2 * k)
+    refs = None
+    if blind_bins is not None:
+        refs = [None if blind_bins.get(b) is None else float(blind_bins[b]) for b in labels]
+    distinct = [len({r.get("episode_id", id(r)) for r in by_bin.get(j, [])}) for j in range(k)]
+    boot = cluster_intervals(
+        table[:, :k], table[:, k:], blind=refs, replicates=replicates, seed=seed, floor_n=distinct
+    )
+    per_bin: dict[str, dict[str, Any]] = {}
+    for j, label in enumerate(labels):
+        pooled = score_distance(by_bin.get(j, []))
+        raw = pooled["successes"] / pooled["n"] if pooled["n"] else 0.0
+        per_bin[label] = {
+            "distances": list(bins[label]),
+            "sr": pooled["sr"],
+            "n": pooled["n"],
+            "successes": pooled["successes"],
+            "areas": boot["areas"][j],
+            "ci_low": _round(boot["ci_low"][j]),
+            "ci_high": _round(boot["ci_high"][j]),
+            "wilson_low": pooled["wilson_low"],
+            "wilson_high": pooled["wilson_high"],
+            "normalized": _round(_normalized(raw, refs[j]) if refs is not None else None),
+            "spl": pooled["spl"],
+            "mean_steps_success": pooled["mean_steps_success"],
+            "mean_final_distance_failure": pooled["mean_final_distance_failure"],
+        }
+    # The pooled SR: one column of per-area totals, resampled the same way.
+    whole = cluster_intervals(
+        table[:, :k].sum(axis=1),
+        table[:, k:].sum(axis=1),
+        blind=[blind_pooled] if blind_pooled is not None else None,
+        replicates=replicates,
+        seed=seed,
+        floor_n=[len({r.get("episode_id", id(r)) for _, r in kept})],
+    )
+    everything = score_distance([r for _, r in kept])
+    raw_sr = everything["successes"] / everything["n"] if everything["n"] else 0.0
+    norm = _normalized(raw_sr, blind_pooled)
+    norm_ci = whole["normalized_ci"] if norm is not None else None
+    trials: list[dict[str, Any]] = []
+    trial_srs: list[float] = []
+    for old in metrics["trials"]:
+        t = int(old["trial"])
+        outcomes = by_trial.get(t, [])
+        value = sum(outcomes) / len(outcomes) if outcomes else 0.0
+        trial_srs.append(value)
+        per_b = {
+            label: round(sum(v) / len(v), 6)
+            for j, label in enumerate(labels)
+            if (v := by_trial_bin[t].get(j, []))
+        }
+        trials.append({**old, "sr": round(value, 6), "per_bin": per_b})
+    return {
+        **metrics,
+        "aggregation": track.aggregation,
+        "sr": everything["sr"],
+        "sr_ci_low": _round(whole["ci_low"][0]),
+        "sr_ci_high": _round(whole["ci_high"][0]),
+        "wilson_low": everything["wilson_low"],
+        "wilson_high": everything["wilson_high"],
+        "areas": whole["clusters"],
+        "normalized": _round(norm),
+        "normalized_ci_low": _round(norm_ci[0]) if norm_ci else None,
+        "normalized_ci_high": _round(norm_ci[1]) if norm_ci else None,
+        "spl": everything["spl"],
+        "n": everything["n"],
+        "successes": everything["successes"],
+        "per_bin": per_bin,
+        "trials": trials,
+        "trial_sr_mean": _round(_mean(trial_srs) or 0.0),
+        "trial_sr_std": _round(_std(trial_srs)),
     }

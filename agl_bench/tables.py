@@ -35,34 +35,59 @@ def f4(x: float | None) -> str:
 def blind_of(doc: Mapping[str, Any]) -> dict[str, Any]:
     """The blind reference of a results document.
 
-    Returns ``sr`` (per C, string keys), ``mean``, ``exact``, ``upper`` (per C or None) and
-    ``upper_mean``. Results files written before the blind reference existed lack it; then it is
-    computed from the document's protocol (grid, budget, distances).
+    Returns ``sr`` (per C, string keys), ``mean`` (the track's overall value: the mean over C,
+    or for the search track the pooled SR), ``exact``, ``upper`` (per C or None) and
+    ``upper_mean``; for a pooled track also ``bins`` (per bin of C) and ``upper_bins``.
+    Results files written before the blind reference existed lack it; then it is computed from
+    the document's protocol (track, grid, budget, distances).
     """
+    from agl_bench.tracks import track_from
+
+    track = track_from(doc.get("protocol"))
     ref = doc.get("reference") or {}
-    if ref.get("blind_sr"):
+    if ref.get("blind_sr") and (not track.pooled or "blind_sr_pooled" in ref):
         sr = {str(c): float(v) for c, v in ref["blind_sr"].items()}
         upper = ref.get("blind_upper")
-        return {
+        out = {
             "sr": sr,
             "mean": ref.get("blind_sr_mean", sum(sr.values()) / len(sr)),
             "exact": bool(ref.get("blind_exact", True)),
             "upper": {str(c): float(v) for c, v in upper.items()} if upper else None,
             "upper_mean": ref.get("blind_upper_mean"),
         }
+        if track.pooled:
+            out.update(
+                mean=ref["blind_sr_pooled"],
+                upper_mean=ref.get("blind_upper_pooled"),
+                bins={str(k): float(v) for k, v in (ref.get("blind_sr_bins") or {}).items()},
+                upper_bins=ref.get("blind_upper_bins"),
+            )
+        return out
     from agl_bench.protocol import Grid
     from agl_bench.reference import blind_reference
 
     p = doc["protocol"]
     grid = Grid(int(p["grid"]["rows"]), int(p["grid"]["cols"]))
-    blind = blind_reference(grid, int(p["budget"]), tuple(int(c) for c in p["distances"]))
-    return {
+    distances = tuple(int(c) for c in p["distances"])
+    if track.pooled:
+        blind = blind_reference(grid, int(p["budget"]), distances, objective=track.aggregation)
+    else:
+        blind = blind_reference(grid, int(p["budget"]), distances)
+    out = {
         "sr": {str(c): round(v, 6) for c, v in blind.sr.items()},
         "mean": round(blind.mean, 6),
         "exact": blind.exact,
         "upper": ({str(c): round(v, 6) for c, v in blind.upper.items()} if blind.upper else None),
         "upper_mean": blind.upper_mean,
     }
+    if track.pooled:
+        bins = track.bin_labels(distances)
+        upper_bins = blind.bin_upper(bins)
+        out["bins"] = {k: round(v, 6) for k, v in blind.bin_sr(bins).items()}
+        out["upper_bins"] = (
+            {k: round(v, 6) for k, v in upper_bins.items()} if upper_bins is not None else None
+        )
+    return out
 
 
 def blind_label(blind: Mapping[str, Any]) -> str:
@@ -100,7 +125,12 @@ def _norm(m: Mapping[str, Any], blind: float | None) -> float | None:
 
 def results_table(doc: Mapping[str, Any]) -> str:
     """Per-C table of a results document, with the exact random-walk SR and the blind reference
-    (and the score normalized to it) beside it, and footnotes on the interval and the blind."""
+    (and the score normalized to it) beside it, and footnotes on the interval and the blind.
+    A search-track run (pooled SR) gets one row per bin of C and a pooled row instead."""
+    from agl_bench.tracks import track_from
+
+    if track_from(doc.get("protocol")).pooled:
+        return pooled_table(doc)
     metrics = doc["metrics"]
     ref = doc.get("reference", {}).get("random_walk_sr", {})
     ref_eps = doc.get("reference", {}).get("random_walk_sr_episodes", {})
@@ -167,13 +197,97 @@ def results_table(doc: Mapping[str, Any]) -> str:
     return f"{table(headers, rows)}\n95% CI: {ci}\n{blind_note(blind)}"
 
 
+def pooled_table(doc: Mapping[str, Any]) -> str:
+    """The table of a pooled-track (search) run: one row per bin of C, then the pooled SR, each
+    with its interval, the exact random-walk SR (over all pairs, and on these episodes), the
+    blind reference and the normalized score."""
+    metrics, ref = doc["metrics"], doc.get("reference") or {}
+    blind = blind_of(doc)
+    rw_bins = ref.get("random_walk_sr_bins") or {}
+    rw_eps_bins = ref.get("random_walk_sr_episodes_bins") or {}
+    blind_bins = blind.get("bins") or {}
+    rows = []
+    for label, m in (metrics.get("per_bin") or {}).items():
+        b = blind_bins.get(label)
+        norm = _norm(m, b)
+        rows.append(
+            [
+                label,
+                m["n"],
+                f4(m["sr"]),
+                f"[{f3(m['ci_low'])}, {f3(m['ci_high'])}]",
+                f3(m["spl"]),
+                f3(m["mean_steps_success"]),
+                f3(m["mean_final_distance_failure"]),
+                f4(rw_bins.get(label)),
+                f4(rw_eps_bins.get(label)),
+                f4(b),
+                f3(norm),
+            ]
+        )
+    ci = ""
+    if metrics.get("sr_ci_low") is not None and metrics.get("sr_ci_high") is not None:
+        ci = f"[{f3(metrics['sr_ci_low'])}, {f3(metrics['sr_ci_high'])}]"
+    rows.append(
+        [
+            "pooled",
+            metrics["n"],
+            f4(metrics["sr"]),
+            ci,
+            f3(metrics["spl"]),
+            "",
+            "",
+            f4(ref.get("random_walk_sr_pooled")),
+            f4(ref.get("random_walk_sr_episodes_pooled")),
+            f4(blind["mean"]),
+            f3(metrics.get("normalized")),
+        ]
+    )
+    headers = [
+        "C",
+        "n",
+        "SR",
+        "95% CI",
+        "SPL",
+        "steps|success",
+        "dist|failure",
+        "random exact (all pairs)",
+        "(these episodes)",
+        blind_label(blind),
+        "norm.",
+    ]
+    notes = [
+        f"95% CI: {metrics.get('ci_method') or 'Wilson score interval (older results file)'}",
+        "SR pooled: successes / episodes over every C (episodes: ordered pairs of distinct cells, "
+        "uniform); rows: bins of C, pooled within the bin (per C: metrics.per_distance in the "
+        "results file).",
+        f"{blind_label(blind)}: SR of the best agent that never looks (one fixed path per start) "
+        "under this distribution; per bin, the split of that one policy;",
+        "norm. = (SR - blind) / (1 - blind): 0 = the blind optimum, 1 = perfect.",
+    ]
+    if not blind["exact"]:
+        notes.append(
+            f"the blind optimum is not known exactly here: no blind agent exceeds "
+            f"{f4(blind.get('upper_mean'))} pooled; norm. is computed from the lower bound."
+        )
+    return f"{table(headers, rows)}\n" + "\n".join(notes)
+
+
 def header_line(doc: Mapping[str, Any]) -> str:
+    from agl_bench.protocol import Grid
+    from agl_bench.tracks import track_from
+
     a, d, p = doc["agent"], doc["dataset"], doc["protocol"]
     grid = f"{p['grid']['rows']}x{p['grid']['cols']}"
     tags = " [privileged]" if a.get("privileged") else ""
+    track = track_from(p)
+    own = track.budget_for(Grid(int(p["grid"]["rows"]), int(p["grid"]["cols"])))
+    budget = f"B={p['budget']}"
+    if int(p["budget"]) != own:
+        budget += f" (not the track's B={own})"
     return (
         f"agent {a['name']}{tags} | {d['manifest_id']} ({d['manifest_sha256'][:12]}) split "
-        f"{d['split']} | grid {grid}, B={p['budget']}, {p['modality']} goals, "
+        f"{d['split']} | track {track.label()} | grid {grid}, {budget}, {p['modality']} goals, "
         f"{p['trials']} trial(s), seeds {p['seeds']}"
     )
 

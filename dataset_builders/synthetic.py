@@ -4,9 +4,15 @@ Format: each area is a PNG of ``grid * cell_px`` pixels square with a text descr
 see ``docs/synthetic_world.md`` for how it is generated. Licence: the generated images are
 released with agl-bench (MIT). Citation: cite agl-bench.
 
-Defaults: 300 / 50 / 50 areas for train / val / test on 5 x 5 (100 / 50 / 50 on 10 x 10), cells of
-64 px, protocol seed 0, K = 5.
-On 5 x 5 the distance set is 4..8, on 10 x 10 it is 12..16.
+Tracks (``docs/protocol.md``, "Tracks"):
+
+* ``paper`` (default): world v1; 300 / 50 / 50 areas for train / val / test on 5 x 5
+  (100 / 50 / 50 on 10 x 10); K = 5 episodes per area and C; on 5 x 5 the distance set is 4..8,
+  on 10 x 10 it is 12..16. Id ``synthetic-5x5-v1``.
+* ``search``: world v2, 8 x 8; 400 / 100 / 500 areas; K = 5 episodes per area, ordered pairs of
+  distinct cells uniform; the distance set is every C (1..14). Id ``synthetic-search-8x8-v1``.
+
+Cells of 64 px, protocol seed 0.
 """
 
 from __future__ import annotations
@@ -26,14 +32,16 @@ from tqdm import tqdm
 
 from agl_bench import __version__
 from agl_bench.dataset_builders.base import add_common_arguments
-from agl_bench.episodes import DEFAULT_K, DEFAULT_PROTOCOL_SEED, draw_area_episodes, stream
-from agl_bench.errors import AglError
+from agl_bench.episodes import DEFAULT_K, DEFAULT_PROTOCOL_SEED, draw_track_episodes, stream
+from agl_bench.errors import AglError, unknown
 from agl_bench.manifest import ManifestWriter
-from agl_bench.protocol import Grid, default_distances
+from agl_bench.protocol import Grid
 from agl_bench.specs import Area, Episode
+from agl_bench.tracks import PAPER, TRACKS, get_track
 from agl_bench.worlds.synthetic import generate_area
 
 SPLIT_ORDER = ("train", "val", "test")
+WORLDS = ("v1", "v2")
 
 
 def png_bytes(image: np.ndarray) -> bytes:
@@ -47,9 +55,16 @@ def _area_seed(world_seed: int, grid: int, index: int) -> int:
     return int(stream(world_seed, "synthetic-area", grid, index).integers(0, 2**63 - 1))
 
 
-def _render(job: tuple[int, int, int, int]) -> tuple[int, bytes, tuple[str, ...], dict[str, Any]]:
-    index, seed, grid, cell_px = job
-    area = generate_area(seed, grid=grid, cell_px=cell_px)
+def _render(
+    job: tuple[int, int, int, int, str],
+) -> tuple[int, bytes, tuple[str, ...], dict[str, Any]]:
+    index, seed, grid, cell_px, world = job
+    # The paper track's world is called exactly as before tracks existed.
+    area = (
+        generate_area(seed, grid=grid, cell_px=cell_px)
+        if world == "v1"
+        else generate_area(seed, grid=grid, cell_px=cell_px, world=world)
+    )
     meta = {"seed": seed, "cells": list(area.cell_semantics), "area": area.area_semantics}
     return index, png_bytes(area.image), area.cell_text, meta
 
@@ -59,43 +74,67 @@ class SyntheticBuilder:
     """Build the synthetic world manifest.
 
     Args:
-        grid: Cells per side (5 or 10 are the protocol's grids; any >= 2 works).
-        n_train: Training areas (default 300 on 5 x 5; 100 on other grids, which serve the
-            grid-generalisation evaluation of models trained on 5 x 5).
-        n_val: Validation areas.
-        n_test: Test areas.
+        grid: Cells per side (default the track's: 5 for paper, 8 for search; 5 and 10 are the
+            paper track's grids; any >= 2 works).
+        n_train: Training areas (paper: default 300 on 5 x 5; 100 on other grids, which serve
+            the grid-generalisation evaluation of models trained on 5 x 5; search: 400).
+        n_val: Validation areas (paper 50, search 100).
+        n_test: Test areas (paper 50, search 500).
         cell_px: Cell size in pixels.
         world_seed: Seed of the world generator.
-        protocol_seed: Seed of the per-(area, C) episode streams.
-        k: Episodes per area and distance.
+        protocol_seed: Seed of the episode streams (per (area, C) or per area and track).
+        k: Episodes per area and distance (paper) or per area (search).
         version: Manifest version.
         workers: Processes rendering areas (1 = in this process).
+        track: ``paper`` or ``search``: which episodes, distance set and id.
+        world: Synthetic world version, ``v1`` or ``v2`` (default: the track's, v1 for paper and
+            v2 for search).
     """
 
-    grid: int = 5
-    n_train: int = -1  # -1: the default for the grid (300 on 5x5, 100 otherwise)
-    n_val: int = 50
-    n_test: int = 50
+    grid: int = 0  # 0: the track's grid (5 for paper, 8 for search)
+    n_train: int = -1  # -1: the default for the track and grid (see above)
+    n_val: int = -1
+    n_test: int = -1
     cell_px: int = 64
     world_seed: int = 0
     protocol_seed: int = DEFAULT_PROTOCOL_SEED
     k: int = DEFAULT_K
     version: int = 1
     workers: int = field(default_factory=lambda: min(4, os.cpu_count() or 1))
+    track: str = PAPER.name
+    world: str = ""  # "": the track's world
 
     name: ClassVar[str] = "synthetic"
     summary: ClassVar[str] = "procedural aerial world, built offline (the default)"
     examples: ClassVar[tuple[str, ...]] = (
         "agl-bench build synthetic",
         "agl-bench build synthetic --grid 10",
+        "agl-bench build synthetic --track search          # synthetic-search-8x8-v1",
         "agl-bench build synthetic --areas 20,5,5 --out /tmp/manifests --version 2",
     )
 
     @classmethod
     def add_arguments(cls, parser: argparse.ArgumentParser) -> None:
-        parser.add_argument("--grid", type=int, default=5, help="cells per side (default 5)")
         parser.add_argument(
-            "--areas", help="TRAIN,VAL,TEST area counts (default 300,50,50; 100,50,50 if not 5x5)"
+            "--track",
+            default=PAPER.name,
+            choices=sorted(TRACKS),
+            help="paper (default: the GOMAA-Geo protocol, 5x5) or search (8x8, B=14, uniform "
+            "pairs, pooled SR)",
+        )
+        parser.add_argument(
+            "--grid", type=int, default=None, help="cells per side (default: 5 paper, 8 search)"
+        )
+        parser.add_argument(
+            "--world",
+            choices=WORLDS,
+            default=None,
+            help="synthetic world version (default: v1 for paper, v2 for search)",
+        )
+        parser.add_argument(
+            "--areas",
+            help="TRAIN,VAL,TEST area counts (paper: 300,50,50; 100,50,50 if not 5x5; search: "
+            "400,100,500)",
         )
         parser.add_argument("--cell-px", type=int, default=64, help="cell size in px (default 64)")
         parser.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
@@ -116,7 +155,9 @@ class SyntheticBuilder:
                 ) from None
             counts = {"n_train": train, "n_val": val, "n_test": test}
         return cls(
-            grid=args.grid,
+            grid=args.grid or 0,
+            track=args.track,
+            world=args.world or "",
             cell_px=args.cell_px,
             world_seed=args.seed,
             protocol_seed=args.protocol_seed,
@@ -126,26 +167,40 @@ class SyntheticBuilder:
         )
 
     def __post_init__(self) -> None:
-        if self.n_train == -1:
-            object.__setattr__(self, "n_train", 300 if self.grid == 5 else 100)
+        track = get_track(self.track)
+        if not self.world:
+            object.__setattr__(self, "world", track.world)
+        if self.world not in WORLDS:
+            raise unknown("world", self.world, WORLDS)
+        if not self.grid:
+            object.__setattr__(self, "grid", track.grid.rows)
+        search = track.episodes == "uniform-pairs"
+        defaults = (400, 100, 500) if search else (300 if self.grid == 5 else 100, 50, 50)
+        for name, value in zip(("n_train", "n_val", "n_test"), defaults, strict=True):
+            if getattr(self, name) == -1:
+                object.__setattr__(self, name, value)
 
     def params(self) -> dict[str, Any]:
         out = asdict(self)
         out.pop("workers")  # does not change the content
+        if self.track == PAPER.name and self.world == PAPER.world:
+            # The paper track's v1 world: the parameters (and so the hash) of before tracks.
+            out.pop("track")
+            out.pop("world")
         return out
 
-    def _jobs(self) -> list[tuple[str, int, tuple[int, int, int, int]]]:
+    def _jobs(self) -> list[tuple[str, int, tuple[int, int, int, int, str]]]:
         jobs = []
         counts = {"train": self.n_train, "val": self.n_val, "test": self.n_test}
         index = 0
         for split in SPLIT_ORDER:
             for _ in range(counts[split]):
                 seed = _area_seed(self.world_seed, self.grid, index)
-                jobs.append((split, index, (index, seed, self.grid, self.cell_px)))
+                jobs.append((split, index, (index, seed, self.grid, self.cell_px, self.world)))
                 index += 1
         return jobs
 
-    def _rendered(self, jobs: list[tuple[int, int, int, int]]) -> Iterator[Any]:
+    def _rendered(self, jobs: list[tuple[int, int, int, int, str]]) -> Iterator[Any]:
         if self.workers <= 1 or len(jobs) < 16:  # a pool costs more than it saves here
             yield from map(_render, jobs)
             return
@@ -160,7 +215,8 @@ class SyntheticBuilder:
         if self.n_val + self.n_test == 0:
             raise AglError("the synthetic world needs at least one val or test area")
         grid = Grid.square(self.grid)
-        distances = default_distances(grid.rows)
+        track = get_track(self.track)
+        distances = track.distances_for(grid)
         writer = ManifestWriter(
             root,
             dataset="synthetic",
@@ -171,6 +227,7 @@ class SyntheticBuilder:
             seed=self.protocol_seed,
             modalities=("aerial", "text"),
             builder={"name": "synthetic", "params": self.params(), "agl_bench": __version__},
+            track=track,
         )
         jobs = self._jobs()
         split_of = {index: split for split, index, _ in jobs}
@@ -201,8 +258,8 @@ class SyntheticBuilder:
                 areas[split].append(area)
                 if split != "train":
                     episodes[split].extend(
-                        draw_area_episodes(
-                            grid, area_id, split, distances, self.k, self.protocol_seed
+                        draw_track_episodes(
+                            track, grid, area_id, split, distances, self.k, self.protocol_seed
                         )
                     )
             for split in SPLIT_ORDER:

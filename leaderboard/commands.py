@@ -49,9 +49,10 @@ def cmd_submit(args: argparse.Namespace) -> int:
     for note in outcome.notes:
         print(f"note: {note}", file=sys.stderr)
     e = outcome.entry
+    protocol = e["track"].get("protocol_track") or {"name": "paper", "version": 1}
     where = (
         f"{e['track']['manifest_id']} {e['track']['split']}, B={e['track']['budget']}, "
-        f"{e['track']['modality']} goals"
+        f"{e['track']['modality']} goals, {protocol['name']} track v{protocol['version']}"
     )
     if outcome.rank is None:
         place = (

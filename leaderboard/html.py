@@ -94,7 +94,20 @@ _JS = """
   function fixed(x, digits) {
     return (x === null || x === undefined) ? "\\u2013" : Number(x).toFixed(digits);
   }
-  function perC(entry, c) { return entry.per_distance[String(c)] || null; }
+  function perC(entry, c) {
+    if (entry.per_bin && entry.per_bin[String(c)]) { return entry.per_bin[String(c)]; }
+    return entry.per_distance[String(c)] || null;
+  }
+  // Columns of a track: its distances C, or, for a pooled (search) track, its bins of C.
+  function columnKeys(track) { return track.track.bins || track.track.distances; }
+  function refPer(track, key) {
+    var ref = track.reference || {};
+    return track.track.bins ? ref[key + "_bins"] : ref[key];
+  }
+  function refMean(track, key) {
+    var ref = track.reference || {};
+    return track.track.bins ? ref[key + "_pooled"] : ref[key + "_mean"];
+  }
   var citeNumber = {};
   data.citations.forEach(function (c, i) { citeNumber[c.key] = i + 1; });
   function cite(entry) { return "[" + (citeNumber[entry.citation.key] || "?") + "]"; }
@@ -201,7 +214,7 @@ _JS = """
 
   function table(kind, track) {
     var withNorm = track.entries.some(function (e) { return isNum(e.normalized); });
-    var cols = columns(kind, track.track.distances, withNorm);
+    var cols = columns(kind, columnKeys(track), withNorm);
     var t = el("table", { "class": "board", "data-kind": kind });
     var head = el("tr");
     cols.forEach(function (col) {
@@ -225,20 +238,24 @@ _JS = """
 
   function refText(track) {
     var ref = track.reference || {};
-    var distances = track.track.distances;
+    var distances = columnKeys(track);
+    var pooled = track.track.bins ? " pooled" : "";
     function values(per, mean) {
       var parts = distances.filter(function (c) { return isNum(per[String(c)]); })
         .map(function (c) { return "C=" + c + " " + fixed(per[String(c)], 4); });
-      return (isNum(mean) ? fixed(mean, 4) + " (" + parts.join(", ") + ")" : parts.join(", "));
+      return (isNum(mean) ? fixed(mean, 4) + pooled + " (" + parts.join(", ") + ")"
+                          : parts.join(", "));
     }
     var out = [];
-    if (ref.random_walk_sr) {
-      out.push("random walk (exact) SR " + values(ref.random_walk_sr, ref.random_walk_sr_mean));
+    var rw = refPer(track, "random_walk_sr");
+    if (rw) {
+      out.push("random walk (exact) SR " + values(rw, refMean(track, "random_walk_sr")));
     }
-    if (ref.blind_sr) {
+    var bl = refPer(track, "blind_sr");
+    if (bl) {
       var kind = ref.blind_exact === true ? "exact"
                : (ref.blind_exact === false ? "lower bound" : "from results");
-      out.push("blind (" + kind + ") SR " + values(ref.blind_sr, ref.blind_sr_mean));
+      out.push("blind (" + kind + ") SR " + values(bl, refMean(track, "blind_sr")));
     }
     var text = out.length ? "References: " + out.join("; ") + "." : "";
     if (ref.ci_method) { text += (text ? " " : "") + "Intervals: " + ref.ci_method + "."; }
@@ -246,7 +263,7 @@ _JS = """
   }
 
   function plot(kind, track) {
-    var distances = track.track.distances;
+    var distances = columnKeys(track);
     var W = 560, H = 250, L = 46, R = 16, T = 12, B = 40;
     var box = el("div", { "class": "plot" });
     var s = svg("svg", { viewBox: "0 0 " + W + " " + H, width: W, height: H, role: "img" });
@@ -271,10 +288,9 @@ _JS = """
                                 "font-size": 12, fill: "#1d232b",
                                 transform: "rotate(-90 12 " + (T + H - B) / 2 + ")" }, "SR"));
     var legend = el("ul", { "class": "legend" });
-    var ref = track.reference || {};
     [["random_walk_sr", "random walk (exact)", "2 3"], ["blind_sr", "blind reference", "6 3"]]
       .forEach(function (spec) {
-        var values = ref[spec[0]];
+        var values = refPer(track, spec[0]);
         if (!values) { return; }
         var pts = [];
         distances.forEach(function (c, i) {

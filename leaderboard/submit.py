@@ -7,11 +7,13 @@ The checks run in this order and stop at the first failure, with a message sayin
 2. **known dataset version**: ``dataset.manifest_sha256`` is in the board's ``known_manifests``,
    and the file's manifest id, dataset name and version agree with that record;
 3. **episodes**: the manifest (by ``dataset.manifest_id``, or ``--manifest``) has that sha256; the
-   protocol uses its grid and full distance set; the records are exactly the split's fixed
+   protocol's ``track`` (a file without one: the paper track) is the manifest's; the protocol
+   uses its grid and full distance set; the records are exactly the split's fixed
    episodes in every trial ``0..T-1``: none missing, none extra, none twice, each with the
    manifest's area, start, goal and distance;
-4. **metrics**: every metric is recomputed from the records with :func:`agl_bench.scoring.score`
-   and must equal the stated one;
+4. **metrics**: every metric is recomputed from the records with :func:`agl_bench.scoring.score`,
+   with the aggregation of the file's track (:func:`agl_bench.results.rescore`), and must equal
+   the stated one;
 5. **trajectories**: each record is a legal episode: the path starts at the start cell, moves one
    cell per step (or stays put at the border, an invalid action), ends at the first arrival at the
    goal, and its ``success``, ``steps`` and ``final_distance`` follow from the path and budget;
@@ -56,8 +58,9 @@ from agl_bench.leaderboard.schema import submission_schema, validate
 from agl_bench.leaderboard.views import Track, rank_of
 from agl_bench.manifest import Manifest, verify_manifest
 from agl_bench.protocol import Grid, path_problem
-from agl_bench.results import RESULTS_SCHEMA_VERSION, blind_for, results_hash
-from agl_bench.scoring import score
+from agl_bench.results import RESULTS_SCHEMA_VERSION, blind_refs_for, rescore, results_hash
+from agl_bench.tracks import Track as ProtocolTrack
+from agl_bench.tracks import track_from
 
 NAME_MAX = 80
 FLOAT_TOLERANCE = 1e-9
@@ -203,6 +206,13 @@ def check_episodes(doc: dict[str, Any], manifest: Manifest, where: str) -> None:
     from agl_bench.evaluate import select_episodes
 
     protocol, split = doc["protocol"], doc["dataset"]["split"]
+    stated = results_track(doc, where)
+    if stated.label() != manifest.track.label():
+        raise LeaderboardError(
+            f"{where}: protocol.track is {stated.label()}, but manifest {manifest.id} holds "
+            f"{manifest.track.label()}-track episodes; tracks are never mixed: submit the file "
+            f"`agl-bench run` wrote on this manifest"
+        )
     grid = manifest.grid
     if (protocol["grid"]["rows"], protocol["grid"]["cols"]) != (grid.rows, grid.cols):
         raise LeaderboardError(
@@ -305,18 +315,34 @@ def first_difference(stated: Any, recomputed: Any, where: str) -> str | None:
     return None
 
 
+def results_track(doc: dict[str, Any], where: str) -> ProtocolTrack:
+    """The track a results file records (``protocol.track``; none: the paper track)."""
+    try:
+        return track_from(doc["protocol"])
+    except AglError as exc:
+        raise LeaderboardError(f"{where}: protocol.track: {exc}") from None
+
+
 def check_metrics(doc: dict[str, Any], where: str) -> dict[str, Any]:
-    """Step 4: recompute every metric from the records; the stated ones must agree."""
-    blind = blind_for(doc["protocol"])
-    stated_blind = doc.get("reference", {}).get("blind_sr")
-    if stated_blind is not None:
-        found = first_difference(stated_blind, blind, "reference.blind_sr")
+    """Step 4: recompute every metric from the records (with the aggregation of the file's
+    track); the stated ones must agree."""
+    results_track(doc, where)
+    refs = blind_refs_for(doc["protocol"])
+    reference = doc.get("reference", {})
+    stated = {"reference.blind_sr": (reference.get("blind_sr"), refs["sr"])}
+    if refs["pooled"] is not None:
+        stated["reference.blind_sr_pooled"] = (reference.get("blind_sr_pooled"), refs["pooled"])
+        stated["reference.blind_sr_bins"] = (reference.get("blind_sr_bins"), refs["bins"])
+    for key, (value, exact) in stated.items():
+        if value is None:
+            continue
+        found = first_difference(value, exact, key)
         if found:
             raise LeaderboardError(
-                f"{where}: {found}; that is not the exact blind reference of this grid, budget "
-                f"and distance set, so the file was changed after the run"
+                f"{where}: {found}; that is not the exact blind reference of this track, grid, "
+                f"budget and distance set, so the file was changed after the run"
             )
-    recomputed = score(doc["episodes"], doc["protocol"]["distances"], blind=blind)
+    recomputed = rescore(doc)
     found = first_difference(doc["metrics"], recomputed, "metrics")
     if found:
         raise LeaderboardError(
@@ -448,6 +474,11 @@ def entry_reference(doc: dict[str, Any], distances: Sequence[int]) -> dict[str, 
             out["blind_sr"] = per_c
     if out and _is_number(reference.get("blind_sr_mean")):
         out["blind_sr_mean"] = reference["blind_sr_mean"]
+    if out and _is_number(reference.get("blind_sr_pooled")):
+        out["blind_sr_pooled"] = reference["blind_sr_pooled"]
+        bins = reference.get("blind_sr_bins")
+        if isinstance(bins, dict):
+            out["blind_sr_bins"] = {str(k): v for k, v in bins.items() if _is_number(v)}
     if out and isinstance(reference.get("blind_exact"), bool):
         out["blind_exact"] = reference["blind_exact"]
     return out
@@ -481,6 +512,7 @@ def make_entry(
             "budget": protocol["budget"],
             "modality": protocol["modality"],
             "distances": list(protocol["distances"]),
+            "protocol_track": manifest.track.ref(),
         },
         "trials": protocol["trials"],
         "seeds": list(protocol["seeds"]),
@@ -500,6 +532,14 @@ def make_entry(
             for key in ("agl_bench_version", "git_commit", "started")
         },
     }
+    if isinstance(metrics.get("per_bin"), dict):
+        entry["aggregation"] = metrics.get("aggregation")
+        entry["per_bin"] = {
+            b: {k: m[k] for k in keep if k in m} for b, m in metrics["per_bin"].items()
+        }
+        for key in ("sr_ci_low", "sr_ci_high"):
+            if _is_number(metrics.get(key)):
+                entry[key] = metrics[key]
     norm = normalized_mean(metrics)
     if norm is not None:
         entry["normalized"] = norm

@@ -9,16 +9,20 @@ Entries fall into three sections that are never mixed, in every view:
   shown apart and not ranked;
 * ``reported``: numbers copied from a paper, with the citation; not recomputed.
 
-Within a section, entries are grouped by *track* (dataset or manifest, split, grid, budget, goal
-modality, distance set): only entries of one track are comparable. Each track is ranked by mean
-SR over its distance set, best first; equal SRs share a rank. Each track carries its references:
-the exact random-walk SR and the exact blind optimum (both computed here from the grid, budget
-and distances, never taken from an entry); a ``norm.`` column (the mean normalized score)
-appears when entries carry ``normalized``. Keys an entry lacks are not shown.
+Within a section, entries are grouped by *track* (the protocol track, ``paper`` or ``search``;
+dataset or manifest, split, grid, budget, goal modality, distance set): only entries of one
+track are comparable, and the protocol track is part of every label. Each track is ranked by its
+SR, best first: the mean of SR(C) over its distance set on the paper track, successes / episodes
+pooled on the search track; equal SRs share a rank. Each track carries its references: the exact
+random-walk SR and the exact blind optimum under that track's episode distribution (both
+computed here from the track, grid, budget and distances, never taken from an entry; per bin of
+C and pooled on the search track, whose columns are those bins); a ``norm.`` column (the
+normalized score) appears when entries carry ``normalized``. Keys an entry lacks are not shown.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import unicodedata
@@ -73,7 +77,9 @@ class Track:
         cols: Grid columns.
         budget: Step budget B.
         modality: Goal modality.
-        distances: The distance set the mean SR is taken over.
+        distances: The distance set the SR is taken over.
+        name: The protocol track (``paper`` or ``search``; entries without one: ``paper``).
+        version: The protocol track's version.
     """
 
     dataset: str
@@ -83,10 +89,13 @@ class Track:
     budget: int
     modality: str
     distances: tuple[int, ...]
+    name: str = "paper"
+    version: int = 1
 
     @classmethod
     def of(cls, entry: dict[str, Any]) -> Track:
         t = entry["track"]
+        protocol = t.get("protocol_track") or {}
         return cls(
             dataset=str(t.get("manifest_id") or t["dataset"]),
             split=str(t["split"]),
@@ -95,29 +104,61 @@ class Track:
             budget=int(t["budget"]),
             modality=str(t["modality"]),
             distances=tuple(int(d) for d in t["distances"]),
+            name=str(protocol.get("name", "paper")),
+            version=int(protocol.get("version", 1)),
         )
+
+    def protocol(self) -> Any:
+        """The :class:`agl_bench.tracks.Track` this leaderboard track follows (None when this
+        agl-bench does not know it)."""
+        from agl_bench.tracks import get_track
+
+        try:
+            return get_track(self.name, self.version)
+        except AglError:
+            return None
+
+    def pooled(self) -> bool:
+        """True for a track whose SR is pooled over episodes (search)."""
+        protocol = self.protocol()
+        return bool(protocol is not None and protocol.pooled)
+
+    def bins(self) -> dict[str, tuple[int, ...]]:
+        """Bin label -> distances, for a pooled track; empty otherwise."""
+        protocol = self.protocol()
+        if protocol is None or not protocol.pooled:
+            return {}
+        labels: dict[str, tuple[int, ...]] = protocol.bin_labels(self.distances)
+        return labels
 
     def label(self) -> str:
         return (
             f"{self.dataset}, {self.split} split, {self.rows}x{self.cols} grid, B={self.budget}, "
-            f"{self.modality} goals"
+            f"{self.modality} goals, {self.name} track v{self.version}"
         )
 
     def sort_key(self) -> tuple[Any, ...]:
         name = self.dataset.lower()
         order = _DATASET_ORDER.index(name) if name in _DATASET_ORDER else len(_DATASET_ORDER)
         modality = MODALITIES.index(self.modality) if self.modality in MODALITIES else 99
-        return (self.rows * self.cols, order, name, modality, self.budget, self.split)
+        protocol = (self.name != "paper", self.name, self.version)
+        return (*protocol, self.rows * self.cols, order, name, modality, self.budget, self.split)
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "dataset": self.dataset,
             "split": self.split,
             "grid": {"rows": self.rows, "cols": self.cols},
             "budget": self.budget,
             "modality": self.modality,
             "distances": list(self.distances),
+            "protocol_track": {"name": self.name, "version": self.version},
         }
+        bins = self.bins()
+        if bins:
+            out["aggregation"] = "pooled"
+            out["bins"] = list(bins)
+        return out
 
 
 def section_of(entry: dict[str, Any]) -> str:
@@ -160,10 +201,46 @@ def _blind(
     return per_c, round(float(ref.mean), 6), bool(ref.exact)
 
 
+def _pooled_reference(track: Track) -> dict[str, Any]:
+    """The references of a pooled (search) track: per C, per bin of C and pooled, for the
+    random walk and the blind optimum under that track's distribution."""
+    from agl_bench.protocol import Grid
+    from agl_bench.reference import (
+        blind_reference,
+        random_walk_bins,
+        random_walk_pooled,
+        random_walk_sr,
+    )
+
+    grid, bins = Grid(track.rows, track.cols), track.bins()
+    random = random_walk_sr(grid, track.budget, track.distances)
+    blind = blind_reference(grid, track.budget, track.distances, objective="pooled")
+    return {
+        "random_walk_sr": {str(c): round(float(random[c]), 6) for c in track.distances},
+        "random_walk_sr_bins": {
+            k: round(v, 6) for k, v in random_walk_bins(grid, track.budget, bins).items()
+        },
+        "random_walk_sr_pooled": round(random_walk_pooled(grid, track.budget, track.distances), 6),
+        "blind_sr": {str(c): round(float(blind.sr[c]), 6) for c in track.distances},
+        "blind_sr_bins": {k: round(v, 6) for k, v in blind.bin_sr(bins).items()},
+        "blind_sr_pooled": round(float(blind.mean), 6),
+        "blind_exact": bool(blind.exact),
+    }
+
+
 def track_reference(track: Track, entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """A track's references, computed here from its grid, budget and distances: the exact
-    random-walk SR per C and its mean, and the exact blind optimum (or its proven lower bound)."""
+    """A track's references, computed here from its protocol track, grid, budget and
+    distances: the exact random-walk SR per C and its mean, and the exact blind optimum (or its
+    proven lower bound); for a pooled (search) track per bin of C and pooled instead of the
+    means (``*_bins``, ``*_pooled``)."""
     out: dict[str, Any] = {}
+    if track.pooled():
+        with contextlib.suppress(AglError, ValueError, KeyError):  # none shown if it fails
+            out.update(_pooled_reference(track))
+        methods = sorted({e["ci_method"] for e in entries if isinstance(e.get("ci_method"), str)})
+        if methods:
+            out["ci_method"] = "; ".join(methods)
+        return out
     try:
         random = _random_walk(track.rows, track.cols, track.budget, track.distances)
     except (AglError, ValueError, KeyError):  # a track the reference cannot handle: none shown
@@ -257,7 +334,10 @@ def build_view(
     return {
         "leaderboard_schema_version": LEADERBOARD_SCHEMA_VERSION,
         "title": board.get("title", "agl-bench leaderboard"),
-        "ranking": "mean SR over the track's distance set, best first; equal SRs share a rank",
+        "ranking": (
+            "the track's SR (paper: the mean over its distance set; search: pooled over "
+            "episodes), best first; equal SRs share a rank"
+        ),
         "tiers": [{"tier": t, "description": d} for t, d in TIERS],
         "filters": {"dataset": dataset, "modality": modality},
         "sections": sections,
@@ -297,9 +377,21 @@ def _citation_numbers(view: dict[str, Any]) -> dict[str, int]:
     return {c["key"]: i + 1 for i, c in enumerate(view["citations"])}
 
 
+def _per_bin(entry: dict[str, Any], label: str) -> str:
+    m = (entry.get("per_bin") or {}).get(label)
+    if m is None:
+        return "-"
+    if "ci_low" in m:
+        return f"{f3(m['sr'])} [{f3(m['ci_low'])}, {f3(m['ci_high'])}]"
+    return f4(m["sr"])
+
+
 def _rows(
     kind: str, track: dict[str, Any], cites: dict[str, int]
 ) -> tuple[list[str], list[list[str]], str]:
+    bins = track["track"].get("bins")
+    if bins:
+        return _pooled_rows(kind, track, list(bins), cites)
     distances = track["track"]["distances"]
     per_c = [f"C={c}" for c in distances]
     rows: list[list[str]] = []
@@ -328,6 +420,39 @@ def _rows(
     return headers, rows, "rlll" + "r" * (len(per_c) + 3 + int(norm)) + "l"
 
 
+def _pooled_rows(
+    kind: str, track: dict[str, Any], bins: list[str], cites: dict[str, int]
+) -> tuple[list[str], list[list[str]], str]:
+    """A pooled (search) track's rows: the pooled SR with its interval, then one column per
+    bin of C."""
+    per_bin = [f"C={b}" for b in bins]
+    rows: list[list[str]] = []
+    if kind == "reported":
+        headers = ["rank", "name", "SR (pooled)", *per_bin, "source"]
+        for e in track["entries"]:
+            cite = e["citation"]
+            source = f"[{cites.get(cite['key'], '?')}] {cite['source']}"
+            rows.append(
+                [str(e["rank"]), e["name"], f4(e["sr"])] + [_per_bin(e, b) for b in bins] + [source]
+            )
+        return headers, rows, "rl" + "r" * (len(bins) + 1) + "l"
+    norm = has_normalized(track)
+    headers = ["rank", "name", "agent", "tier", "SR (pooled)", "95% CI"]
+    headers += [*(["norm."] if norm else []), *per_bin, "trials", "n", "results"]
+    for e in track["entries"]:
+        ci = "-"
+        if _number(e.get("sr_ci_low")) and _number(e.get("sr_ci_high")):
+            ci = f"[{f3(e['sr_ci_low'])}, {f3(e['sr_ci_high'])}]"
+        rows.append(
+            ["-" if e["rank"] is None else str(e["rank"]), e["name"], e["agent"]["name"]]
+            + [str(tier_of(e)), _mean_sr(e), ci]
+            + ([_normalized(e)] if norm else [])
+            + [_per_bin(e, b) for b in bins]
+            + [str(e["trials"]), str(e.get("n", "")), e["results_sha256"][:12]]
+        )
+    return headers, rows, "rlll" + "r" * (len(bins) + 4 + int(norm)) + "l"
+
+
 def has_normalized(track: dict[str, Any]) -> bool:
     """True when some entry of a view's track carries a mean normalized score."""
     return any(_number(e.get("normalized")) for e in track["entries"])
@@ -343,10 +468,29 @@ def _ref_values(values: dict[str, Any], mean: Any, distances: Sequence[int]) -> 
     return f"{f4(mean)} ({per_c})" if _number(mean) else per_c
 
 
+def _bin_values(values: dict[str, Any], pooled: Any, bins: Sequence[str]) -> str:
+    per_bin = ", ".join(f"C={b} {f4(values[b])}" for b in bins if b in values)
+    return f"{f4(pooled)} pooled ({per_bin})" if _number(pooled) else per_bin
+
+
 def reference_lines(track: dict[str, Any]) -> list[str]:
     """The track's references in words (random walk, blind, interval method); [] when none."""
     ref = track.get("reference") or {}
     distances = track["track"]["distances"]
+    bins = track["track"].get("bins")
+    if bins:
+        parts = []
+        if ref.get("random_walk_sr_bins"):
+            values = _bin_values(ref["random_walk_sr_bins"], ref.get("random_walk_sr_pooled"), bins)
+            parts.append(f"random walk (exact) SR {values}")
+        if ref.get("blind_sr_bins"):
+            kind = "exact" if ref.get("blind_exact") is True else "lower bound"
+            values = _bin_values(ref["blind_sr_bins"], ref.get("blind_sr_pooled"), bins)
+            parts.append(f"blind ({kind}) SR {values}")
+        lines = ["references: " + "; ".join(parts)] if parts else []
+        if ref.get("ci_method"):
+            lines.append(f"intervals: {ref['ci_method']}")
+        return lines
     parts = []
     if ref.get("random_walk_sr"):
         values = _ref_values(ref["random_walk_sr"], ref.get("random_walk_sr_mean"), distances)
@@ -364,9 +508,10 @@ def reference_lines(track: dict[str, Any]) -> list[str]:
 
 _INTRO = (
     "Ranked by mean SR over each track's distance set (SR per C with 95 % intervals; "
-    "± is the std over trials). Tier: reproduced = agl-bench re-ran the agent and every "
+    "± is the std over trials); search-track tables rank by SR pooled over episodes, with "
+    "columns per bin of C. Tier: reproduced = agl-bench re-ran the agent and every "
     "record was identical; self-reported = consistent, legal records, not re-run. "
-    "norm. = mean of (SR - blind) / (1 - blind) over C, where shown."
+    "norm. = mean of (SR - blind) / (1 - blind) over C (search: on the pooled SR), where shown."
 )
 _EMPTY = "no entries yet; add one with `agl-bench submit RESULTS.json`"
 

@@ -37,6 +37,7 @@ from agl_bench.agents.checkpoint import (
     check_encoder,
     load_weights,
     sample_masked,
+    shipped_for_track,
 )
 from agl_bench.errors import CheckpointError
 
@@ -130,32 +131,50 @@ class GomaaAgent(LearnedAgent):
 
         torch.set_num_threads(min(2, torch.get_num_threads()))
         self.device = device
+        self.default_checkpoint = checkpoint is None and model is None
+        self.loaded_track = "paper"
         if model is not None:
             if config is None:
                 raise CheckpointError("an in-memory model needs its CheckpointConfig")
             self.where, self.ckpt_config, self.model = "(in memory)", config, model
+            self.model.eval()
+            self._check_config(Path(self.where))
+            self._set_context_mode()
         else:
-            folder = Path(checkpoint) if checkpoint is not None else SHIPPED / self.shipped
-            self.where = str(folder)
-            self.ckpt_config, state = load_weights(folder)
-            self._check_config(folder)
-            self.model = gomaa_network(self.ckpt_config).to(device)
-            missing, unexpected = self.model.load_state_dict(state, strict=False)
-            if missing or unexpected:
-                raise CheckpointError(
-                    f"{folder} does not fit the {self.name} network (missing {list(missing)[:3]}, "
-                    f"unexpected {list(unexpected)[:3]}); retrain it with "
-                    f"`agl-bench train --agent {self.name}`"
-                )
-        self.model.eval()
-        self._check_config(Path(self.where))
+            self.load(Path(checkpoint) if checkpoint is not None else SHIPPED / self.shipped)
         self._encoder = encoder
         self.featuriser: Any = None
+
+    def load(self, folder: Path) -> None:
+        """Load the checkpoint in ``folder``, checking it fits this agent."""
+        self.where = str(folder)
+        self.ckpt_config, state = load_weights(folder)
+        self._check_config(folder)
+        self.model = gomaa_network(self.ckpt_config).to(self.device)
+        missing, unexpected = self.model.load_state_dict(state, strict=False)
+        if missing or unexpected:
+            raise CheckpointError(
+                f"{folder} does not fit the {self.name} network (missing {list(missing)[:3]}, "
+                f"unexpected {list(unexpected)[:3]}); retrain it with "
+                f"`agl-bench train --agent {self.name}`"
+            )
+        self.model.eval()
+        self._set_context_mode()
+
+    def _set_context_mode(self) -> None:
         self.context_mode = (
             str(self.ckpt_config.model["planner"]["context"])
             if self.uses_planner
             else VARIANTS[self.name]["context"]
         )
+
+    def follow_track(self, spec: TaskSpec) -> None:
+        """With no checkpoint given, switch to the one shipped for the run's track."""
+        track = getattr(spec, "track", "paper")
+        if self.default_checkpoint and track != self.loaded_track:
+            self.load(shipped_for_track(self.name, self.shipped, track))
+            self.loaded_track = track
+            self.featuriser = None
 
     def _check_config(self, folder: Path) -> None:
         c = self.ckpt_config
@@ -185,6 +204,7 @@ class GomaaAgent(LearnedAgent):
         """Any grid is accepted (positions are relative to it); the encoder must match."""
         from agl_bench.agents._features import Featuriser
 
+        self.follow_track(spec)
         self.spec = spec
         if self._encoder is None:
             from agl_bench.encoders.base import make_encoder

@@ -18,7 +18,8 @@ frozen, so a sequence longer than any seen in training (10 x 10, B = 20) reads t
 short one; order comes from causality and the explicit cell positions.
 
 Pretraining: random walks on the train split (uniform valid moves, so never a stay-in-place
-step), the start and goal drawn distance-uniform; at every observation token a 4-way head is
+step), the start and goal drawn from the manifest's track's training tasks (distance-uniform on
+the paper track, uniform pairs on the search track); at every observation token a 4-way head is
 trained with binary cross-entropy against the multi-hot set of actions that reduce the Manhattan
 distance to the goal (:func:`distance_reducing`). The weights are selected on val by the SR of
 acting from the head (the LLM-Geo agent), never on test.
@@ -27,11 +28,14 @@ acting from the head (the LLM-Geo agent), never on test.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from agl_bench.protocol import Grid, action_masks, apply_actions
+
+if TYPE_CHECKING:
+    from agl_bench.episodes import TaskSampler
 
 #: Length of :func:`position_features`.
 POSITION_DIM = 6
@@ -99,17 +103,22 @@ def sample_walks(
     length: int,
     n: int,
     rng: np.random.Generator,
+    sampler: TaskSampler | None = None,
 ) -> dict[str, np.ndarray]:
     """``n`` random-walk training sequences of ``length`` moves on random areas.
 
-    Start and goal are distance-uniform (:class:`~agl_bench.episodes.TaskSampler`); every move
-    is uniform among the valid ones, so the agent never stays in place. Returns ``goal`` (n, d),
+    Start and goal come from ``sampler``, the training tasks of the manifest's track
+    (:meth:`~agl_bench.episodes.TaskSampler.for_track`; default distance-uniform, the paper
+    track's, with the same random draws as before tracks existed); every move is uniform among
+    the valid ones, so the agent never stays in place. Returns ``goal`` (n, d),
     ``obs`` (n, length + 1, d), ``positions`` (n, length + 1, 2), ``actions`` (n, length) and
     ``labels`` (n, length + 1, 4) (:func:`distance_reducing` at every observed cell).
     """
-    from agl_bench.episodes import TaskSampler
+    if sampler is None:
+        from agl_bench.episodes import TaskSampler
 
-    starts, goals = TaskSampler(grid).sample_batch(rng, n)
+        sampler = TaskSampler(grid)
+    starts, goals = sampler.sample_batch(rng, n)
     area = rng.integers(len(cells), size=n)
     pos = np.empty((n, length + 1, 2), dtype=np.int64)
     actions = np.empty((n, length), dtype=np.int64)
@@ -368,7 +377,9 @@ def pretrain(job: Any, encoder: Any, settings: dict[str, Any], device: str) -> d
     running = None
     net.train()
     while step < job.steps:
-        walks = sample_walks(train.cells, train.goal_cells, grid, length, batch, rng)
+        walks = sample_walks(
+            train.cells, train.goal_cells, grid, length, batch, rng, sampler=train.sampler
+        )
         pos = position_features(walks["positions"], grid.rows, grid.cols)
         tensors = [
             torch.as_tensor(x, device=device)

@@ -12,7 +12,8 @@ transformer in every PPO epoch.
 
 Settings follow the paper: value coefficient alpha 0.5, entropy coefficient beta 0.01, clip 0.2,
 gamma 0.99, the old policy refreshed every 4 epochs (``n_epochs = 4`` per rollout); tasks are
-distance-uniform on the train split, the reward dense (or sparse for ``gomaa-sparse``), and the
+the track's training tasks on the train split (distance-uniform on the paper track), the reward
+dense (or sparse for ``gomaa-sparse``), and the
 checkpoint is selected on val. One deviation: Adam at 3e-4 instead of 1e-4 (the same choice as
 the PPO baseline, so that training fits a CPU budget of minutes).
 """
@@ -26,6 +27,7 @@ import numpy as np
 from agl_bench.agents.gomaa.gasp import position_features
 from agl_bench.agents.ppo import DEFAULTS as PPO_DEFAULTS
 from agl_bench.agents.training import VectorWorld
+from agl_bench.episodes import TaskSampler
 from agl_bench.protocol import Grid, sparse_rewards
 
 #: The planner trains with the PPO baseline's settings (the paper's alpha 0.5, beta 0.01, clip 0.2,
@@ -37,7 +39,7 @@ class LatentWorld(VectorWorld):
     """A :class:`VectorWorld` whose features are the frozen GASP latent of each episode's history.
 
     Args:
-        cells, goal_cells, grid, budget, n, rng: As for :class:`VectorWorld`.
+        cells, goal_cells, grid, budget, n, rng, sampler: As for :class:`VectorWorld`.
         gasp: The frozen GASP model.
         context: ``full`` (the whole history) or ``current`` (goal and current cell only).
         reward: ``dense`` (the protocol's) or ``sparse`` (+1 on reaching the goal, else 0).
@@ -56,6 +58,7 @@ class LatentWorld(VectorWorld):
         context: str = "full",
         reward: str = "dense",
         device: str = "cpu",
+        sampler: TaskSampler | None = None,
     ) -> None:
         self.gasp, self.context, self.reward_kind, self.device = gasp, context, reward, device
         self.obs_hist = np.zeros((n, budget + 1, cells.shape[-1]), dtype=np.float32)
@@ -63,7 +66,7 @@ class LatentWorld(VectorWorld):
         self.act_hist = np.zeros((n, budget), dtype=np.int64)
         self.dirty = np.ones(n, dtype=bool)
         self.latents: np.ndarray | None = None
-        super().__init__(cells, goal_cells, grid, budget, n, rng)
+        super().__init__(cells, goal_cells, grid, budget, n, rng, sampler=sampler)
 
     def _record(self, idx: np.ndarray) -> None:
         t = self.steps[idx]
@@ -169,6 +172,7 @@ def train_planner(
         context=str(variant["context"]),
         reward=str(variant["reward"]),
         device=device,
+        sampler=train.sampler,  # the manifest's track's training tasks
     )
     rollout = int(opts["n_envs"]) * int(opts["n_steps"])
     policy_kwargs = {

@@ -177,3 +177,38 @@ def test_page_loads_sorts_shows_sections_and_injection_is_inert(driver: Any, pag
     assert len(driver.find_elements(By.TAG_NAME, "script")) == 2
     errors = [m for m in driver.get_log("browser") if m["level"] == "SEVERE"]
     assert errors == []
+
+
+def test_a_search_track_page_shows_bins_and_pooled_references(
+    driver: Any, tmp_path: Path, board: Path, lb_manifest: Manifest, docs: dict[str, dict[str, Any]]
+) -> None:
+    from selenium.webdriver.common.by import By
+
+    from agl_bench.dataset_builders.synthetic import SyntheticBuilder
+    from agl_bench.leaderboard.submit import register_manifest
+    from agl_bench.manifest import load_manifest
+    from agl_bench.runner import run_agent
+
+    builder = SyntheticBuilder(
+        track="search", grid=8, n_train=1, n_val=1, n_test=3, cell_px=16, workers=1, version=3
+    )
+    search = load_manifest(builder.build(tmp_path / "m", progress=False)[0])
+    register_manifest(search, board)
+    doc = dict(run_agent("random", search, trials=1))
+    submit(write_json(tmp_path / "s.json", doc), board, name="searcher", manifest=search)
+    submit(write_json(tmp_path / "p.json", docs["random0"]), board, manifest=lb_manifest)
+    out = tmp_path / "tracks.html"
+    out.write_text(render_html(build_view(read_board(board))), encoding="utf-8")
+    _open(driver, out)
+    titles = [h.text for h in driver.find_elements(By.CSS_SELECTOR, "#section-verified h3")]
+    assert any(t.endswith("search track v1") for t in titles)
+    assert any(t.endswith("paper track v1") for t in titles)
+    tracks = driver.find_elements(By.CSS_SELECTOR, "#section-verified div.track")
+    searching = next(t for t in tracks if "search track" in t.text)
+    keys = [th.get_attribute("data-key") for th in searching.find_elements(By.CSS_SELECTOR, "th")]
+    assert {"c1-3", "c4-6", "c7-9", "c10-14"} <= set(keys)
+    refs = searching.find_element(By.CSS_SELECTOR, "p.refs").text
+    assert "0.2222 pooled" in refs and "0.1304 pooled" in refs
+    assert searching.find_elements(By.CSS_SELECTOR, ".plot svg polyline")
+    errors = [m for m in driver.get_log("browser") if m["level"] == "SEVERE"]
+    assert errors == []

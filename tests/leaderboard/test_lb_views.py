@@ -80,7 +80,7 @@ def test_filters(filled: Path) -> None:
     assert counts == {"verified": 0, "privileged": 0, "reported": 8}
     text = build_view(board, modality="text")
     labels = [t["label"] for s in text["sections"] for t in s["tracks"]]
-    assert labels == ["MM-GAG, test split, 5x5 grid, B=10, text goals"]
+    assert labels == ["MM-GAG, test split, 5x5 grid, B=10, text goals, paper track v1"]
     mine = build_view(board, dataset="synthetic-5x5-v3")
     assert sum(len(t["entries"]) for s in mine["sections"] for t in s["tracks"]) == 4
     with pytest.raises(LeaderboardError, match="Did you mean 'Masa'"):
