@@ -306,12 +306,19 @@ def check_agent(
         pairs = all_pair_episodes(manifest, split, distances)
         t = leak_trials if full.stochastic else 1
         blank = evaluate(full, manifest, **kw, episodes=pairs, trials=t, blank_observations=True)
-        sr = {}
-        for c in distances:
-            wins = [r["success"] for r in blank.records if r["distance"] == c]
-            sr[c] = float(np.mean(wins))
-        mean = float(np.mean(list(sr.values())))
-        ref = blind_reference(manifest.grid, budget, tuple(distances))
+        track = getattr(manifest, "track", None)
+        pooled = bool(getattr(track, "pooled", False))
+        if pooled:  # every ordered pair once is the search track's distribution itself
+            mean = float(np.mean([r["success"] for r in blank.records]))
+        else:  # the paper track: the mean over C of SR(C)
+            sr = {}
+            for c in distances:
+                wins = [r["success"] for r in blank.records if r["distance"] == c]
+                sr[c] = float(np.mean(wins))
+            mean = float(np.mean(list(sr.values())))
+        ref = blind_reference(
+            manifest.grid, budget, tuple(distances), objective="pooled" if pooled else None
+        )
         bound = ref.upper_mean if not ref.exact and ref.upper_mean is not None else ref.mean
         n = len(blank.records)
         margin = 0.0 if not full.stochastic else 3 * math.sqrt(0.25 / max(n, 1))

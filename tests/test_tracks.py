@@ -472,3 +472,15 @@ def test_cli_reference_for_the_search_track(capsys: pytest.CaptureFixture[str]) 
     assert "0.1304" in out and "0.3347" in out
     assert main(["reference", "blind", "--track", "search", "--grid", "4"]) == 0
     assert "4x4, B=6" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", ["random", "blind"])
+def test_the_agent_checker_on_a_search_manifest(search_manifest: Manifest, name: str) -> None:
+    """On the search track the blank-world bound is the pooled blind optimum (14/63 on 8x8)."""
+    from agl_bench.agents import make_agent
+    from agl_bench.agents.check import check_agent
+
+    report = check_agent(make_agent(name), search_manifest, budget=14, episodes=40)
+    assert report.ok, report.failures()
+    leak = next(r for r in report.results if r.name == "no-leak")
+    assert "blind reference 0.2222" in leak.message
