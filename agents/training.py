@@ -135,6 +135,10 @@ class VectorWorld:
         )
         self.rng = rng
         self.sampler = sampler if sampler is not None else TaskSampler(grid)
+        #: Truncate each episode at a length drawn uniformly in [C, B] instead of B (the public
+        #: GOMAA-Geo code's planner training; off by default, which draws nothing extra).
+        self.random_lengths = False
+        self.limit = np.full(n, budget, dtype=np.int64)
         self.area = np.zeros(n, dtype=np.int64)
         self.pos = np.zeros((n, 2), dtype=np.int64)
         self.goal = np.zeros((n, 2), dtype=np.int64)
@@ -176,6 +180,9 @@ class VectorWorld:
         self.visited[idx, starts[:, 0] * self.grid.cols + starts[:, 1]] = True
         a, g = self.area[idx], self.goal[idx]
         self.goal_vec[idx] = self.goal_cells[a, g[:, 0], g[:, 1]]
+        if self.random_lengths:
+            c = np.abs(starts - goals).sum(axis=1)
+            self.limit[idx] = self.rng.integers(c, self.budget + 1)
 
     def action_mask(self) -> np.ndarray:
         return action_masks(self.grid, self.pos)
@@ -197,7 +204,7 @@ class VectorWorld:
         self.pos = new
         self.visited[np.arange(self.n), flat] = True
         self.steps += 1
-        truncated = ~reached & (self.steps >= self.budget)
+        truncated = ~reached & (self.steps >= self.limit)
         return reward, reached, truncated
 
 

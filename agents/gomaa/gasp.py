@@ -104,8 +104,14 @@ def sample_walks(
     n: int,
     rng: np.random.Generator,
     sampler: TaskSampler | None = None,
+    public: bool = False,
 ) -> dict[str, np.ndarray]:
     """``n`` random-walk training sequences of ``length`` moves on random areas.
+
+    With ``public=True`` the walks are the public GOMAA-Geo code's instead: every move uniform
+    among all four actions (a move off the grid stays in place), and each sequence cut at a
+    length uniform in ``1..length`` moves; ``lengths`` (n,) is returned and the loss must ignore
+    observations after it (attention is causal, so that is training on the cut sequences).
 
     Start and goal come from ``sampler``, the training tasks of the manifest's track
     (:meth:`~agl_bench.episodes.TaskSampler.for_track`; default distance-uniform, the paper
@@ -124,11 +130,16 @@ def sample_walks(
     actions = np.empty((n, length), dtype=np.int64)
     pos[:, 0] = starts
     for t in range(length):
-        keys = rng.random((n, 4)) * action_masks(grid, pos[:, t])
-        actions[:, t] = keys.argmax(axis=1)
+        if public:
+            actions[:, t] = rng.integers(0, 4, size=n)
+        else:
+            keys = rng.random((n, 4)) * action_masks(grid, pos[:, t])
+            actions[:, t] = keys.argmax(axis=1)
         pos[:, t + 1] = apply_actions(grid, pos[:, t], actions[:, t])[0]
     obs = cells[area[:, None], pos[..., 0], pos[..., 1]]
+    extra = {"lengths": rng.integers(1, length + 1, size=n)} if public else {}
     return {
+        **extra,
         "goal": goal_cells[area, goals[:, 0], goals[:, 1]],
         "obs": obs,
         "positions": pos,
@@ -370,15 +381,24 @@ def pretrain(job: Any, encoder: Any, settings: dict[str, Any], device: str) -> d
     rng = np.random.default_rng([job.seed, step, 11])
     train = VectorWorld.from_split(encoder, job.manifest, "train", job.budget, 1, rng)
     grid = job.manifest.grid
-    length = job.budget - 1
+    # "public": the public code's walks, 1..B moves with stay-in-place moves (docs/gomaa.md).
+    public = str(opts.get("gasp_walks", "valid-fixed")) == "public"
+    length = job.budget if public else job.budget - 1
     batch = int(opts["gasp_batch"])
     every = int(opts["gasp_eval_every"]) or max(1, job.steps // 6)
-    loss_fn = torch.nn.BCEWithLogitsLoss()
+    loss_fn = torch.nn.BCEWithLogitsLoss(reduction="none" if public else "mean")
     running = None
     net.train()
     while step < job.steps:
         walks = sample_walks(
-            train.cells, train.goal_cells, grid, length, batch, rng, sampler=train.sampler
+            train.cells,
+            train.goal_cells,
+            grid,
+            length,
+            batch,
+            rng,
+            sampler=train.sampler,
+            public=public,
         )
         pos = position_features(walks["positions"], grid.rows, grid.cols)
         tensors = [
@@ -388,6 +408,10 @@ def pretrain(job: Any, encoder: Any, settings: dict[str, Any], device: str) -> d
         labels = torch.as_tensor(walks["labels"], dtype=torch.float32, device=device)
         logits = net.gasp(*tensors)
         loss = loss_fn(logits, labels)
+        if public:  # only the observations up to each walk's own length count
+            t = torch.arange(length + 1, device=device)[None, :]
+            keep = (t <= torch.as_tensor(walks["lengths"], device=device)[:, None]).float()
+            loss = (loss * keep[..., None]).sum() / (4 * keep.sum())
         optim.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)

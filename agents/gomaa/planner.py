@@ -174,6 +174,10 @@ def train_planner(
         device=device,
         sampler=train.sampler,  # the manifest's track's training tasks
     )
+    if str(opts.get("episode_lengths", "budget")) == "random":
+        # The public code's planner episodes: a random length in [C, B] (docs/gomaa.md).
+        world.random_lengths = True
+        world.reset(np.ones(world.n, dtype=bool))
     rollout = int(opts["n_envs"]) * int(opts["n_steps"])
     policy_kwargs = {
         "net_arch": {

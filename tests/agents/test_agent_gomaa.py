@@ -248,3 +248,38 @@ def test_mask_gomaa_hides_the_goal_of_the_trained_model(trained: Path, tiny_mani
     _check_valid(run, Grid(5, 5))
     report = check_agent(masked, tiny_manifest, budget=10, episodes=30, gym_episodes=8)
     assert report.ok, report.failures()
+
+
+def test_random_episode_lengths_truncate_within_c_and_b() -> None:
+    """The public code's planner episodes: truncated at a length drawn in [C, B] (opt-in)."""
+    from agl_bench.agents.training import VectorWorld
+
+    rng = np.random.default_rng(0)
+    cells = rng.normal(size=(3, 5, 5, 4)).astype(np.float32)
+    world = VectorWorld(cells, cells, Grid(5, 5), 10, 256, np.random.default_rng(1))
+    assert (world.limit == 10).all()
+    world.random_lengths = True
+    world.reset(np.ones(world.n, dtype=bool))
+    c = np.abs(world.pos - world.goal).sum(axis=1)
+    assert ((world.limit >= c) & (world.limit <= 10)).all() and len(set(world.limit)) > 3
+    ended = np.zeros(world.n, dtype=bool)
+    for t in range(1, 11):
+        stay = np.where(world.action_mask()[:, 0], 0, 2)  # wander without aiming at the goal
+        _, reached, truncated = world.step(stay)
+        newly = truncated & ~ended
+        assert (world.limit[newly] == t).all()
+        ended |= reached | truncated
+
+
+def test_public_code_walks_stay_at_the_border_and_have_random_lengths() -> None:
+    from agl_bench.agents.gomaa.gasp import sample_walks
+
+    rng = np.random.default_rng(0)
+    cells = rng.normal(size=(3, 5, 5, 4)).astype(np.float32)
+    walks = sample_walks(cells, cells, Grid(5, 5), 10, 400, rng, public=True)
+    steps = np.abs(np.diff(walks["positions"], axis=1)).sum(axis=2)
+    assert set(np.unique(steps)) == {0, 1}  # invalid moves stay in place
+    assert walks["lengths"].min() == 1 and walks["lengths"].max() == 10
+    plain = sample_walks(cells, cells, Grid(5, 5), 9, 400, np.random.default_rng(0))
+    assert "lengths" not in plain
+    assert (np.abs(np.diff(plain["positions"], axis=1)).sum(axis=2) == 1).all()
