@@ -251,11 +251,22 @@ class LearnedAgent(Agent):
             )
         self.model.eval()
 
+    def checkpoint_label(self) -> str:
+        """The checkpoint for results: ``search/gomaa`` for a shipped one, else its folder name."""
+        if self.where == "(in memory)":
+            return self.where
+        path = Path(self.where).resolve()
+        try:
+            return path.relative_to(SHIPPED).as_posix()
+        except ValueError:
+            return path.name
+
     def follow_track(self, spec: TaskSpec) -> None:
         """With no checkpoint given, switch to the one shipped for the run's track."""
         track = getattr(spec, "track", "paper")
         if self.default_checkpoint and track != self.loaded_track:
-            self.load(shipped_for_track(self.name, self.name, track))
+            folder_name = str(getattr(self, "shipped", self.name))
+            self.load(shipped_for_track(self.name, folder_name, track))
             self.loaded_track = track
             self.featuriser = None
 
@@ -294,7 +305,7 @@ class LearnedAgent(Agent):
     def config(self) -> dict[str, Any]:
         c = self.ckpt_config
         return {
-            "checkpoint": Path(self.where).name if self.where != "(in memory)" else self.where,
+            "checkpoint": self.checkpoint_label(),
             "encoder": c.encoder,
             "encoder_id": c.encoder_id,
             "trained_on": c.manifest_id,

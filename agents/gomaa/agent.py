@@ -37,7 +37,6 @@ from agl_bench.agents.checkpoint import (
     check_encoder,
     load_weights,
     sample_masked,
-    shipped_for_track,
 )
 from agl_bench.errors import CheckpointError
 
@@ -167,14 +166,6 @@ class GomaaAgent(LearnedAgent):
             if self.uses_planner
             else VARIANTS[self.name]["context"]
         )
-
-    def follow_track(self, spec: TaskSpec) -> None:
-        """With no checkpoint given, switch to the one shipped for the run's track."""
-        track = getattr(spec, "track", "paper")
-        if self.default_checkpoint and track != self.loaded_track:
-            self.load(shipped_for_track(self.name, self.shipped, track))
-            self.loaded_track = track
-            self.featuriser = None
 
     def _check_config(self, folder: Path) -> None:
         c = self.ckpt_config

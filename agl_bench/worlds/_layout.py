@@ -160,6 +160,89 @@ def inward(side: str | None, x: float, y: float, g: int) -> float:
     return {"north": y, "south": g - y, "west": x, "east": g - x}.get(side or "", math.inf)
 
 
+def _river(
+    rng: np.random.Generator,
+    water_mode: str,
+    side: str | None,
+    anchor: Any,
+) -> tuple[Curve | None, float]:
+    """The river (None on a plain coast) and its direction; ``anchor(angle)`` draws the point it
+    passes through."""
+    river_angle = float(rng.uniform(0, math.pi))
+    if water_mode == "coast":
+        return None, river_angle
+    if water_mode == "estuary":
+        base = math.pi / 2 if side in ("north", "south") else 0.0
+        river_angle = base + float(rng.uniform(-0.35, 0.35))
+    x0, y0 = anchor(river_angle)
+    river = Curve(
+        x0,
+        y0,
+        river_angle,
+        (float(rng.uniform(0.15, 0.4)), float(rng.uniform(0.03, 0.1))),
+        (
+            2 * math.pi / float(rng.uniform(2.5, 4.5)),
+            2 * math.pi / float(rng.uniform(0.8, 1.4)),
+        ),
+        tuple(float(p) for p in rng.uniform(0, 2 * math.pi, size=2)),
+        float(rng.uniform(0.09, 0.15)),
+    )
+    return river, river_angle
+
+
+def _roads(
+    rng: np.random.Generator, tx: float, ty: float, river_angle: float, n_roads: int
+) -> tuple[Curve, ...]:
+    """``n_roads`` main roads through the town centre, spread in angle."""
+    gap = math.pi / n_roads
+    # Keep roads at least ~20 degrees away from the river's direction.
+    theta0 = river_angle + gap / 2 + float(rng.uniform(-1, 1)) * max(0.0, gap / 2 - 0.35)
+    return tuple(
+        Curve(
+            tx,
+            ty,
+            theta0 + k * gap + float(np.clip(rng.normal(0, 0.05), -0.05, 0.05)),
+            (float(rng.uniform(0.03, 0.18)),),
+            (2 * math.pi / float(rng.uniform(3.0, 6.0)),),
+            (float(rng.uniform(0, 2 * math.pi)),),
+            0.055,
+        )
+        for k in range(n_roads)
+    )
+
+
+def _lakes(
+    rng: np.random.Generator,
+    g: int,
+    span: tuple[float, float],
+    town: tuple[float, float],
+    radius: float,
+    side: str | None,
+    depth: float,
+    river: Curve | None,
+    roads: tuple[Curve, ...],
+) -> tuple[tuple[float, float, float, float, float], ...]:
+    """Lakes with centres uniform over ``span`` on both axes, clear of the town, the sea, the
+    river, the roads and each other."""
+    tx, ty = town
+    lakes: list[tuple[float, float, float, float, float]] = []
+    for _ in range(int(rng.integers(0, 2 + g * g // 25))):
+        for _ in range(20):
+            lx, ly = (float(v) for v in rng.uniform(span[0], span[1], size=2))
+            ra, rb = (float(v) for v in rng.uniform(0.22, 0.5, size=2))
+            ang = float(rng.uniform(0, math.pi))
+            rr = max(ra, rb)
+            ok = math.hypot(lx - tx, ly - ty) > radius * 1.1 + rr
+            ok &= inward(side, lx, ly, g) > depth + rr + 0.3
+            ok &= river is None or abs(float(river.offset(lx, ly)[1])) > rr + 0.3
+            ok &= all(abs(float(r.offset(lx, ly)[1])) > rr + 0.15 for r in roads)
+            ok &= all(math.hypot(lx - o[0], ly - o[1]) > rr + 0.6 for o in lakes)
+            if ok:
+                lakes.append((lx, ly, ra, rb, ang))
+                break
+    return tuple(lakes)
+
+
 def sample_geometry(rng: np.random.Generator, g: int) -> Geometry:
     """Draw the scalar layout of an area.
 
@@ -190,58 +273,14 @@ def sample_geometry(rng: np.random.Generator, g: int) -> Geometry:
             tx = g - need
     radius = float(rng.uniform(0.2, 0.28) * g)
 
-    river = None
-    river_angle = float(rng.uniform(0, math.pi))
-    if water_mode != "coast":
-        if water_mode == "estuary":
-            base = math.pi / 2 if side in ("north", "south") else 0.0
-            river_angle = base + float(rng.uniform(-0.35, 0.35))
+    def beside_town(angle: float) -> tuple[float, float]:
         d = float(rng.choice([-1.0, 1.0]) * rng.uniform(0.25, 1.0))
-        river = Curve(
-            tx - d * math.sin(river_angle),
-            ty + d * math.cos(river_angle),
-            river_angle,
-            (float(rng.uniform(0.15, 0.4)), float(rng.uniform(0.03, 0.1))),
-            (
-                2 * math.pi / float(rng.uniform(2.5, 4.5)),
-                2 * math.pi / float(rng.uniform(0.8, 1.4)),
-            ),
-            tuple(float(p) for p in rng.uniform(0, 2 * math.pi, size=2)),
-            float(rng.uniform(0.09, 0.15)),
-        )
+        return tx - d * math.sin(angle), ty + d * math.cos(angle)
 
+    river, river_angle = _river(rng, water_mode, side, beside_town)
     n_roads = 2 + int(g >= 8) + int(rng.integers(0, 2))
-    gap = math.pi / n_roads
-    # Keep roads at least ~20 degrees away from the river's direction.
-    theta0 = river_angle + gap / 2 + float(rng.uniform(-1, 1)) * max(0.0, gap / 2 - 0.35)
-    roads = tuple(
-        Curve(
-            tx,
-            ty,
-            theta0 + k * gap + float(np.clip(rng.normal(0, 0.05), -0.05, 0.05)),
-            (float(rng.uniform(0.03, 0.18)),),
-            (2 * math.pi / float(rng.uniform(3.0, 6.0)),),
-            (float(rng.uniform(0, 2 * math.pi)),),
-            0.055,
-        )
-        for k in range(n_roads)
-    )
-
-    lakes: list[tuple[float, float, float, float, float]] = []
-    for _ in range(int(rng.integers(0, 2 + g * g // 25))):
-        for _ in range(20):
-            lx, ly = (float(v) for v in rng.uniform(0.5, g - 0.5, size=2))
-            ra, rb = (float(v) for v in rng.uniform(0.22, 0.5, size=2))
-            ang = float(rng.uniform(0, math.pi))
-            rr = max(ra, rb)
-            ok = math.hypot(lx - tx, ly - ty) > radius * 1.1 + rr
-            ok &= inward(side, lx, ly, g) > depth + rr + 0.3
-            ok &= river is None or abs(float(river.offset(lx, ly)[1])) > rr + 0.3
-            ok &= all(abs(float(r.offset(lx, ly)[1])) > rr + 0.15 for r in roads)
-            ok &= all(math.hypot(lx - o[0], ly - o[1]) > rr + 0.6 for o in lakes)
-            if ok:
-                lakes.append((lx, ly, ra, rb, ang))
-                break
+    roads = _roads(rng, tx, ty, river_angle, n_roads)
+    lakes = _lakes(rng, g, (0.5, g - 0.5), (tx, ty), radius, side, depth, river, roads)
     return Geometry(
         season,
         water_mode,
@@ -253,7 +292,7 @@ def sample_geometry(rng: np.random.Generator, g: int) -> Geometry:
         roads,
         roads[0].angle,
         float(rng.uniform(0.22, 0.3)),
-        tuple(lakes),
+        lakes,
     )
 
 
@@ -288,57 +327,14 @@ def sample_window_geometry(rng: np.random.Generator, g: int) -> Geometry:
             break
     radius = float(rng.uniform(0.2, 0.28) * min(g, 8))
 
-    river = None
-    river_angle = float(rng.uniform(0, math.pi))
-    if water_mode != "coast":
-        if water_mode == "estuary":
-            base = math.pi / 2 if side in ("north", "south") else 0.0
-            river_angle = base + float(rng.uniform(-0.35, 0.35))
+    def anywhere(angle: float) -> tuple[float, float]:
         rx, ry = (float(v) for v in rng.uniform(-0.25 * g, 1.25 * g, size=2))
-        river = Curve(
-            rx,
-            ry,
-            river_angle,
-            (float(rng.uniform(0.15, 0.4)), float(rng.uniform(0.03, 0.1))),
-            (
-                2 * math.pi / float(rng.uniform(2.5, 4.5)),
-                2 * math.pi / float(rng.uniform(0.8, 1.4)),
-            ),
-            tuple(float(p) for p in rng.uniform(0, 2 * math.pi, size=2)),
-            float(rng.uniform(0.09, 0.15)),
-        )
+        return rx, ry
 
+    river, river_angle = _river(rng, water_mode, side, anywhere)
     n_roads = 3 + int(rng.integers(0, 2))
-    gap = math.pi / n_roads
-    theta0 = river_angle + gap / 2 + float(rng.uniform(-1, 1)) * max(0.0, gap / 2 - 0.35)
-    roads = tuple(
-        Curve(
-            tx,
-            ty,
-            theta0 + k * gap + float(np.clip(rng.normal(0, 0.05), -0.05, 0.05)),
-            (float(rng.uniform(0.03, 0.18)),),
-            (2 * math.pi / float(rng.uniform(3.0, 6.0)),),
-            (float(rng.uniform(0, 2 * math.pi)),),
-            0.055,
-        )
-        for k in range(n_roads)
-    )
-
-    lakes: list[tuple[float, float, float, float, float]] = []
-    for _ in range(int(rng.integers(0, 2 + g * g // 25))):
-        for _ in range(20):
-            lx, ly = (float(v) for v in rng.uniform(-1.0, g + 1.0, size=2))
-            ra, rb = (float(v) for v in rng.uniform(0.22, 0.5, size=2))
-            ang = float(rng.uniform(0, math.pi))
-            rr = max(ra, rb)
-            ok = math.hypot(lx - tx, ly - ty) > radius * 1.1 + rr
-            ok &= inward(side, lx, ly, g) > depth + rr + 0.3
-            ok &= river is None or abs(float(river.offset(lx, ly)[1])) > rr + 0.3
-            ok &= all(abs(float(r.offset(lx, ly)[1])) > rr + 0.15 for r in roads)
-            ok &= all(math.hypot(lx - o[0], ly - o[1]) > rr + 0.6 for o in lakes)
-            if ok:
-                lakes.append((lx, ly, ra, rb, ang))
-                break
+    roads = _roads(rng, tx, ty, river_angle, n_roads)
+    lakes = _lakes(rng, g, (-1.0, g + 1.0), (tx, ty), radius, side, depth, river, roads)
     return Geometry(
         season,
         water_mode,
@@ -350,7 +346,7 @@ def sample_window_geometry(rng: np.random.Generator, g: int) -> Geometry:
         roads,
         roads[0].angle,
         float(rng.uniform(0.22, 0.3)),
-        tuple(lakes),
+        lakes,
     )
 
 
