@@ -277,6 +277,27 @@ def _normalized(sr: float, blind: float | None) -> float | None:
     return (sr - blind) / (1.0 - blind)
 
 
+def _group(
+    pooled: dict[str, Any], boot: dict[str, Any], j: int, norm: float | None
+) -> dict[str, Any]:
+    """The metrics of one group of records (a distance or a bin of them): the pooled counts of
+    :func:`score_distance`, column ``j`` of the bootstrap, and the normalized score."""
+    return {
+        "sr": pooled["sr"],
+        "n": pooled["n"],
+        "successes": pooled["successes"],
+        "areas": boot["areas"][j],
+        "ci_low": _round(boot["ci_low"][j]),
+        "ci_high": _round(boot["ci_high"][j]),
+        "wilson_low": pooled["wilson_low"],
+        "wilson_high": pooled["wilson_high"],
+        "normalized": _round(norm),
+        "spl": pooled["spl"],
+        "mean_steps_success": pooled["mean_steps_success"],
+        "mean_final_distance_failure": pooled["mean_final_distance_failure"],
+    }
+
+
 def score(
     records: Iterable[dict[str, Any]],
     distances: Sequence[int],
@@ -358,20 +379,7 @@ def _score_mean_over_c(
         norm = _normalized(raw_sr, refs[j]) if refs is not None else None
         if norm is not None:
             normalized.append(norm)
-        per_distance[str(d)] = {
-            "sr": pooled["sr"],
-            "n": pooled["n"],
-            "successes": pooled["successes"],
-            "areas": boot["areas"][j],
-            "ci_low": _round(boot["ci_low"][j]),
-            "ci_high": _round(boot["ci_high"][j]),
-            "wilson_low": pooled["wilson_low"],
-            "wilson_high": pooled["wilson_high"],
-            "normalized": _round(norm),
-            "spl": pooled["spl"],
-            "mean_steps_success": pooled["mean_steps_success"],
-            "mean_final_distance_failure": pooled["mean_final_distance_failure"],
-        }
+        per_distance[str(d)] = _group(pooled, boot, j, norm)
     sr = _mean([per_distance[str(d)]["sr"] for d in distances]) or 0.0
     trials: list[dict[str, Any]] = []
     trial_srs: list[float] = []
@@ -452,21 +460,8 @@ def _score_pooled(
     for j, label in enumerate(labels):
         pooled = score_distance(by_bin.get(j, []))
         raw = pooled["successes"] / pooled["n"] if pooled["n"] else 0.0
-        per_bin[label] = {
-            "distances": list(bins[label]),
-            "sr": pooled["sr"],
-            "n": pooled["n"],
-            "successes": pooled["successes"],
-            "areas": boot["areas"][j],
-            "ci_low": _round(boot["ci_low"][j]),
-            "ci_high": _round(boot["ci_high"][j]),
-            "wilson_low": pooled["wilson_low"],
-            "wilson_high": pooled["wilson_high"],
-            "normalized": _round(_normalized(raw, refs[j]) if refs is not None else None),
-            "spl": pooled["spl"],
-            "mean_steps_success": pooled["mean_steps_success"],
-            "mean_final_distance_failure": pooled["mean_final_distance_failure"],
-        }
+        norm = _normalized(raw, refs[j]) if refs is not None else None
+        per_bin[label] = {"distances": list(bins[label]), **_group(pooled, boot, j, norm)}
     # The pooled SR: one column of per-area totals, resampled the same way.
     whole = cluster_intervals(
         table[:, :k].sum(axis=1),
