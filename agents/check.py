@@ -185,6 +185,11 @@ def check_agent(
     from agl_bench.protocol import default_budget
 
     label = name or str(getattr(agent, "name", type(agent).__name__))
+    for what, value in (("episodes", episodes), ("gym_episodes", gym_episodes)):
+        if value < 1:
+            raise AglError(f"check_agent needs {what} >= 1, got {what}={value} (try --episodes 60)")
+    if trials < 1 or leak_trials < 1:
+        raise AglError(f"check_agent needs trials >= 1, got trials={trials}, leak={leak_trials}")
     report = CheckReport(label)
     add = report.results.append
     try:

@@ -288,3 +288,8 @@ def test_a_minimal_agent_runs_with_defaults(manifest: Manifest) -> None:
 def test_an_object_without_act_gets_a_message() -> None:
     with pytest.raises(AglError, match=r"no act\(observation, info\) method"):
         as_agent(object(), "nothing")
+
+
+def test_the_checker_refuses_an_empty_run_with_a_message(manifest: Manifest) -> None:
+    with pytest.raises(AglError, match="episodes >= 1"):
+        check_agent(make_agent("random"), manifest, episodes=0)

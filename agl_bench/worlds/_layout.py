@@ -243,6 +243,35 @@ def _lakes(
     return tuple(lakes)
 
 
+def _waters_and_roads(
+    rng: np.random.Generator,
+    g: int,
+    parts: tuple[str, str, tuple[float, float], float, str | None, float],
+    anchor: Any,
+    min_roads: int,
+    lake_span: tuple[float, float],
+) -> Geometry:
+    """The rest of a layout once season, water mode, town, radius and coast are drawn: the river
+    (through ``anchor(angle)``), ``min_roads`` or one more roads, the lakes, the street layout."""
+    season, water_mode, town, radius, side, depth = parts
+    river, river_angle = _river(rng, water_mode, side, anchor)
+    roads = _roads(rng, town[0], town[1], river_angle, min_roads + int(rng.integers(0, 2)))
+    lakes = _lakes(rng, g, lake_span, town, radius, side, depth, river, roads)
+    return Geometry(
+        season,
+        water_mode,
+        town,
+        radius,
+        side,
+        depth,
+        river,
+        roads,
+        roads[0].angle,
+        float(rng.uniform(0.22, 0.3)),
+        lakes,
+    )
+
+
 def sample_geometry(rng: np.random.Generator, g: int) -> Geometry:
     """Draw the scalar layout of an area.
 
@@ -277,23 +306,8 @@ def sample_geometry(rng: np.random.Generator, g: int) -> Geometry:
         d = float(rng.choice([-1.0, 1.0]) * rng.uniform(0.25, 1.0))
         return tx - d * math.sin(angle), ty + d * math.cos(angle)
 
-    river, river_angle = _river(rng, water_mode, side, beside_town)
-    n_roads = 2 + int(g >= 8) + int(rng.integers(0, 2))
-    roads = _roads(rng, tx, ty, river_angle, n_roads)
-    lakes = _lakes(rng, g, (0.5, g - 0.5), (tx, ty), radius, side, depth, river, roads)
-    return Geometry(
-        season,
-        water_mode,
-        (tx, ty),
-        radius,
-        side,
-        depth,
-        river,
-        roads,
-        roads[0].angle,
-        float(rng.uniform(0.22, 0.3)),
-        lakes,
-    )
+    parts = (season, water_mode, (tx, ty), radius, side, depth)
+    return _waters_and_roads(rng, g, parts, beside_town, 2 + int(g >= 8), (0.5, g - 0.5))
 
 
 def sample_window_geometry(rng: np.random.Generator, g: int) -> Geometry:
@@ -331,23 +345,8 @@ def sample_window_geometry(rng: np.random.Generator, g: int) -> Geometry:
         rx, ry = (float(v) for v in rng.uniform(-0.25 * g, 1.25 * g, size=2))
         return rx, ry
 
-    river, river_angle = _river(rng, water_mode, side, anywhere)
-    n_roads = 3 + int(rng.integers(0, 2))
-    roads = _roads(rng, tx, ty, river_angle, n_roads)
-    lakes = _lakes(rng, g, (-1.0, g + 1.0), (tx, ty), radius, side, depth, river, roads)
-    return Geometry(
-        season,
-        water_mode,
-        (tx, ty),
-        radius,
-        side,
-        depth,
-        river,
-        roads,
-        roads[0].angle,
-        float(rng.uniform(0.22, 0.3)),
-        lakes,
-    )
+    parts = (season, water_mode, (tx, ty), radius, side, depth)
+    return _waters_and_roads(rng, g, parts, anywhere, 3, (-1.0, g + 1.0))
 
 
 def bbox(mask: np.ndarray, pad: int) -> tuple[slice, slice]:
