@@ -32,10 +32,36 @@ from typing import Any, TypedDict
 
 from agl_bench import __version__
 from agl_bench.errors import ResultsError
-from agl_bench.io import atomic_write_json, canonical_json, read_json, sha256_bytes
+from agl_bench.io import JsonLimits, atomic_write_json, canonical_json, read_json, sha256_bytes
 
 RESULTS_SCHEMA_VERSION = 1
 REQUIRED = ("schema_version", "agent", "dataset", "protocol", "metrics", "episodes", "provenance")
+#: The largest results file read (documented in docs/leaderboard.md, "Limits").
+RESULTS_MAX_BYTES = 128 << 20
+#: Nesting, string, key and integer bounds of a results file.
+RESULTS_DEPTH, RESULTS_STRING, RESULTS_KEY = 32, 4096, 256
+#: The longest ``provenance.command`` a run records (longer commands are cut, marked "...").
+COMMAND_MAX = 1000
+#: The keys of an episode record that make up a result (the rest is commentary).
+RECORD_KEYS = (
+    "episode_id",
+    "area_id",
+    "distance",
+    "start",
+    "goal",
+    "success",
+    "steps",
+    "path",
+    "final_distance",
+    "trial",
+)
+#: The integer-valued keys of an episode record (``10.0`` there means 10).
+RECORD_INTEGERS = ("distance", "start", "goal", "steps", "path", "final_distance", "trial")
+
+
+def results_limits() -> JsonLimits:
+    """The bounds every results file read by agl-bench keeps within."""
+    return JsonLimits(RESULTS_MAX_BYTES, RESULTS_DEPTH, RESULTS_STRING, RESULTS_KEY)
 
 
 class ResultsDoc(TypedDict):
@@ -83,17 +109,87 @@ def provenance(started: str, duration_s: float, seeds: list[int]) -> dict[str, A
         "gymnasium": _version("gymnasium"),
         "torch": _version("torch"),
         "platform": platform.platform(),
-        "command": " ".join(os.path.basename(a) if i == 0 else a for i, a in enumerate(sys.argv)),
+        "command": _command(),
         "seeds": seeds,
         "started": started,
         "duration_s": round(duration_s, 3),
     }
 
 
+def _command() -> str:
+    command = " ".join(os.path.basename(a) if i == 0 else a for i, a in enumerate(sys.argv))
+    return command if len(command) <= COMMAND_MAX else command[: COMMAND_MAX - 3] + "..."
+
+
+def _hash_of(parts: dict[str, Any]) -> str:
+    try:
+        return sha256_bytes(canonical_json(parts).encode("utf-8"))
+    except (ValueError, TypeError, RecursionError):
+        pass
+    for key, value in parts.items():  # name the part that cannot be hashed
+        try:
+            canonical_json(value)
+        except (ValueError, TypeError, RecursionError) as exc:
+            raise ResultsError(
+                f"the results' {key} cannot be hashed ({type(exc).__name__}: {str(exc)[:200]}); "
+                f"results hold JSON values with finite numbers only: fix {key} or re-run "
+                f"`agl-bench run`"
+            ) from None
+    raise ResultsError("the results cannot be hashed; re-run `agl-bench run`")  # pragma: no cover
+
+
 def results_hash(doc: dict[str, Any]) -> str:
     """Hash of what a result claims (agent, dataset, protocol, episodes), not of when it ran."""
-    keep = {k: doc[k] for k in ("agent", "dataset", "protocol", "episodes") if k in doc}
-    return sha256_bytes(canonical_json(keep).encode("utf-8"))
+    return _hash_of({k: doc[k] for k in ("agent", "dataset", "protocol", "episodes") if k in doc})
+
+
+def integral(value: Any) -> Any:
+    """``value`` with every integral float (``10.0``) as an int, through lists and dicts."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    if isinstance(value, list):
+        return [integral(v) for v in value]
+    if isinstance(value, dict):
+        return {k: integral(v) for k, v in value.items()}
+    return value
+
+
+def canonical_record(record: dict[str, Any]) -> dict[str, Any]:
+    """An episode record with its integer-valued keys as ints (the other keys as they are)."""
+    return {k: integral(v) if k in RECORD_INTEGERS else v for k, v in record.items()}
+
+
+def canonical_records(doc: dict[str, Any]) -> dict[str, Any]:
+    """What makes two results files the same result: the dataset version and split, the
+    protocol (track, grid, budget, distances, goal modality, trials) and the per-episode records
+    (the keys of :data:`RECORD_KEYS` only, integers as ints, sorted by trial and episode id).
+
+    Left out: the agent's name and settings, the seeds, the order of the records, extra record
+    keys, stated metrics and provenance: two files that differ only there hold the same episodes.
+    """
+    protocol, dataset = doc["protocol"], doc["dataset"]
+    records = [{k: integral(rec.get(k)) for k in RECORD_KEYS} for rec in doc["episodes"]]
+    try:
+        records.sort(key=lambda r: (r["trial"], str(r["episode_id"])))
+    except TypeError as exc:
+        raise ResultsError(f"the results' episodes cannot be ordered ({exc})") from None
+    return {
+        "dataset": {k: dataset.get(k) for k in ("manifest_sha256", "split")},
+        "protocol": {
+            "track": protocol.get("track") or {"name": "paper", "version": 1},
+            "grid": integral(protocol.get("grid")),
+            "budget": integral(protocol.get("budget")),
+            "distances": sorted(integral(protocol.get("distances") or [])),
+            "modality": protocol.get("modality"),
+            "trials": integral(protocol.get("trials")),
+        },
+        "episodes": records,
+    }
+
+
+def records_hash(doc: dict[str, Any]) -> str:
+    """The hash of :func:`canonical_records`: what the leaderboard's duplicate check compares."""
+    return _hash_of(canonical_records(doc))
 
 
 def write_results(path: str | os.PathLike[str], doc: ResultsDoc | dict[str, Any]) -> None:
@@ -103,7 +199,7 @@ def write_results(path: str | os.PathLike[str], doc: ResultsDoc | dict[str, Any]
 
 def load_results(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Read a results file and check its schema version and top-level keys."""
-    doc = read_json(path, "results file", ResultsError)
+    doc = read_json(path, "results file", ResultsError, results_limits())
     if not isinstance(doc, dict):
         raise ResultsError(f"{path} must hold a JSON object (an agl-bench results file)")
     version = doc.get("schema_version")
