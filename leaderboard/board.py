@@ -9,6 +9,11 @@
   re-reads the board, applies the change, validates the result against the schema and writes it
   through a temporary file and ``os.replace``. A change that raises writes nothing, so a rejected
   submission leaves the board byte-identical, and two changes at once both land.
+* A board given as a symbolic link is written through: the file it points to changes, the link
+  stays, and the lock is the target's (two links to one board share one lock).
+* Temporary files a killed writer left beside the board (``.<board>.<8 characters>.tmp``) are
+  removed by the next change, under the lock (:func:`agl_bench.io.clean_stale_temps`).
+* Every board read keeps within :func:`board_limits` (size, nesting, strings, integers).
 """
 
 from __future__ import annotations
@@ -23,7 +28,14 @@ from typing import IO, Any, TypeVar
 
 from agl_bench.datasets import data_home
 from agl_bench.errors import LeaderboardError
-from agl_bench.io import atomic_write_bytes, read_json
+from agl_bench.io import (
+    JsonLimits,
+    atomic_write_bytes,
+    check_json_bounds,
+    clean_stale_temps,
+    read_json,
+    write_target,
+)
 from agl_bench.leaderboard.schema import (
     HERE,
     LEADERBOARD_SCHEMA_VERSION,
@@ -33,6 +45,10 @@ from agl_bench.leaderboard.schema import (
 
 PACKAGED_BOARD = HERE / "leaderboard.json"
 BOARD_FILE = "leaderboard.json"
+#: The largest board file read (documented in docs/leaderboard.md, "Limits").
+BOARD_MAX_BYTES = 64 << 20
+#: Nesting, string, key and integer bounds of a board.
+BOARD_DEPTH, BOARD_STRING, BOARD_KEY = 32, 4096, 256
 
 T = TypeVar("T")
 
@@ -42,15 +58,26 @@ def default_board_path() -> Path:
     return data_home() / BOARD_FILE
 
 
+def board_limits() -> JsonLimits:
+    """The bounds every board read by agl-bench keeps within."""
+    return JsonLimits(BOARD_MAX_BYTES, BOARD_DEPTH, BOARD_STRING, BOARD_KEY)
+
+
 def lock_path(board: Path) -> Path:
     """The sidecar file that serialises changes to ``board``."""
     return board.with_name(board.name + ".lock")
+
+
+def board_lock_path(board: str | os.PathLike[str]) -> Path:
+    """The lock file of the board ``board`` is or links to (beside the file that is written)."""
+    return lock_path(write_target(board))
 
 
 def check_board(doc: Any, where: str) -> dict[str, Any]:
     """Check a parsed board: a JSON object of this schema version that follows the schema."""
     if not isinstance(doc, dict):
         raise LeaderboardError(f"{where} must hold a JSON object (an agl-bench leaderboard)")
+    check_json_bounds(doc, board_limits(), where, LeaderboardError)
     version = doc.get("schema_version")
     if version != LEADERBOARD_SCHEMA_VERSION:
         raise LeaderboardError(
@@ -65,7 +92,7 @@ def check_board(doc: Any, where: str) -> dict[str, Any]:
 def read_board(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Read and check the board at ``path`` (which must exist)."""
     p = Path(path)
-    doc = read_json(p, "leaderboard", LeaderboardError)
+    doc = read_json(p, "leaderboard", LeaderboardError, board_limits())
     return check_board(doc, str(p))
 
 
@@ -138,9 +165,21 @@ def _unlock(handle: IO[bytes]) -> None:
 @contextlib.contextmanager
 def board_lock(board: str | os.PathLike[str]) -> Iterator[None]:
     """Hold the exclusive lock of ``board`` (blocks until every other holder lets go)."""
-    path = lock_path(Path(board))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "ab") as handle:
+    path = board_lock_path(board)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(path, "ab")  # noqa: SIM115 - closed below, after the lock is let go
+    except IsADirectoryError:
+        raise LeaderboardError(
+            f"cannot lock {board}: the lock file {path} is a folder; remove or rename that "
+            f"folder (agl-bench creates the lock file itself) and run the command again"
+        ) from None
+    except OSError as exc:
+        raise LeaderboardError(
+            f"cannot lock {board}: cannot open the lock file {path} ({exc.strerror or exc}); "
+            f"use a --leaderboard PATH in a folder you may write to"
+        ) from None
+    with handle:
         _lock(handle)
         try:
             yield
@@ -157,8 +196,9 @@ def update_board(
     in place and returns ``(value, changed)``; ``value`` is passed on, and the board is written only
     when ``changed`` is true. When ``change`` raises, nothing is written.
     """
-    p = Path(path)
+    p = write_target(path)
     with board_lock(p):
+        clean_stale_temps(p)  # under the lock, a temporary file is a killed writer's
         doc = read_board(p) if p.exists() else packaged_board()
         out, changed = change(doc)
         if changed:

@@ -18,6 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from agl_bench.errors import DependencyError, LeaderboardError
+from agl_bench.io import json_location
+
+__all__ = ["json_location", "leaderboard_schema", "submission_schema", "validate"]
 
 HERE = Path(__file__).resolve().parent
 LEADERBOARD_SCHEMA_VERSION = 1
@@ -42,19 +45,6 @@ def submission_schema() -> dict[str, Any]:
     return _schema(SUBMISSION_SCHEMA_FILE)
 
 
-def json_location(path: Any) -> str:
-    """``metrics.per_distance["4"].sr`` for the path ``("metrics", "per_distance", "4", "sr")``."""
-    out = ""
-    for part in path:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        elif isinstance(part, str) and part.isidentifier():
-            out += f".{part}" if out else part
-        else:
-            out += f"[{json.dumps(part)}]"
-    return out or "(top level)"
-
-
 def validate(doc: Any, schema: dict[str, Any], what: str) -> None:
     """Raise :class:`LeaderboardError` naming the first (most relevant) schema violation."""
     try:
@@ -70,7 +60,14 @@ def validate(doc: Any, schema: dict[str, Any], what: str) -> None:
     if error is None:
         return
     where = json_location(error.absolute_path)
+    if error.validator == "maxLength" and isinstance(error.instance, str):
+        most = error.validator_value
+        message = f"a string of {len(error.instance)} characters; the most is {most}"
+    elif len(error.message) > 300:  # never echo a huge value
+        message = error.message[:300] + "..."
+    else:
+        message = error.message
     raise LeaderboardError(
-        f"{what} does not follow its schema: at {where}: {error.message}. "
+        f"{what} does not follow its schema: at {where}: {message}. "
         f"Fix that field (the schema is {Path(str(schema.get('$id', ''))).name or 'built in'})"
     )

@@ -2,13 +2,17 @@
 
 The checks run in this order and stop at the first failure, with a message saying what and where:
 
-1. **schema**: valid JSON (no NaN or Infinity), results ``schema_version`` 1, and the submission
-   JSON Schema (types, required keys, every SR and interval in ``[0, 1]``);
+1. **schema**: valid JSON (no NaN, Infinity or ``1e999``) within the limits of
+   :func:`agl_bench.results.results_limits` (size, nesting, strings, integers), results
+   ``schema_version`` 1, and the submission JSON Schema (types, required keys, every SR and
+   interval in ``[0, 1]``); integer fields written ``10.0`` are read as the integers they are;
 2. **known dataset version**: ``dataset.manifest_sha256`` is in the board's ``known_manifests``,
    and the file's manifest id, dataset name and version agree with that record;
 3. **episodes**: the manifest (by ``dataset.manifest_id``, or ``--manifest``) has that sha256; the
    protocol's ``track`` (a file without one: the paper track) is the manifest's; the protocol
-   uses its grid and full distance set; the records are exactly the split's fixed
+   uses its grid, the track's budget on that grid and the full distance set; the goal modality
+   is one the manifest has and (for an agent registered here) one the agent's class takes;
+   the records are exactly the split's fixed
    episodes in every trial ``0..T-1``: none missing, none extra, none twice, each with the
    manifest's area, start, goal and distance;
 4. **metrics**: every metric is recomputed from the records with :func:`agl_bench.scoring.score`,
@@ -20,8 +24,11 @@ The checks run in this order and stop at the first failure, with a message sayin
 6. **reproduction** (only with ``--reproduce``): :func:`agl_bench.reproduce.reproduce` re-runs
    the recorded agent under the recorded protocol; every per-episode record must be identical;
 7. **duplicate**: no entry of the board has the same results hash
-   (:func:`agl_bench.results.results_hash`). A reproduced submission of a result listed as
-   self-reported upgrades that entry to the reproduced tier instead.
+   (:func:`agl_bench.results.results_hash`) or the same records hash
+   (:func:`agl_bench.results.records_hash`: the canonical records, which leave out the seeds,
+   the agent's name and settings, the record order and extra record keys). A reproduced
+   submission of a result listed as self-reported upgrades that entry to the reproduced tier
+   instead.
 
 **Tiers.** An entry that passed step 6 is ``reproduced``; every other one is ``self-reported``
 (its records are consistent and legal, but agl-bench did not see the agent produce them). Boards
@@ -52,13 +59,22 @@ from typing import Any
 
 from agl_bench import __version__
 from agl_bench.errors import AglError, LeaderboardError
-from agl_bench.io import read_json
+from agl_bench.io import check_json_bounds, read_json
 from agl_bench.leaderboard.board import board_for_writing, packaged_board, read_board, update_board
 from agl_bench.leaderboard.schema import submission_schema, validate
 from agl_bench.leaderboard.views import Track, rank_of
 from agl_bench.manifest import Manifest, verify_manifest
 from agl_bench.protocol import Grid, path_problem
-from agl_bench.results import RESULTS_SCHEMA_VERSION, blind_refs_for, rescore, results_hash
+from agl_bench.results import (
+    RESULTS_SCHEMA_VERSION,
+    blind_refs_for,
+    canonical_record,
+    integral,
+    records_hash,
+    rescore,
+    results_hash,
+    results_limits,
+)
 from agl_bench.tracks import Track as ProtocolTrack
 from agl_bench.tracks import track_from
 
@@ -136,7 +152,14 @@ def check_schema(doc: Any, where: str) -> dict[str, Any]:
             f"{where} has schema_version={version!r}; the leaderboard takes results schema "
             f"{RESULTS_SCHEMA_VERSION}. Re-run `agl-bench run` with this agl-bench to regenerate it"
         )
+    check_json_bounds(doc, results_limits(), where, LeaderboardError)
     validate(doc, submission_schema(), where)
+    # Integer fields written as 10.0 are the integers they mean (the schema accepts them).
+    doc = {
+        **doc,
+        "protocol": integral(doc["protocol"]),
+        "episodes": [canonical_record(rec) for rec in doc["episodes"]],
+    }
     agent_name = doc["agent"]["name"]
     for i, ch in enumerate(agent_name):
         if unicodedata.category(ch) in _BAD_CATEGORIES:
@@ -218,6 +241,14 @@ def check_episodes(doc: dict[str, Any], manifest: Manifest, where: str) -> None:
         raise LeaderboardError(
             f"{where}: protocol.grid={protocol['grid']} but manifest {manifest.id} has a "
             f"{grid.label()} grid"
+        )
+    budget = manifest.track.budget_for(grid)
+    if protocol["budget"] != budget:
+        track = manifest.track
+        raise LeaderboardError(
+            f"{where}: protocol.budget={protocol['budget']}, but manifest {manifest.id} is on the "
+            f"{track.name} track v{track.version} ({grid.label()} grid, B={budget}); the "
+            f"leaderboard ranks the track's budget only: re-run without --budget"
         )
     if list(protocol["distances"]) != list(manifest.distances):
         raise LeaderboardError(
@@ -430,6 +461,28 @@ def check_privilege(agent: dict[str, Any], where: str) -> dict[str, Any]:
     return block
 
 
+def check_agent_modality(doc: dict[str, Any], where: str) -> None:
+    """The goal modality must be one the agent takes, when the agent is registered here (its
+    class's ``modalities``): an aerial-only agent on text goals was relabelled after the run."""
+    from agl_bench.agent_record import registry_class, registry_origin
+
+    agent, modality = doc["agent"], doc["protocol"]["modality"]
+    name = agent.get("registry_name") or agent["name"]
+    origin = registry_origin(name) if isinstance(name, str) else None
+    if origin is None:
+        return
+    try:
+        allowed = getattr(registry_class(name), "modalities", None)
+    except AglError:
+        return  # check_privilege says what is wrong with that install
+    if isinstance(allowed, tuple | list) and allowed and modality not in allowed:
+        raise LeaderboardError(
+            f"{where}: protocol.modality={modality!r}, but agent {name!r} ({origin}) takes only "
+            f"{list(allowed)} goals, so the run cannot have been on {modality} goals; submit the "
+            f"file `agl-bench run` wrote"
+        )
+
+
 def privilege_note(entry: dict[str, Any]) -> str | None:
     """A sentence for the submitter when the file's privilege was overruled, else None."""
     agent = entry["agent"]
@@ -525,6 +578,7 @@ def make_entry(
             c: {k: m[k] for k in keep if k in m} for c, m in metrics["per_distance"].items()
         },
         "results_sha256": digest,
+        "records_sha256": records_hash(doc),
         "submitted": submitted,
         "checked_by": f"agl-bench {__version__}",
         "provenance": {
@@ -619,6 +673,7 @@ def verify_results(
     check_known_manifest(checked, board, where)
     m = _resolve(checked, manifest, where)
     check_episodes(checked, m, where)
+    check_agent_modality(checked, where)
     metrics = check_metrics(checked, where)
     check_trajectories(checked, where)
     display = check_name(name if name is not None else checked["agent"]["name"], "name")
@@ -644,13 +699,21 @@ def _add(entry: dict[str, Any], where: str) -> Any:
             )
         entries = board["entries"]
         for i, other in enumerate(entries):
-            if other.get("results_sha256") != entry["results_sha256"]:
+            same_claim = other.get("results_sha256") == entry["results_sha256"]
+            same_records = other.get("records_sha256") == entry["records_sha256"]
+            if not (same_claim or same_records):
                 continue
             if tier_of(entry) == REPRODUCED and tier_of(other) == SELF_REPORTED:
                 # Same result, now reproduced: the entry moves up a tier and keeps its name.
                 upgraded = {**entry, "name": other["name"], "submitted": other["submitted"]}
                 entries[i] = upgraded
                 return upgraded, True
+            what = (
+                f"same results hash {entry['results_sha256'][:12]}"
+                if same_claim
+                else f"the same episode records (records hash {entry['records_sha256'][:12]}; "
+                f"the seeds, agent name and settings, record order and extra keys do not count)"
+            )
             hint = (
                 ""
                 if tier_of(entry) == REPRODUCED or tier_of(other) == REPRODUCED
@@ -658,8 +721,8 @@ def _add(entry: dict[str, Any], where: str) -> Any:
             )
             raise LeaderboardError(
                 f"{where} is already on the leaderboard as {other['name']!r} (id "
-                f"{other['id']}, {tier_of(other)}, submitted {other['submitted']}): same results "
-                f"hash {entry['results_sha256'][:12]}; a result is listed once{hint}"
+                f"{other['id']}, {tier_of(other)}, submitted {other['submitted']}): "
+                f"{what}; a result is listed once{hint}"
             )
         entries.append(entry)
         return None, True
@@ -697,7 +760,7 @@ def submit(
     board_path = board_for_writing(leaderboard)
     board = read_board(board_path) if board_path.exists() else packaged_board()
     where = str(results)
-    doc = read_json(results, "results file", LeaderboardError)
+    doc = read_json(results, "results file", LeaderboardError, results_limits())
     entry = verify_results(doc, board, manifest, name, where, submitted, reproduce, checkpoint)
     change = _add(entry, where)
     if dry_run:

@@ -23,6 +23,7 @@ from agl_bench.leaderboard.html import render_html
 from agl_bench.leaderboard.submit import submit
 from agl_bench.leaderboard.views import build_view
 from agl_bench.manifest import Manifest
+from agl_bench.results import rescore
 
 INJECTION = '<img src=x onerror="window.__pwned=1"><script>window.__pwned=1</script>'
 CHROMIUM_FLAGS = (
@@ -87,7 +88,11 @@ def page(
         submit(
             write_json(tmp_path / f"{key}.json", docs[key]), board, name=name, manifest=lb_manifest
         )
+    # Another result than alpha's (its first trial alone: the same records would be a duplicate).
     hostile = docs["random0"]
+    hostile["protocol"].update(trials=1, seeds=[0])
+    hostile["episodes"] = [rec for rec in hostile["episodes"] if rec["trial"] == 0]
+    hostile["metrics"] = rescore(hostile)
     hostile["agent"]["name"] = (
         INJECTION  # accepted: display names are checked, agent names shown escaped
     )
