@@ -110,3 +110,17 @@ def test_a_board_past_the_size_limit_is_refused_before_it_is_parsed(
     ran = cli(capsys, "leaderboard", "--leaderboard", filled)
     verdict = refused(ran, r"leaderboard\.json is larger than 1 MiB")
     assert verdict == "clean", verdict
+
+
+def test_a_board_that_never_ends_is_refused_at_the_limit(
+    capsys: pytest.CaptureFixture[str], monkeypatch: Any
+) -> None:
+    """``--leaderboard /dev/zero`` is read up to the limit, not until memory runs out."""
+    import agl_bench.leaderboard.board
+
+    if not Path("/dev/zero").exists():
+        pytest.skip("no /dev/zero on this system")
+    monkeypatch.setattr(agl_bench.leaderboard.board, "BOARD_MAX_BYTES", MIB, raising=False)
+    ran = cli(capsys, "leaderboard", "--leaderboard", "/dev/zero")
+    verdict = refused(ran, r"/dev/zero is larger than 1 MiB")
+    assert verdict == "clean", verdict
