@@ -700,7 +700,8 @@ def _add(entry: dict[str, Any], where: str) -> Any:
         entries = board["entries"]
         for i, other in enumerate(entries):
             same_claim = other.get("results_sha256") == entry["results_sha256"]
-            same_records = other.get("records_sha256") == entry["records_sha256"]
+            records = entry.get("records_sha256")
+            same_records = records is not None and other.get("records_sha256") == records
             if not (same_claim or same_records):
                 continue
             if tier_of(entry) == REPRODUCED and tier_of(other) == SELF_REPORTED:
@@ -711,7 +712,7 @@ def _add(entry: dict[str, Any], where: str) -> Any:
             what = (
                 f"same results hash {entry['results_sha256'][:12]}"
                 if same_claim
-                else f"the same episode records (records hash {entry['records_sha256'][:12]}; "
+                else f"the same episode records (records hash {str(records)[:12]}; "
                 f"the seeds, agent name and settings, record order and extra keys do not count)"
             )
             hint = (
