@@ -31,6 +31,8 @@ from agl_bench.errors import AglError, DownloadError
 from agl_bench.io import atomic_write_json, sha256_file
 
 USER_AGENT = "agl-bench-downloader"
+#: The list of files a download wrote (paths, sizes, sha256), beside the data.
+WRITTEN_LIST = "files.json"
 CHUNK = 1 << 20
 
 
@@ -115,6 +117,53 @@ class Downloader:
         self.backoff = backoff
         self.timeout = timeout
         self.progress = progress
+        self._written: set[str] | None = None
+
+    @property
+    def written(self) -> set[str]:
+        """Paths (relative to ``to``) this downloader wrote, from ``files.json`` of earlier runs
+        and from this run."""
+        if self._written is None:
+            self._written = set()
+            try:
+                rows = json.loads((self.to / WRITTEN_LIST).read_text(encoding="utf-8"))["files"]
+                self._written.update(str(r["path"]) for r in rows)
+            except (OSError, ValueError, KeyError, TypeError, RecursionError):
+                pass
+        return self._written
+
+    def target(self, path: str) -> Path:
+        """Where ``path`` goes: inside ``to``, or :class:`DownloadError`.
+
+        Refused: an absolute path, a ``..`` part, a backslash or NUL, and any path whose resolved
+        location (symbolic links followed) is not inside ``to``.
+        """
+        parts = path.split("/")
+        if (
+            not path
+            or path.startswith("/")
+            or re.match(r"[A-Za-z]:", path)
+            or any(part in ("", ".", "..") for part in parts)
+            or "\\" in path
+            or "\x00" in path
+        ):
+            raise DownloadError(
+                f"refused to download {path!r}: a file list or index page may name only relative "
+                f"paths inside --to ({self.to}), without '..', '\\' or an absolute path; check "
+                f"--base-url and --checksums"
+            )
+        final = self.to / path
+        self._confined(final)
+        return final
+
+    def _confined(self, path: Path) -> None:
+        root = self.to.resolve()
+        resolved = path.resolve()
+        if resolved != root and root not in resolved.parents:
+            raise DownloadError(
+                f"refused to download to {path}: it resolves to {resolved}, outside --to "
+                f"({root}); a symbolic link inside --to leads out of it: remove it and run again"
+            )
 
     def url(self, path: str) -> str:
         return urllib.parse.urljoin(self.base_url, urllib.parse.quote(path))
@@ -160,14 +209,27 @@ class Downloader:
             DownloadError: It still fails after the retries; a partial ``.part`` file is kept for
                 a later resume unless its content was wrong.
         """
-        final = self.to / item.path
+        final = self.target(item.path)
         part = final.with_name(final.name + ".part")
+        for path in (final, part):
+            if path.is_symlink() or (path.exists() and not path.is_file()):
+                raise DownloadError(
+                    f"{path} exists and is not a plain file (a link or a folder); the downloader "
+                    f"writes only plain files inside {self.to}: move it away and run again"
+                )
         if final.is_file():
             if self._matches(final, item):
                 return "present"
+            if item.path not in self.written:
+                raise DownloadError(
+                    f"{final} exists with other content than {item.path} of the file list, and "
+                    f"this downloader did not write it (it is not in {self.to / WRITTEN_LIST}); "
+                    f"it is left as it is: move it away (or delete it) and run again"
+                )
             self._log(f"{item.path}: the file on disk does not match its checksum; fetching again")
             final.unlink()
         final.parent.mkdir(parents=True, exist_ok=True)
+        self._confined(final)  # a folder made just now cannot lead outside either
         resumed = part.is_file() and part.stat().st_size > 0
         last = ""
         for attempt in range(self.retries + 1):
@@ -175,6 +237,7 @@ class Downloader:
                 self._transfer(item, part)
                 self._verify(item, part)
                 part.replace(final)
+                self.written.add(item.path)
                 return "resumed" if resumed else "downloaded"
             except _Retry as exc:
                 last = str(exc)
@@ -299,7 +362,11 @@ def index_links(html: str, suffixes: tuple[str, ...]) -> list[str]:
     """File names linked from an index page, by suffix, sorted."""
     names = set()
     for href in re.findall(r"""href\s*=\s*["']([^"'#?]+)["']""", html, flags=re.IGNORECASE):
-        name = urllib.parse.unquote(href.rsplit("/", 1)[-1])
+        # Unquote first, then keep the last part: ``..%2F..%2Fx.tif`` is ``../../x.tif``, so
+        # its name is ``x.tif`` (a quoted slash must not smuggle a path into the name).
+        name = urllib.parse.unquote(href).replace("\\", "/").rsplit("/", 1)[-1]
+        if name in ("", ".", "..") or "\x00" in name:
+            continue
         if name.lower().endswith(suffixes):
             names.add(name)
     return sorted(names)
@@ -327,7 +394,7 @@ class MasaDownload:
     BASE_URL: ClassVar[str] = "https://www.cs.toronto.edu/~vmnih/data/mass_buildings/"
     SPLITS: ClassVar[tuple[str, ...]] = ("train", "valid", "test")
     INDEX: ClassVar[str] = "index.html"
-    LIST_NAME: ClassVar[str] = "files.json"
+    LIST_NAME: ClassVar[str] = WRITTEN_LIST
 
     def folders(self) -> list[str]:
         for split in self.splits:
@@ -343,7 +410,8 @@ class MasaDownload:
         folders = self.folders()
         if self.checksums:
             listed = load_file_list(self.checksums)
-            return [f for f in listed if f.path.rsplit("/", 1)[0] in folders]
+            # By prefix, so that a listed ``train/sat/../../x`` is refused below, not skipped.
+            return [f for f in listed if any(f.path.startswith(d + "/") for d in folders)]
         files: list[RemoteFile] = []
         for folder in folders:
             html = downloader.get_text(f"{folder}/{self.INDEX}")
