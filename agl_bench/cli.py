@@ -1,7 +1,9 @@
 """The ``agl-bench`` command line.
 
-Exit status: 0 success, 1 a user error (the message says what to fix), 2 a usage error.
-Heavy modules are imported inside each command, so ``agl-bench --help`` is quick.
+Exit status: 0 success, 1 a user error (the message says what to fix), 2 a usage error, 130
+interrupted. Any other exception is turned into one line on stderr by :func:`main`'s guard (the
+full traceback with ``--debug``). Heavy modules are imported inside each command, so
+``agl-bench --help`` is quick.
 """
 
 from __future__ import annotations
@@ -171,6 +173,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     kwargs = {"checkpoint": args.checkpoint} if args.checkpoint else {}
     agent = make_agent(args.agent, **kwargs)  # unknown names fail here, before any build
     manifest, budget, distances = _manifest_and_protocol(args)
+    _check_run_size(args, agent, manifest, budget, distances)
     if args.out and Path(args.out).is_dir():
         raise AglError(f"--out {args.out} is a folder; give a file name such as results.json")
     doc = run_agent(
@@ -186,13 +189,34 @@ def cmd_run(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         agent_kwargs=kwargs,
     )
+    out = args.out or "results.json"
+    write_results(out, doc)  # before printing: a reader that leaves (`| head`) loses nothing
     print(header_line(doc))
     print(results_table(doc))
     print(trials_line(doc))
-    out = args.out or "results.json"
-    write_results(out, doc)
     print(f"wrote {out} ({len(doc['episodes'])} episode records)")
     return 0
+
+
+def _check_run_size(
+    args: argparse.Namespace, agent: Any, manifest: Any, budget: int, distances: Any
+) -> None:
+    """Refuse a run whose step arrays (episodes x trials x (B + 1)) would not fit in memory."""
+    from agl_bench.limits import MAX_STEP_SLOTS, LimitError
+
+    info = manifest.check_split(args.split)
+    if not info.episodes:
+        return
+    wanted = set(distances) if distances else None
+    n = sum(1 for e in manifest.episodes(args.split) if wanted is None or e.distance in wanted)
+    trials = args.trials or (5 if getattr(agent, "stochastic", False) else 1)
+    slots = n * trials * (budget + 1)
+    if slots > MAX_STEP_SLOTS:
+        raise LimitError(
+            f"{n} episodes x {trials} trials x (B={budget} + 1) = {slots:,} step slots, more "
+            f"than the {MAX_STEP_SLOTS:,} one run may hold (limits: docs/protocol.md); lower "
+            f"--trials or --budget, or pass --distances"
+        )
 
 
 def cmd_show(args: argparse.Namespace) -> int:
@@ -518,6 +542,11 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"agl-bench {__version__}")
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help="show the full traceback of an unexpected error (may also follow the command)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
@@ -740,20 +769,77 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"agl-bench build: error: {unknown('dataset', argv[1], DATASETS)}", file=sys.stderr
             )
             return 1
+    debug = "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]  # accepted after the command too
     args = parser.parse_args(argv)
+    return guarded(args.func, args, f"agl-bench {args.command}", debug)
+
+
+def guarded(func: Handler, args: argparse.Namespace, prog: str, debug: bool = False) -> int:
+    """Run a command; turn every exception into one line on stderr and an exit status.
+
+    :class:`AglError` and usage limits: their message, exit 1. Ctrl-C: exit 130. A reader that
+    closes the pipe (``| head``): exit 0, quietly. Out of memory, a full disk, input nested too
+    deeply: what to do, exit 1. Anything else: one line naming the error (and the file, when the
+    error knows it) that points to ``--debug`` for the traceback, exit 1.
+    """
+    from agl_bench.limits import check_cli_args
+
     try:
-        return int(args.func(args))
+        check_cli_args(args)
+        status = int(func(args))
+        sys.stdout.flush()  # a closed pipe shows here, not as noise at exit
+        return status
     except AglError as exc:
-        print(f"agl-bench {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("interrupted; nothing half-written was kept", file=sys.stderr)
+        print(f"{prog}: interrupted; nothing half-written was kept", file=sys.stderr)
         return 130
     except BrokenPipeError:  # e.g. `agl-bench run ... | head`: the reader left, not an error
         import os
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except Exception as exc:
+        if debug:
+            raise
+        print(f"{prog}: error: {unexpected_message(exc)}", file=sys.stderr)
+        return 1
+
+
+def unexpected_message(exc: BaseException) -> str:
+    """One line for an exception no check turned into an :class:`AglError`."""
+    import errno
+
+    where = getattr(exc, "filename", None)
+    at = f" ({where})" if where else ""
+    if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return (
+            f"no space left on the device{at}: the write stopped before replacing anything, so "
+            f"the data already there stayed safe (every file is written to a temporary file "
+            f"first); free some space and run the same command again"
+        )
+    if isinstance(exc, MemoryError):
+        return (
+            "out of memory: the inputs ask for more than this machine has; lower --trials, "
+            "--budget or the data size (limits: docs/protocol.md); --debug shows where"
+        )
+    if isinstance(exc, RecursionError):
+        return (
+            "an input is nested too deeply to read (JSON of a manifest, results or checkpoint "
+            "file?); restore the file from its source; --debug shows which step read it"
+        )
+    if isinstance(exc, OSError):
+        return (
+            f"{exc.strerror or exc}{at}; check the path and its permissions; rerun with "
+            f"--debug for the full traceback"
+        )
+    text = str(exc).splitlines()[0][:300] if str(exc) else ""
+    return (
+        f"unexpected {type(exc).__name__}{at}: {text or 'no message'}; this input is not "
+        f"checked yet: rerun with --debug for the full traceback and report it"
+    )
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ from typing import Any
 
 from agl_bench.errors import ManifestError, ManifestExistsError, NotFoundError, unknown
 from agl_bench.io import atomic_write_bytes, canonical_json, read_json, sha256_bytes, sha256_file
+from agl_bench.limits import MAX_AREA_CELLS, MAX_CELL_PX, MAX_GRID, MAX_JSON_DEPTH, json_depth
 from agl_bench.protocol import Grid
 from agl_bench.specs import SPLITS, Area, Episode
 from agl_bench.tracks import PAPER, Track, track_from
@@ -156,8 +157,20 @@ class Manifest:
         )
 
     def file(self, relpath: str) -> Path:
-        """Absolute path of a file listed in the manifest."""
-        return self.path / relpath
+        """Path of a file listed in the manifest, confined to its folder.
+
+        Raises:
+            ManifestError: ``relpath`` is not a plain relative path inside the folder (absolute,
+                ``..``, a backslash, a link leading out) or is not in the ``files`` table.
+        """
+        path = confined(self.path, relpath, f"manifest {self.path / MANIFEST_FILE}")
+        files = self.doc.get("files")
+        if isinstance(files, dict) and relpath not in files:
+            raise ManifestError(
+                f"manifest {self.path / MANIFEST_FILE} names {relpath!r}, which its files table "
+                f"does not list (so no sha256 guards it); rebuild it with `agl-bench build`"
+            )
+        return path
 
     def expected_sha256(self, relpath: str) -> str | None:
         return self.doc.get("files", {}).get(relpath)
@@ -173,7 +186,10 @@ class Manifest:
     def _areas(self, split: str) -> dict[str, Area]:
         if split not in self._area_cache:
             info = self.check_split(split)
-            records = [Area.from_json(r) for r in self._read_jsonl(info.areas)]
+            records = [
+                Area.from_json(_checked_area(r, self, info.areas, n))
+                for n, r in enumerate(self._read_jsonl(info.areas), 1)
+            ]
             self._area_cache[split] = {a.area_id: a for a in records}
         return self._area_cache[split]
 
@@ -187,7 +203,8 @@ class Manifest:
                     f"{', '.join(s for s, i in self.splits.items() if i.episodes)}"
                 )
             self._episode_cache[split] = tuple(
-                Episode.from_json(r) for r in self._read_jsonl(info.episodes)
+                Episode.from_json(_checked_episode(r, self, info.episodes, n))
+                for n, r in enumerate(self._read_jsonl(info.episodes), 1)
             )
         return self._episode_cache[split]
 
@@ -210,9 +227,15 @@ class Manifest:
             if not line.strip():
                 continue
             try:
-                yield json.loads(line)
-            except json.JSONDecodeError as exc:
+                record = json.loads(line)
+            except (json.JSONDecodeError, RecursionError) as exc:
                 raise ManifestError(f"{path}:{number} is not valid JSON ({exc})") from None
+            if not isinstance(record, dict) or json_depth(record) > MAX_JSON_DEPTH:
+                raise ManifestError(
+                    f"{path}:{number} must be one JSON object nested at most {MAX_JSON_DEPTH} "
+                    f"deep; rebuild the manifest with `agl-bench build`"
+                )
+            yield record
 
 
 def load_manifest(path: str | os.PathLike[str]) -> Manifest:
@@ -228,9 +251,7 @@ def load_manifest(path: str | os.PathLike[str]) -> Manifest:
         raise ManifestError(
             f"no manifest at {p}; build one with `agl-bench build` (or pass --manifest PATH)"
         )
-    doc = read_json(p / MANIFEST_FILE, "manifest", ManifestError)
-    if not isinstance(doc, dict):
-        raise ManifestError(f"{p / MANIFEST_FILE} must hold a JSON object")
+    doc = _read_doc(p)
     missing = [k for k in REQUIRED_KEYS if k not in doc]
     if missing:
         raise ManifestError(f"{p / MANIFEST_FILE} lacks the keys {missing}; rebuild it")
@@ -244,7 +265,168 @@ def load_manifest(path: str | os.PathLike[str]) -> Manifest:
             f"{p / MANIFEST_FILE} does not match its own sha256: it was edited after the build; "
             f"rebuild it with `agl-bench build` or run `agl-bench verify {p}`"
         )
+    problems = _doc_problems(p, doc)
+    if problems:
+        raise ManifestError(
+            f"{p / MANIFEST_FILE}: {problems[0]}; rebuild it with `agl-bench build`"
+        )
     return Manifest(path=p, doc=doc)
+
+
+def _read_doc(p: Path) -> dict[str, Any]:
+    try:
+        doc = read_json(p / MANIFEST_FILE, "manifest", ManifestError)
+    except RecursionError:
+        doc = None
+    if not isinstance(doc, dict) or json_depth(doc) > MAX_JSON_DEPTH:
+        raise ManifestError(
+            f"{p / MANIFEST_FILE} must hold one JSON object nested at most {MAX_JSON_DEPTH} "
+            f"deep; rebuild it with `agl-bench build`"
+        )
+    return doc
+
+
+def path_problem(root: Path, relpath: Any) -> str | None:
+    """Why ``relpath`` is not a plain relative path inside ``root``, or None.
+
+    Refused: a non-string or empty path, an absolute path, a ``..`` or ``.`` part, a backslash
+    or NUL, and a path whose resolved location (links followed) is outside ``root``.
+    """
+    if not isinstance(relpath, str) or not relpath:
+        return f"path {relpath!r} is not a non-empty string"
+    parts = relpath.split("/")
+    if relpath.startswith("/") or re.match(r"[A-Za-z]:", relpath):
+        return f"path {relpath!r} is absolute; a manifest names files relative to its folder"
+    if any(part in ("", ".", "..") for part in parts) or "\\" in relpath or "\x00" in relpath:
+        return (
+            f"path {relpath!r} has a '..', '.', empty or backslash part (it could lead outside "
+            f"the manifest folder)"
+        )
+    base = root.resolve()
+    resolved = (root / relpath).resolve()
+    if base not in resolved.parents:
+        return f"path {relpath!r} resolves to {resolved}, outside the manifest folder (a link?)"
+    return None
+
+
+def confined(root: Path, relpath: Any, where: str) -> Path:
+    """``root / relpath`` when :func:`path_problem` finds nothing, else :class:`ManifestError`."""
+    problem = path_problem(root, relpath)
+    if problem is not None:
+        raise ManifestError(
+            f"{where}: {problem}; every file of a manifest must lie inside its folder: rebuild "
+            f"it with `agl-bench build`"
+        )
+    return root / relpath
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _int_pair(value: Any, low: int, high: int) -> bool:
+    return (
+        isinstance(value, list | tuple)
+        and len(value) == 2
+        and all(_is_int(v) and low <= v <= high for v in value)
+    )
+
+
+def _doc_problems(p: Path, doc: dict[str, Any]) -> list[str]:
+    """Structure, bounds and paths of a ``manifest.json`` (not its hashes)."""
+    problems: list[str] = []
+    grid = doc.get("grid")
+    if not (
+        isinstance(grid, dict)
+        and all(_is_int(grid.get(k)) and 2 <= grid[k] <= MAX_GRID for k in ("rows", "cols"))
+    ):
+        problems.append(
+            f"grid {str(grid)[:80]} must be {{'rows', 'cols'}}, whole numbers 2..{MAX_GRID}"
+        )
+    files = doc.get("files", {})
+    if not isinstance(files, dict) or not all(isinstance(v, str) for v in files.values()):
+        problems.append("files must map relative paths to sha256 strings")
+        files = {}
+    for relpath in sorted(files):
+        problem = path_problem(p, relpath)
+        if problem:
+            problems.append(f"files table: {problem}")
+    splits = doc.get("splits")
+    if not isinstance(splits, dict):
+        return [*problems, "splits must be a JSON object"]
+    for name, info in splits.items():
+        if (
+            not isinstance(info, dict)
+            or set(info) != {"areas", "episodes", "n_areas", "n_episodes"}
+            or not _is_int(info["n_areas"])
+            or not _is_int(info["n_episodes"])
+        ):
+            problems.append(f"split {name!r} must hold areas, episodes, n_areas, n_episodes")
+            continue
+        for key in ("areas", "episodes"):
+            if key == "episodes" and info[key] is None:
+                continue
+            problem = path_problem(p, info[key])
+            if problem:
+                problems.append(f"split {name!r} {key}: {problem}")
+            elif files and info[key] not in files:
+                problems.append(f"split {name!r} {key}: {info[key]!r} is not in the files table")
+    protocol = doc.get("protocol", {})
+    distances = protocol.get("distances", []) if isinstance(protocol, dict) else None
+    if not isinstance(distances, list) or not all(
+        _is_int(d) and 1 <= d <= 2 * MAX_GRID - 2 for d in distances
+    ):
+        problems.append(f"protocol.distances {str(distances)[:80]} must be whole numbers")
+    return problems
+
+
+def _record_paths(record: dict[str, Any], keys: tuple[str, ...]) -> list[Any]:
+    out: list[Any] = []
+    for key in keys:
+        value = record.get(key)
+        if value is None:
+            continue
+        out.extend(value if key == "patches" and isinstance(value, list) else [value])
+    return out
+
+
+def _check_paths(record: dict[str, Any], keys: tuple[str, ...], m: Manifest, where: str) -> None:
+    for relpath in _record_paths(record, keys):
+        m.file(relpath) if isinstance(relpath, str) else confined(m.path, relpath, where)
+
+
+def _checked_area(record: dict[str, Any], m: Manifest, relpath: str, line: int) -> dict[str, Any]:
+    """An area record with whole-number, bounded geometry and paths inside the manifest."""
+    where = f"{m.path / relpath}:{line}"
+    for key, low, high in (
+        ("cells", 1, MAX_AREA_CELLS),
+        ("cell_px", 1, MAX_CELL_PX),
+        ("origin", 0, MAX_AREA_CELLS * MAX_CELL_PX),
+    ):
+        if key in record and not _int_pair(record[key], low, high):
+            raise ManifestError(
+                f"{where}: area {key} {str(record[key])[:40]} must be two whole numbers "
+                f"{low}..{high}; rebuild the manifest with `agl-bench build`"
+            )
+    _check_paths(record, ("image", "goal_image", "patches"), m, where)
+    return record
+
+
+def _checked_episode(
+    record: dict[str, Any], m: Manifest, relpath: str, line: int
+) -> dict[str, Any]:
+    """An episode record with whole-number cells (no silent truncation of ``2.7``)."""
+    where = f"{m.path / relpath}:{line}"
+    for key in ("start", "goal", "window"):
+        if key in record and not _int_pair(record[key], 0, MAX_AREA_CELLS):
+            raise ManifestError(
+                f"{where}: episode {key} {str(record[key])[:40]} must be two whole numbers "
+                f"0..{MAX_AREA_CELLS}; rebuild the manifest with `agl-bench build`"
+            )
+    if "distance" in record and not _is_int(record["distance"]):
+        raise ManifestError(f"{where}: episode distance {record['distance']!r} is not whole")
+    _check_paths(record, ("ground",), m, where)
+    return record
 
 
 @dataclass(frozen=True)
@@ -264,13 +446,20 @@ def verify_manifest(path: str | os.PathLike[str]) -> VerifyReport:
     p = Path(path)
     if p.name == MANIFEST_FILE:
         p = p.parent
-    doc = read_json(p / MANIFEST_FILE, "manifest", ManifestError)
-    if not isinstance(doc, dict) or "files" not in doc or "sha256" not in doc:
+    doc = _read_doc(p)
+    if "files" not in doc or "sha256" not in doc:
         raise ManifestError(f"{p / MANIFEST_FILE} is not an agl-bench manifest (no files/sha256)")
-    problems: list[str] = []
+    problems = _doc_problems(p, doc)
+    structure_ok = not problems
+    if not isinstance(doc["files"], dict):
+        return VerifyReport(p, str(doc["sha256"]), 0, tuple(problems))
     for relpath, expected in sorted(doc["files"].items()):
         file = p / relpath
-        if not file.is_file():
+        if path_problem(p, relpath) is not None:
+            continue  # reported above; never read
+        if file.is_symlink():
+            problems.append(f"{relpath}: a symbolic link (a manifest holds plain files)")
+        elif not file.is_file():
             problems.append(f"{relpath}: missing")
         elif sha256_file(file) != expected:
             problems.append(f"{relpath}: sha256 differs from the manifest")
@@ -281,7 +470,24 @@ def verify_manifest(path: str | os.PathLike[str]) -> VerifyReport:
             problems.append(f"{rel}: not listed in the manifest")
     if _content_hash(doc) != doc["sha256"]:
         problems.append(f"{MANIFEST_FILE}: content does not match its sha256")
+    if structure_ok:
+        problems.extend(_record_problems(p, doc))
     return VerifyReport(p, str(doc["sha256"]), len(doc["files"]), tuple(problems))
+
+
+def _record_problems(p: Path, doc: dict[str, Any]) -> list[str]:
+    """Paths and geometry of every area and episode record (a resealed record that names
+    ``../outside.png`` has matching hashes, but must not verify)."""
+    m = Manifest(path=p, doc=doc)
+    problems: list[str] = []
+    for split in m.splits:
+        try:
+            m.areas(split)
+            if m.splits[split].episodes:
+                m.episodes(split)
+        except ManifestError as exc:
+            problems.append(f"split {split}: {exc}")
+    return problems
 
 
 def _jsonl(records: Iterable[dict[str, Any]]) -> bytes:
@@ -327,6 +533,11 @@ class ManifestWriter:
             raise ManifestError(f"dataset name {dataset!r} must be lower-case letters/digits")
         if int(version) < 1:
             raise ManifestError(f"manifest version must be >= 1, got version={version}")
+        if not (2 <= grid.rows <= MAX_GRID and 2 <= grid.cols <= MAX_GRID):
+            raise ManifestError(
+                f"grid {grid.label()} is outside the allowed 2..{MAX_GRID} cells per side "
+                f"(limits: docs/protocol.md)"
+            )
         self.root = Path(root)
         self.grid = grid
         self.track = track
