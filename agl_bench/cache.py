@@ -17,6 +17,13 @@ precision) has another ``encoder_id``, another manifest another ``sha256``; the 
 against both, and against the shape, dtype and area ids, on every read, and a file that does not
 match is recomputed. Writes go to a temporary file and are renamed into place, under an exclusive
 ``flock`` on the folder, so two runs at once neither corrupt the cache nor encode twice.
+
+Content is checked too, once per process and file (again whenever the file's size, inode or
+modification time changes): the index holds the sha256 of its ``.npy`` file, and a file whose
+bytes differ (flipped bytes, permuted rows) or that holds a non-finite value is recomputed, never
+served; an encoder that returns a non-finite vector is refused. On a cache hit the manifest files
+the vectors were computed from (area images, ground photos) are hashed against the manifest
+before the vectors are used, so an image edited after the build cannot hide behind a warm cache.
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,12 +40,17 @@ import numpy as np
 from tqdm import tqdm
 
 from agl_bench.areas import AreaStore
-from agl_bench.errors import CacheError
-from agl_bench.io import atomic_write_json, sha256_bytes
+from agl_bench.errors import CacheError, ManifestError
+from agl_bench.io import atomic_write_json, sha256_bytes, sha256_file
 from agl_bench.manifest import Manifest
 
-CACHE_SCHEMA_VERSION = 1
+#: 2: the index holds the sha256 of its ``.npy`` file (version 1 files are recomputed).
+CACHE_SCHEMA_VERSION = 2
 DTYPE = np.float16
+
+#: Files whose content was checked in this process, by ``(path, inode, size, mtime_ns)``: the
+#: sha256 found (cache arrays: also checked finite).
+_CHECKED: dict[tuple[str, int, int, int], str] = {}
 
 
 def cache_root() -> Path:
@@ -64,28 +76,89 @@ def folder_lock(folder: Path) -> Iterator[None]:
             fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
 
 
-def _save_npy(path: Path, array: np.ndarray) -> None:
+def _stat_key(path: Path) -> tuple[str, int, int, int] | None:
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    return (str(path.resolve()), st.st_ino, st.st_size, st.st_mtime_ns)
+
+
+def _check_finite(array: np.ndarray, what: str) -> None:
+    if not np.isfinite(array).all():
+        bad = int(np.flatnonzero(~np.isfinite(np.asarray(array)).all(axis=-1))[0])
+        raise CacheError(
+            f"the encoder returned a non-finite vector (NaN or infinity) for {what}, item {bad}; "
+            f"nothing was cached: check the encoder's weights and inputs"
+        )
+
+
+def _save_npy(path: Path, array: np.ndarray) -> str:
+    """Write ``array`` as float16; returns the sha256 of the file written."""
+    data = np.ascontiguousarray(array, dtype=DTYPE)
+    _check_finite(data, path.name)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         with open(tmp, "wb") as handle:
-            np.save(handle, np.ascontiguousarray(array, dtype=DTYPE))
+            np.save(handle, data)
             handle.flush()
             os.fsync(handle.fileno())
+        digest = sha256_file(tmp)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+    key = _stat_key(path)
+    if key is not None:
+        _CHECKED[key] = digest
+    return digest
 
 
-def _load_npy(path: Path, rows: int, dim: int) -> np.ndarray | None:
-    """The memory-mapped array, or None when it is missing or not ``(rows, dim)`` float16."""
+def _load_npy(path: Path, rows: int, dim: int, sha256: Any = None) -> np.ndarray | None:
+    """The memory-mapped array, or None when it is missing, not ``(rows, dim)`` float16, not
+    the bytes of ``sha256`` (the index's record), or holds a non-finite value."""
+    if not isinstance(sha256, str):
+        return None
     try:
         arr = np.load(path, mmap_mode="r", allow_pickle=False)
     except (OSError, ValueError):
         return None
     if arr.dtype != DTYPE or arr.shape != (rows, dim):
         return None
+    key = _stat_key(path)
+    if key is None:
+        return None
+    if _CHECKED.get(key) != sha256:
+        if sha256_file(path) != sha256 or not np.isfinite(arr).all():
+            return None
+        _CHECKED[key] = sha256
     return arr
+
+
+def check_sources(manifest: Manifest, relpaths: Sequence[str]) -> None:
+    """Hash the manifest files cached vectors were computed from, once per process and file.
+
+    Raises:
+        ManifestError: A file differs from the sha256 its manifest lists (the manifest's own
+            hash, which keys the cache, cannot show that).
+    """
+    for relpath in dict.fromkeys(relpaths):
+        path = manifest.file(relpath)
+        expected = manifest.expected_sha256(relpath)
+        key = _stat_key(path)
+        if key is None:
+            raise ManifestError(
+                f"{path} is listed in manifest {manifest.id} but missing; rebuild the manifest"
+            )
+        if expected is None or _CHECKED.get(key) == expected:
+            continue
+        if sha256_file(path) != expected:
+            raise ManifestError(
+                f"{path} does not match the sha256 in its manifest: it changed after the build "
+                f"(the embedding cache was not used); run `agl-bench verify {manifest.path}` "
+                f"and rebuild"
+            )
+        _CHECKED[key] = expected
 
 
 def _read_index(path: Path) -> dict[str, Any] | None:
@@ -184,18 +257,20 @@ class EmbeddingCache:
         }
         found = self._read_cells(folder, stem, keys)
         if found is not None:
+            check_sources(manifest, _cell_sources(areas.values(), which))
             self.hits += 1
             return found
         with folder_lock(folder):
             found = self._read_cells(folder, stem, keys)  # another run may have written it
             if found is not None:
+                check_sources(manifest, _cell_sources(areas.values(), which))
                 self.hits += 1
                 return found
             self.misses += 1
             self._write_encoder_json()
             vectors = self._encode_cells(manifest, split, which)
-            _save_npy(folder / f"{stem}.npy", vectors)
-            index = {**keys, "manifest_id": manifest.id, "rows": len(vectors)}
+            digest = _save_npy(folder / f"{stem}.npy", vectors)
+            index = {**keys, "manifest_id": manifest.id, "rows": len(vectors), "sha256": digest}
             atomic_write_json(folder / f"{stem}.json", index)
         found = self._read_cells(folder, stem, keys)
         if found is None:
@@ -213,7 +288,7 @@ class EmbeddingCache:
         rows = int(sizes.sum())
         if index.get("rows") != rows:
             return None
-        vectors = _load_npy(folder / f"{stem}.npy", rows, keys["dim"])
+        vectors = _load_npy(folder / f"{stem}.npy", rows, keys["dim"], index.get("sha256"))
         if vectors is None:
             return None
         offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
@@ -255,6 +330,7 @@ class EmbeddingCache:
             return np.asarray(self.encoder.encode(photos, "ground"))
 
         folder = self.manifest_folder(manifest)
+        check_sources(manifest, relpaths)  # keyed by path: the bytes behind a path must match
         return self._keyed(folder, f"ground-{size[0]}x{size[1]}", list(relpaths), encode)
 
     def _keyed(self, folder: Path, stem: str, keys: list[str], encode: Any) -> np.ndarray:
@@ -280,7 +356,7 @@ class EmbeddingCache:
                 merged = np.concatenate([old, new])
                 order = list(table) + list(unique)
                 name = f"{stem}-{sha256_bytes(''.join(order).encode())[:16]}.npy"
-                _save_npy(folder / name, merged)
+                digest = _save_npy(folder / name, merged)
                 previous = _read_index(folder / f"{stem}.json")
                 atomic_write_json(
                     folder / f"{stem}.json",
@@ -290,6 +366,7 @@ class EmbeddingCache:
                         "dim": dim,
                         "dtype": np.dtype(DTYPE).name,
                         "file": name,
+                        "sha256": digest,
                         "keys": order,
                     },
                     indent=None,
@@ -314,7 +391,7 @@ class EmbeddingCache:
         ):
             return {}, None
         keys = index["keys"]
-        vectors = _load_npy(folder / str(index.get("file")), len(keys), dim)
+        vectors = _load_npy(folder / str(index.get("file")), len(keys), dim, index.get("sha256"))
         if vectors is None:
             return {}, None
         return {k: i for i, k in enumerate(keys)}, vectors
@@ -330,6 +407,19 @@ class EmbeddingCache:
         if not path.exists():
             cfg = {"encoder_id": self.encoder.encoder_id, "config": self.encoder.config()}
             atomic_write_json(path, cfg)
+
+
+def _cell_sources(areas: Iterable[Any], which: str) -> list[str]:
+    """Manifest files the ``which`` cells of ``areas`` are cut from."""
+    out: list[str] = []
+    for area in areas:
+        if which == "goal" and area.goal_image is not None:
+            out.append(area.goal_image)
+        elif area.patches is not None:
+            out.extend(area.patches)
+        elif area.image is not None:
+            out.append(area.image)
+    return out
 
 
 class SplitEmbeddings:
