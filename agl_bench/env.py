@@ -36,6 +36,7 @@ from gymnasium import spaces
 from agl_bench.areas import AreaStore
 from agl_bench.episodes import TaskSampler
 from agl_bench.errors import ManifestError, ProtocolError
+from agl_bench.limits import MAX_BUDGET, check_range
 from agl_bench.manifest import Manifest, load_manifest
 from agl_bench.protocol import (
     Grid,
@@ -89,6 +90,7 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
         self.manifest = manifest if isinstance(manifest, Manifest) else load_manifest(manifest)
         info = self.manifest.check_split(split)
         check_budget(budget)
+        check_range("budget", budget, 1, MAX_BUDGET)
         check_modality(modality)
         if modality not in self.manifest.modalities:
             raise ProtocolError(
@@ -162,8 +164,11 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
     ) -> tuple[dict[str, Any], dict[str, Any]]:
         """Start an episode.
 
-        ``options`` may hold ``episode_id`` or ``episode_index`` (a fixed episode of the split),
-        or ``task`` (a dict with ``area_id``, ``start``, ``goal``), to choose the episode.
+        ``options`` may hold one of ``episode_id`` or ``episode_index`` (a fixed episode of the
+        split), or ``task`` (a dict with ``start`` and ``goal``, and optionally ``area_id``,
+        ``window``, ``text``, ``ground``, ``episode_id``), to choose the episode. Anything else
+        (another type, an unknown key, a fractional or out-of-range cell, a window that does
+        not fit the area) raises :class:`~agl_bench.errors.ProtocolError` naming it.
         """
         super().reset(seed=seed)
         self._task = self._choose(options or {})
@@ -237,14 +242,20 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
     def _cell_index(self, pos: tuple[int, int]) -> int:
         return pos[0] * self.grid.cols + pos[1]
 
-    def _choose(self, options: dict[str, Any]) -> Episode:
+    def _choose(self, options: Any) -> Episode:
+        options = _check_options(options)
         if "episode_id" in options:
-            eid = options["episode_id"]
+            eid = _check_str(options["episode_id"], "options['episode_id']")
             if eid not in self._episode_index:
-                return self.manifest.episode(self.split, str(eid))  # raises a clear error
+                return self.manifest.episode(self.split, eid)  # raises a clear error
             return self.episode_list[self._episode_index[eid]]
         if "episode_index" in options:
-            i = int(options["episode_index"])
+            i = _check_whole(options["episode_index"], "options['episode_index']")
+            if not self.episode_list:
+                raise ProtocolError(
+                    f"split {self.split!r} has no fixed episodes, so options['episode_index'] "
+                    f"has nothing to pick; pass options={{'task': {{...}}}} or none"
+                )
             if not 0 <= i < len(self.episode_list):
                 raise ProtocolError(
                     f"episode_index={i} is outside 0..{len(self.episode_list) - 1} for split "
@@ -259,28 +270,67 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
         start, goal, distance = self.sampler.sample(self.np_random)
         return Episode(f"{self.split}/{area_id}/task", area_id, start, goal, distance)
 
-    def _custom_task(self, task: dict[str, Any]) -> Episode:
-        area_id = str(task.get("area_id", self.area_ids[0]))
-        if area_id not in self.manifest.areas(self.split):
+    def _custom_task(self, task: Any) -> Episode:
+        if not isinstance(task, dict):
+            raise ProtocolError(
+                f"options['task'] must be a dict with start and goal (and optionally "
+                f"{', '.join(TASK_KEYS[2:])}), got {type(task).__name__} {_short(task)}"
+            )
+        unknown_keys = sorted(str(k) for k in task if k not in TASK_KEYS)
+        if unknown_keys:
+            raise ProtocolError(
+                f"options['task'] has unknown keys {unknown_keys}; known: {', '.join(TASK_KEYS)}"
+            )
+        for key in ("start", "goal"):
+            if key not in task:
+                raise ProtocolError(
+                    f"options['task'] lacks {key!r}: give start and goal as (row, col) cells, "
+                    f"e.g. {{'start': (0, 0), 'goal': (2, 3)}}"
+                )
+        area_id = _check_str(task.get("area_id", self.area_ids[0]), "options['task']['area_id']")
+        areas = self.manifest.areas(self.split)
+        if area_id not in areas:
             raise ProtocolError(f"area {area_id!r} is not in split {self.split!r}")
-        start = tuple(int(v) for v in task["start"])
-        goal = tuple(int(v) for v in task["goal"])
+        start = _check_cell(task["start"], "start")
+        goal = _check_cell(task["goal"], "goal")
         self.grid.index(*start)
         self.grid.index(*goal)
-        distance = Grid.manhattan(start, goal)  # type: ignore[arg-type]
+        distance = Grid.manhattan(start, goal)
         if distance == 0:
             raise ProtocolError(f"task start and goal are the same cell {start}; goal != start")
-        window = tuple(int(v) for v in task.get("window", (0, 0)))
+        window = _check_cell(task.get("window", (0, 0)), "window")
+        rows, cols = areas[area_id].cells
+        if not (
+            0 <= window[0] <= rows - self.grid.rows and 0 <= window[1] <= cols - self.grid.cols
+        ):
+            raise ProtocolError(
+                f"options['task']['window']={window} does not fit: area {area_id} has "
+                f"{rows}x{cols} cells and the grid is {self.grid.label()}, so the window's "
+                f"top-left cell must be within (0..{rows - self.grid.rows}, "
+                f"0..{cols - self.grid.cols})"
+            )
         text, ground = task.get("text"), task.get("ground")
+        if text is not None:
+            text = _check_str(text, "options['task']['text']")
+            if len(text) > TEXT_MAX_LENGTH:
+                raise ProtocolError(
+                    f"options['task']['text'] has {len(text)} characters; at most "
+                    f"{TEXT_MAX_LENGTH} fit the goal space"
+                )
+        if ground is not None:
+            ground = _check_str(ground, "options['task']['ground']")
         return Episode(
-            str(task.get("episode_id", f"{self.split}/{area_id}/custom")),
+            _check_str(
+                task.get("episode_id", f"{self.split}/{area_id}/custom"),
+                "options['task']['episode_id']",
+            ),
             area_id,
-            start,  # type: ignore[arg-type]
-            goal,  # type: ignore[arg-type]
+            start,
+            goal,
             distance,
-            window=window,  # type: ignore[arg-type]
-            ground=None if ground is None else str(ground),
-            text=None if text is None else str(text),
+            window=window,
+            ground=ground,
+            text=text,
         )
 
     def _make_goal(self, task: Episode) -> Any:
@@ -331,6 +381,64 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
         for episode in self.episode_list:
             chars.update(episode.text or "")
         return "".join(sorted(chars))
+
+
+#: What ``reset(options=...)`` accepts (at most one of them).
+OPTION_KEYS = ("episode_id", "episode_index", "task")
+#: Keys of ``options["task"]``.
+TASK_KEYS = ("start", "goal", "area_id", "window", "text", "ground", "episode_id")
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _check_options(options: Any) -> dict[str, Any]:
+    """``reset``'s options as a dict with at most one known key, or :class:`ProtocolError`."""
+    if options is None:
+        return {}
+    if not isinstance(options, dict):
+        raise ProtocolError(
+            f"reset options must be a dict such as {{'episode_id': ID}}, {{'episode_index': I}} "
+            f"or {{'task': {{...}}}}, got {type(options).__name__} {_short(options)}"
+        )
+    unknown_keys = sorted(str(k) for k in options if k not in OPTION_KEYS)
+    if unknown_keys:
+        raise ProtocolError(
+            f"reset options have unknown keys {unknown_keys}; known: {', '.join(OPTION_KEYS)}"
+        )
+    if len(options) > 1:
+        raise ProtocolError(
+            f"reset options name {len(options)} ways to choose the episode "
+            f"({', '.join(sorted(options))}); give one"
+        )
+    return options
+
+
+def _check_str(value: Any, what: str) -> str:
+    if not isinstance(value, str) or "\x00" in value:
+        raise ProtocolError(f"{what} must be a string, got {type(value).__name__} {_short(value)}")
+    return value
+
+
+def _check_whole(value: Any, what: str) -> int:
+    """A whole number (``int`` or numpy integer; not a bool, not ``2.0``), as ``int``."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+        raise ProtocolError(
+            f"{what} must be a whole number, got {type(value).__name__} {_short(value)} "
+            f"(fractions are not truncated)"
+        )
+    return int(value)
+
+
+def _check_cell(value: Any, key: str) -> tuple[int, int]:
+    """A ``(row, col)`` pair of whole numbers, or :class:`ProtocolError` naming the task key."""
+    what = f"options['task'][{key!r}]"
+    if isinstance(value, str | bytes | dict) or not hasattr(value, "__len__") or len(value) != 2:
+        raise ProtocolError(f"{what} must be a (row, col) pair, got {_short(value)}")
+    row, col = (_check_whole(v, what) for v in value)
+    return row, col
 
 
 def register() -> None:
