@@ -14,6 +14,14 @@ Only tensors are ever read back: ``model.safetensors`` through safetensors, ``st
 ``torch.load(weights_only=True)``; nothing is unpickled. A checkpoint made with another encoder
 (``encoder_id``) or for another grid is refused with a message that says which and what to do.
 
+A checkpoint is input like any other file: its config is checked before anything is built
+(whole numbers within bounds for the grid, budget and every layer size, so ``hidden [1e6, 1e6]``
+cannot ask for terabytes; JSON nested at most 64 deep), a file that is not safetensors
+(truncated, another format), weights of other shapes, and a ``state.pt`` holding anything but
+tensors are refused with a message, and a checkpoint may name only a local encoder or backbone:
+loading one never reaches for the network (:func:`check_local_encoder`,
+:func:`check_local_backbone`).
+
 :class:`LearnedAgent` is the base of the PPO, AiRLoc and Decision Transformer agents: it loads a
 checkpoint (the shipped one by default), checks it against the run, and feeds both evaluator
 paths through one batched ``_act`` method.
@@ -22,6 +30,7 @@ paths through one batched ``_act`` method.
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -31,6 +40,7 @@ import numpy as np
 from agl_bench.agents.base import Agent, EpisodeRandom, TaskSpec
 from agl_bench.errors import CheckpointError
 from agl_bench.io import atomic_write_json
+from agl_bench.limits import MAX_JSON_DEPTH, json_depth
 
 CHECKPOINT_FORMAT = "agl-bench-agent-checkpoint"
 CHECKPOINT_SCHEMA_VERSION = 1
@@ -89,9 +99,135 @@ class CheckpointConfig:
         try:
             kwargs = {k: v for k, v in doc.items() if k in known}
             kwargs["grid"] = tuple(int(v) for v in doc["grid"])
-            return cls(**kwargs)
+            config = cls(**kwargs)
         except (KeyError, TypeError, ValueError) as exc:
             raise CheckpointError(f"{where} is malformed ({exc}); retrain it") from None
+        problem = _config_problem(doc)
+        if problem:
+            raise CheckpointError(f"{where}: {problem}; retrain it with `agl-bench train`")
+        return config
+
+
+#: Largest width of one layer (hidden units, embedding size, positions) a checkpoint may ask for.
+MAX_WIDTH = 4096
+#: Most layers or attention heads, and most entries in a list of layer widths.
+MAX_LAYERS = 64
+#: Keys of ``config.model`` (at any depth) holding layer widths, and holding counts.
+WIDTH_KEYS = frozenset({"hidden", "embed", "n_embd", "n_positions", "n_inner", "position_dim"})
+COUNT_KEYS = frozenset({"layers", "n_layer", "heads", "n_head"})
+
+
+def _whole(value: Any, low: int, high: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and low <= value <= high
+
+
+def _config_problem(doc: dict[str, Any]) -> str | None:
+    """Why a checkpoint config would build something it should not (wrong types, sizes past
+    the bounds), or None."""
+    from agl_bench.limits import MAX_BUDGET, MAX_GRID
+
+    grid = doc.get("grid")
+    if not (
+        isinstance(grid, list) and len(grid) == 2 and all(_whole(v, 2, MAX_GRID) for v in grid)
+    ):
+        return f"grid {str(grid)[:40]} must be two whole numbers 2..{MAX_GRID}"
+    if not _whole(doc.get("budget"), 1, MAX_BUDGET):
+        return f"budget {str(doc.get('budget'))[:40]} must be a whole number 1..{MAX_BUDGET}"
+    if not _whole(doc.get("embed_dim"), 1, MAX_WIDTH):
+        return f"embed_dim {str(doc.get('embed_dim'))[:40]} must be a whole number 1..{MAX_WIDTH}"
+    for key in ("agent", "encoder", "encoder_id", "manifest_id", "manifest_sha256"):
+        if not isinstance(doc.get(key), str):
+            return f"{key} must be a string, got {str(doc.get(key))[:40]}"
+    model = doc.get("model", {})
+    if not isinstance(model, dict):
+        return "model must be a JSON object"
+    stack: list[tuple[str, Any]] = [("model", model)]
+    while stack:
+        path, value = stack.pop()
+        items: Any = value.items() if isinstance(value, dict) else enumerate(value)
+        for key, item in items:
+            where = f"{path}.{key}"
+            if key in WIDTH_KEYS or key in COUNT_KEYS:
+                high = MAX_WIDTH if key in WIDTH_KEYS else MAX_LAYERS
+                values = item if isinstance(item, list) else [item]
+                if len(values) > MAX_LAYERS or not all(_whole(v, 1, high) for v in values):
+                    return (
+                        f"{where} = {str(item)[:40]} must be whole numbers 1..{high} (at most "
+                        f"{MAX_LAYERS} of them)"
+                    )
+            elif isinstance(item, dict | list):
+                stack.append((where, item))
+    return None
+
+
+def check_local_encoder(config: CheckpointConfig, where: str) -> None:
+    """Refuse a checkpoint whose encoder would be fetched: it must be ``default``, an encoder
+    file that exists here, or an open_clip model read from local files (``MODEL@FILE`` or
+    ``local-dir:FOLDER``; a ``satellite`` tower that exists here).
+
+    Raises:
+        CheckpointError: Naming the encoder and what to do.
+    """
+    from agl_bench.encoders.base import parse_spec
+
+    spec = config.encoder
+    name, arg, options = parse_spec(spec)
+    local = name == "default" and not arg
+    if spec.endswith(".json"):
+        local = Path(spec).expanduser().is_file()
+    elif name == "openclip":
+        model, _, pretrained = arg.partition("@")
+        local = (model.startswith("local-dir:") and Path(model[10:]).expanduser().is_dir()) or (
+            bool(pretrained) and Path(pretrained).expanduser().is_file()
+        )
+        satellite = options.get("satellite")
+        local = local and not (satellite and not Path(satellite).expanduser().exists())
+    if not local:
+        raise CheckpointError(
+            f"checkpoint {where} names the encoder {spec!r}, which is not a local encoder (a "
+            f"pretrained tag, or a path that does not exist here); a checkpoint never makes "
+            f"`run` download: fetch the weights yourself and retrain with --encoder "
+            f"'openclip:MODEL@/path/to/weights' or 'openclip:local-dir:FOLDER'"
+        )
+
+
+def check_local_backbone(config: CheckpointConfig, where: str) -> None:
+    """Refuse a checkpoint whose ``model`` names a ``pretrained`` backbone that is neither a
+    local folder or file nor already in the local Hugging Face cache (loading never downloads:
+    the checkpoint's weights hold everything, only the configuration is read).
+
+    Raises:
+        CheckpointError: Naming the source and what to do.
+    """
+    stack: list[Any] = [config.model]
+    while stack:
+        value = stack.pop()
+        items: Any = value.items() if isinstance(value, dict) else enumerate(value)
+        for key, item in items:
+            if key == "pretrained" and item is not None:
+                if not _local_pretrained(item):
+                    raise CheckpointError(
+                        f"checkpoint {where} names the pretrained backbone {str(item)[:60]!r}, "
+                        f"which is neither a local folder nor in the local Hugging Face cache; "
+                        f"loading a checkpoint never downloads: set it to null in "
+                        f"config.json or fetch that model once yourself"
+                    )
+            elif isinstance(item, dict | list):
+                stack.append(item)
+
+
+def _local_pretrained(source: Any) -> bool:
+    if not isinstance(source, str) or not source:
+        return False
+    if Path(source).expanduser().exists():
+        return True
+    if not re.fullmatch(r"[\w.-]+(/[\w.-]+)?", source):
+        return False
+    try:
+        from huggingface_hub import try_to_load_from_cache
+    except ImportError:  # pragma: no cover - transformers needs it
+        return False
+    return isinstance(try_to_load_from_cache(source, "config.json"), str)
 
 
 def shipped_checkpoint(agent: str, track: str = "paper") -> Path:
@@ -121,8 +257,14 @@ def read_config(folder: str | Path) -> CheckpointConfig:
         )
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
+    except (OSError, ValueError) as exc:  # ValueError: also bad JSON, not UTF-8
         raise CheckpointError(f"cannot read {path}: {exc}") from None
+    except RecursionError:
+        doc = None
+    if doc is None or json_depth(doc) > MAX_JSON_DEPTH:
+        raise CheckpointError(
+            f"{path} must hold one JSON object nested at most {MAX_JSON_DEPTH} deep; retrain it"
+        )
     return CheckpointConfig.from_json(doc, path)
 
 
@@ -143,10 +285,17 @@ def load_weights(folder: str | Path) -> tuple[CheckpointConfig, dict[str, Any]]:
     from safetensors.torch import load_file
 
     config = read_config(folder)
+    check_local_backbone(config, str(folder))
     path = Path(folder).expanduser() / "model.safetensors"
     if not path.is_file():
         raise CheckpointError(f"{path} is missing; the checkpoint is incomplete, retrain it")
-    return config, load_file(str(path))
+    try:
+        return config, load_file(str(path))
+    except Exception as exc:  # SafetensorError (truncated, not safetensors), OSError
+        raise CheckpointError(
+            f"{path} is not a readable safetensors file ({str(exc)[:120]}): truncated, or "
+            f"another format under that name; copy it again or retrain it"
+        ) from None
 
 
 def save_last(folder: Path, state: dict[str, Any], progress: dict[str, Any]) -> None:
@@ -168,8 +317,24 @@ def load_last(folder: Path) -> tuple[dict[str, Any], dict[str, Any]] | None:
     last = folder / "last"
     if not (last / "state.pt").is_file() or not (last / "progress.json").is_file():
         return None
-    state = torch.load(last / "state.pt", map_location="cpu", weights_only=True)
-    progress = json.loads((last / "progress.json").read_text(encoding="utf-8"))
+    try:
+        state = torch.load(last / "state.pt", map_location="cpu", weights_only=True)
+    except Exception as exc:  # UnpicklingError (not tensors only), truncated, another format
+        raise CheckpointError(
+            f"{last / 'state.pt'} was refused ({type(exc).__name__}: "
+            f"{(str(exc).splitlines() or [''])[0][:100]}): it holds more than tensors, or is "
+            f"truncated; nothing in it was run. Delete "
+            f"{last} to train from the start, or resume from a copy you trust"
+        ) from None
+    try:
+        progress = json.loads((last / "progress.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError, RecursionError) as exc:
+        raise CheckpointError(
+            f"cannot read {last / 'progress.json'} ({str(exc)[:80]}); delete {last} to train "
+            f"from the start"
+        ) from None
+    if not isinstance(state, dict) or not isinstance(progress, dict):
+        raise CheckpointError(f"{last} does not hold a resumable state; delete it to start over")
     return state, progress
 
 
@@ -242,8 +407,21 @@ class LearnedAgent(Agent):
                 f"checkpoint {folder} is for agent {self.ckpt_config.agent!r}, not "
                 f"{self.name!r}; run it with --agent {self.ckpt_config.agent}"
             )
-        self.model = self.build(self.ckpt_config)
-        missing, unexpected = self.model.load_state_dict(state, strict=False)
+        try:
+            self.model = self.build(self.ckpt_config)
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise CheckpointError(
+                f"{folder}/config.json does not describe a {self.name} network "
+                f"({type(exc).__name__}: {exc}); retrain it with `agl-bench train`"
+            ) from None
+        try:
+            missing, unexpected = self.model.load_state_dict(state, strict=False)
+        except RuntimeError as exc:  # tensors of other shapes
+            first = str(exc).strip().splitlines()[-1].strip()[:160]
+            raise CheckpointError(
+                f"{folder}/model.safetensors does not fit the network its config.json describes "
+                f"({first}); the two files come from different checkpoints: retrain it"
+            ) from None
         if missing or unexpected:
             raise CheckpointError(
                 f"{folder} does not fit the {self.name} network (missing {list(missing)[:3]}, "
@@ -287,6 +465,7 @@ class LearnedAgent(Agent):
         if self._encoder is None:
             from agl_bench.encoders.base import make_encoder
 
+            check_local_encoder(self.ckpt_config, self.where)
             self._encoder = make_encoder(self.ckpt_config.encoder, device="cpu")
         check_encoder(self.ckpt_config, self._encoder, self.where)
         return self._encoder
