@@ -26,6 +26,7 @@ import json
 import os
 import re
 import shutil
+import stat
 import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -86,6 +87,9 @@ class Manifest:
 
     path: Path
     doc: dict[str, Any] = field(repr=False)
+    #: Follow links when checking the paths of records (``verify``); files are always checked
+    #: with links followed when read (:meth:`file`).
+    resolve_paths: bool = field(default=False, repr=False, compare=False)
 
     # -- header ------------------------------------------------------------------------------------
     @property
@@ -286,11 +290,12 @@ def _read_doc(p: Path) -> dict[str, Any]:
     return doc
 
 
-def path_problem(root: Path, relpath: Any) -> str | None:
+def path_problem(root: Path, relpath: Any, resolve: bool = True) -> str | None:
     """Why ``relpath`` is not a plain relative path inside ``root``, or None.
 
     Refused: a non-string or empty path, an absolute path, a ``..`` or ``.`` part, a backslash
-    or NUL, and a path whose resolved location (links followed) is outside ``root``.
+    or NUL, and (``resolve``) a path whose resolved location (links followed) is outside
+    ``root``. Without ``resolve`` only the text is checked (no file system access).
     """
     if not isinstance(relpath, str) or not relpath:
         return f"path {relpath!r} is not a non-empty string"
@@ -302,6 +307,8 @@ def path_problem(root: Path, relpath: Any) -> str | None:
             f"path {relpath!r} has a '..', '.', empty or backslash part (it could lead outside "
             f"the manifest folder)"
         )
+    if not resolve:
+        return None
     base = root.resolve()
     resolved = (root / relpath).resolve()
     if base not in resolved.parents:
@@ -309,9 +316,9 @@ def path_problem(root: Path, relpath: Any) -> str | None:
     return None
 
 
-def confined(root: Path, relpath: Any, where: str) -> Path:
+def confined(root: Path, relpath: Any, where: str, resolve: bool = True) -> Path:
     """``root / relpath`` when :func:`path_problem` finds nothing, else :class:`ManifestError`."""
-    problem = path_problem(root, relpath)
+    problem = path_problem(root, relpath, resolve)
     if problem is not None:
         raise ManifestError(
             f"{where}: {problem}; every file of a manifest must lie inside its folder: rebuild "
@@ -332,8 +339,46 @@ def _int_pair(value: Any, low: int, high: int) -> bool:
     )
 
 
-def _doc_problems(p: Path, doc: dict[str, Any]) -> list[str]:
-    """Structure, bounds and paths of a ``manifest.json`` (not its hashes)."""
+def _link_problems(p: Path, relpaths: Iterable[str]) -> list[str]:
+    """Listed files that lead outside ``p`` through a link (of a folder or of the file itself).
+
+    Each folder is resolved once and each file only ``lstat``-ed, so a manifest of thousands of
+    files is checked in milliseconds on every load.
+    """
+    base = p.resolve()
+    root = str(p)
+    folders: dict[str, bool] = {"": False}  # folder -> it leads outside
+    problems: list[str] = []
+    for relpath in relpaths:
+        parent = relpath.rpartition("/")[0]
+        if parent not in folders:
+            folders[parent] = not _inside(base, (p / parent).resolve())
+        outside = folders[parent]
+        if not outside:
+            try:
+                is_link = stat.S_ISLNK(os.lstat(os.path.join(root, relpath)).st_mode)
+            except OSError:
+                continue  # missing: verify reports it, a read names it
+            if not is_link:
+                continue
+            outside = not _inside(base, (p / relpath).resolve(), strict=True)
+        if outside:
+            problems.append(
+                f"files table: path {relpath!r} resolves to {(p / relpath).resolve()}, outside "
+                f"the manifest folder (a link?)"
+            )
+    return problems
+
+
+def _inside(base: Path, resolved: Path, strict: bool = False) -> bool:
+    """``resolved`` is ``base`` (unless ``strict``) or below it."""
+    return (resolved == base and not strict) or base in resolved.parents
+
+
+def _doc_problems(p: Path, doc: dict[str, Any], resolve: bool = False) -> list[str]:
+    """Structure, bounds and paths of a ``manifest.json`` (not its hashes): every path plain and
+    relative, and no listed file reached through a link leading out (``resolve`` resolves each
+    path in full instead, for ``verify``)."""
     problems: list[str] = []
     grid = doc.get("grid")
     if not (
@@ -347,10 +392,15 @@ def _doc_problems(p: Path, doc: dict[str, Any]) -> list[str]:
     if not isinstance(files, dict) or not all(isinstance(v, str) for v in files.values()):
         problems.append("files must map relative paths to sha256 strings")
         files = {}
+    plain = []
     for relpath in sorted(files):
-        problem = path_problem(p, relpath)
+        problem = path_problem(p, relpath, resolve)
         if problem:
             problems.append(f"files table: {problem}")
+        else:
+            plain.append(relpath)
+    if not resolve:
+        problems.extend(_link_problems(p, plain))
     splits = doc.get("splits")
     if not isinstance(splits, dict):
         return [*problems, "splits must be a JSON object"]
@@ -366,7 +416,7 @@ def _doc_problems(p: Path, doc: dict[str, Any]) -> list[str]:
         for key in ("areas", "episodes"):
             if key == "episodes" and info[key] is None:
                 continue
-            problem = path_problem(p, info[key])
+            problem = path_problem(p, info[key], resolve)
             if problem:
                 problems.append(f"split {name!r} {key}: {problem}")
             elif files and info[key] not in files:
@@ -391,8 +441,16 @@ def _record_paths(record: dict[str, Any], keys: tuple[str, ...]) -> list[Any]:
 
 
 def _check_paths(record: dict[str, Any], keys: tuple[str, ...], m: Manifest, where: str) -> None:
+    """Paths of a record: plain, relative and listed (links are followed when a file is read,
+    in :meth:`Manifest.file`, and by ``verify``)."""
+    files = m.doc.get("files")
     for relpath in _record_paths(record, keys):
-        m.file(relpath) if isinstance(relpath, str) else confined(m.path, relpath, where)
+        confined(m.path, relpath, where, resolve=m.resolve_paths)
+        if isinstance(files, dict) and relpath not in files:
+            raise ManifestError(
+                f"{where} names {relpath!r}, which the files table of {m.path / MANIFEST_FILE} "
+                f"does not list (so no sha256 guards it); rebuild it with `agl-bench build`"
+            )
 
 
 def _checked_area(record: dict[str, Any], m: Manifest, relpath: str, line: int) -> dict[str, Any]:
@@ -449,7 +507,7 @@ def verify_manifest(path: str | os.PathLike[str]) -> VerifyReport:
     doc = _read_doc(p)
     if "files" not in doc or "sha256" not in doc:
         raise ManifestError(f"{p / MANIFEST_FILE} is not an agl-bench manifest (no files/sha256)")
-    problems = _doc_problems(p, doc)
+    problems = _doc_problems(p, doc, resolve=True)
     structure_ok = not problems
     if not isinstance(doc["files"], dict):
         return VerifyReport(p, str(doc["sha256"]), 0, tuple(problems))
@@ -478,7 +536,7 @@ def verify_manifest(path: str | os.PathLike[str]) -> VerifyReport:
 def _record_problems(p: Path, doc: dict[str, Any]) -> list[str]:
     """Paths and geometry of every area and episode record (a resealed record that names
     ``../outside.png`` has matching hashes, but must not verify)."""
-    m = Manifest(path=p, doc=doc)
+    m = Manifest(path=p, doc=doc, resolve_paths=True)
     problems: list[str] = []
     for split in m.splits:
         try:
