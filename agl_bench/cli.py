@@ -467,11 +467,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from agl_bench.runner import run_agent
     from agl_bench.tables import blind_of, f3, f4, table
 
+    try:  # before any build
+        offsets = [int(x) for x in args.offsets.split(",")]
+    except ValueError:
+        raise AglError(
+            f"--offsets {args.offsets!r} must be whole numbers separated by commas, e.g. 0,2,4"
+        ) from None
     agent = make_agent(args.agent)
     manifest, _, _ = _manifest_and_protocol(args)
     distance = args.distance
     manifest.grid.check_distance(distance)
-    offsets = [int(x) for x in args.offsets.split(",")]
     rows, out = [], []
     exact = True
     for off in offsets:

@@ -55,12 +55,13 @@ CLI_BOUNDS: Mapping[str, tuple[float, float]] = {
     "episodes": (1, 100_000),
     "max_states": (0, 100_000_000),
     "steps": (1, 1_000_000_000),
-    "eval_every": (1, 1_000_000_000),
+    "eval_every": (0, 1_000_000_000),
     "batch_size": (1, 65_536),
     "epochs": (1, 100_000),
     "max_areas": (1, 1_000_000),
     "areas_per_batch": (1, 10_000),
     "lr": (1e-12, 10.0),
+    "max_nodata": (0.0, 1.0),
 }
 #: Options holding a list of numbers in text (``4-8``, ``0,2,4``, ``300,50,50``): every number in
 #: them is bounded.
