@@ -195,22 +195,43 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_show(args: argparse.Namespace) -> int:
-    from agl_bench.results import load_results
-    from agl_bench.tables import header_line, results_table, trials_line
+def _show_one(path: str, doc: dict[str, Any]) -> None:
+    from agl_bench.compare import is_sweep, setting_of
+    from agl_bench.tables import header_line, results_table, sweep_table, trials_line
 
-    for path in args.results:
-        doc = load_results(path)
-        print(f"{path}\n{header_line(doc)}")
-        print(results_table(doc))
-        print(trials_line(doc))
-        prov = doc["provenance"]
-        print(
-            f"provenance: agl-bench {prov.get('agl_bench_version')}, commit "
-            f"{(prov.get('git_commit') or 'unknown')[:12]}, python {prov.get('python')}, torch "
-            f"{prov.get('torch') or '-'}, started {prov.get('started')}, "
-            f"{prov.get('duration_s')} s\n"
-        )
+    if is_sweep(doc):
+        print(f"{path}\nbudget sweep: agent {doc['agent']} | {setting_of(doc).label()}")
+        print(sweep_table(doc) + "\n")
+        return
+    print(f"{path}\n{header_line(doc)}")
+    print(results_table(doc))
+    print(trials_line(doc))
+    prov = doc["provenance"]
+    print(
+        f"provenance: agl-bench {prov.get('agl_bench_version')}, commit "
+        f"{(prov.get('git_commit') or 'unknown')[:12]}, python {prov.get('python')}, torch "
+        f"{prov.get('torch') or '-'}, started {prov.get('started')}, "
+        f"{prov.get('duration_s')} s\n"
+    )
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from agl_bench.compare import group_runs, load_runs, split_note
+    from agl_bench.tables import comparison_table, sweep_comparison_table
+
+    docs, names = load_runs(args.results)
+    if len(docs) == 1:
+        _show_one(names[0], docs[0])
+        return 0
+    groups = group_runs(docs)
+    note = split_note(groups, "tables")
+    if note:
+        print(f"note: {note}\n")
+    for group in groups:
+        part = [docs[i] for i in group.members]
+        part_names = [names[i] for i in group.members]
+        compare = sweep_comparison_table if group.setting.kind == "sweep" else comparison_table
+        print(f"{group.setting.label()}\n{compare(part, part_names)}\n")
     return 0
 
 
@@ -282,30 +303,14 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from agl_bench.render import check_one_track, plot_sr
-    from agl_bench.results import load_results
-    from agl_bench.tables import blind_of
-    from agl_bench.tracks import track_from
+    from agl_bench.render import plot_results
 
-    docs = [load_results(p) for p in args.results]
-    check_one_track(docs, [str(p) for p in args.results])
-    ref: dict[str, float] | None = None
-    blind: dict[str, Any] | None = None
-    if not args.no_reference:
-        blind = blind_of(docs[0])
-        if track_from(docs[0].get("protocol")).pooled:  # per bin of C
-            ref = docs[0].get("reference", {}).get("random_walk_sr_bins")
-            blind = {**blind, "sr": blind.get("bins") or {}}
-        else:
-            ref = docs[0].get("reference", {}).get("random_walk_sr")
-    plot_sr(
-        args.out,
-        docs,
-        ref,
-        blind["sr"] if blind else None,
-        blind_exact=bool(blind and blind["exact"]),
-    )
-    print(f"wrote {args.out}")
+    report = plot_results(args.results, args.out, dpi=args.dpi, reference=not args.no_reference)
+    if report.note:
+        print(f"note: {report.note}:", file=sys.stderr)
+        for k, label in enumerate(report.panels):
+            print(f"  ({chr(ord('a') + k)}) {label}", file=sys.stderr)
+    print(f"wrote {args.out} ({report.format}, {report.dpi} dpi)")
     return 0
 
 
@@ -438,18 +443,19 @@ def cmd_agents(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from agl_bench.agents import make_agent
+    from agl_bench.compare import sweep_document
     from agl_bench.io import atomic_write_json
     from agl_bench.reference import normalized
     from agl_bench.runner import run_agent
-    from agl_bench.tables import blind_of, f3, f4, table
+    from agl_bench.tables import blind_of, sweep_table
 
     agent = make_agent(args.agent)
     manifest, _, _ = _manifest_and_protocol(args)
     distance = args.distance
     manifest.grid.check_distance(distance)
     offsets = [int(x) for x in args.offsets.split(",")]
-    rows, out = [], []
-    exact = True
+    out: list[dict[str, Any]] = []
+    doc: Any = {}
     for off in offsets:
         budget = distance + off
         doc = run_agent(
@@ -466,20 +472,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         ref = doc["reference"]["random_walk_sr"][str(distance)]
         blind = blind_of(doc)
         b = blind["sr"][str(distance)]
-        exact = exact and blind["exact"]
         norm = m.get("normalized")
         norm = normalized(m["sr"], b) if norm is None else norm
-        rows.append(
-            [
-                budget,
-                m["n"],
-                f4(m["sr"]),
-                f"[{f3(m['ci_low'])}, {f3(m['ci_high'])}]",
-                f4(ref),
-                f4(b),
-                f3(norm),
-            ]
-        )
         out.append(
             {
                 "budget": budget,
@@ -490,16 +484,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                 "normalized": norm,
             }
         )
+    sweep = sweep_document(doc["agent"], distance, out, doc)
     print(f"budget sweep: agent {agent.name}, {manifest.id} {args.split}, C={distance}")
-    blind_header = "blind (exact)" if exact else "blind (lower bound)"
-    print(table(["B", "n", "SR", "95% CI", "random walk (exact)", blind_header, "norm."], rows))
-    print(
-        f"blind: the best agent that never looks, for episodes at C={distance} alone; "
-        "norm. = (SR - blind) / (1 - blind), '-' where blind = 1"
-    )
+    print(sweep_table(sweep))
     if args.out:
-        atomic_write_json(args.out, {"agent": agent.name, "distance": distance, "sweep": out})
-        print(f"wrote {args.out}")
+        atomic_write_json(args.out, sweep)
+        print(f"wrote {args.out} (agl-bench show / plot read it)")
     return 0
 
 
@@ -597,8 +587,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_run)
 
-    p = _parser(sub, "show", "print results files as tables", ["agl-bench show results.json"])
-    p.add_argument("results", nargs="+", help="results files")
+    p = _parser(
+        sub,
+        "show",
+        "print a results or sweep file as a table; several files as one comparison table "
+        "(agents as rows), one per setting",
+        [
+            "agl-bench show results.json",
+            "agl-bench show random.json oracle.json ppo.json",
+            "agl-bench show sweep.json                      # from `agl-bench sweep --out`",
+        ],
+    )
+    p.add_argument("results", nargs="+", help="results or sweep files")
     p.set_defaults(func=cmd_show)
 
     p = _parser(
@@ -645,12 +645,23 @@ def build_parser() -> argparse.ArgumentParser:
     p = _parser(
         sub,
         "plot",
-        "plot SR per distance with Wilson 95 %% intervals",
-        ["agl-bench plot results.json --out sr.png", "agl-bench plot a.json b.json --out ab.png"],
+        "plot SR with 95 %% intervals per distance C (results files) or per budget B (sweep "
+        "files), beside the exact random-walk and blind references; one panel per setting",
+        [
+            "agl-bench plot results.json --out sr.pdf",
+            "agl-bench plot random.json oracle.json --out sr.svg",
+            "agl-bench plot a.json b.json --out ab.png --dpi 600",
+            "agl-bench plot sweep.json --out sweep.pdf      # from `agl-bench sweep --out`",
+        ],
     )
-    p.add_argument("results", nargs="+", help="results files (one line each)")
-    p.add_argument("--out", required=True, help="PNG to write")
-    p.add_argument("--no-reference", action="store_true", help="omit the exact random-walk line")
+    p.add_argument("results", nargs="+", help="results or sweep files (one line each)")
+    p.add_argument(
+        "--out", required=True, help="figure to write: .png, .pdf or .svg (by extension)"
+    )
+    p.add_argument("--dpi", type=int, default=300, help="resolution (default 300)")
+    p.add_argument(
+        "--no-reference", action="store_true", help="omit the random-walk and blind lines"
+    )
     p.set_defaults(func=cmd_plot)
 
     p = _parser(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 
@@ -296,3 +297,170 @@ def trials_line(doc: Mapping[str, Any]) -> str:
     m = doc["metrics"]
     per = ", ".join(f"{t['sr']:.4f}" for t in m["trials"])
     return f"SR per trial: {per}   mean {m['trial_sr_mean']:.4f} +- {m['trial_sr_std']:.4f} (std)"
+
+
+# -- comparisons (``agl-bench show a.json b.json``) and budget sweeps ------------------------------
+def _cell(m: Mapping[str, Any] | None) -> str:
+    """``SR [low, high]`` of one metrics block, ``-`` when absent."""
+    if not m:
+        return "-"
+    lo, hi = m.get("ci_low", m.get("sr_ci_low")), m.get("ci_high", m.get("sr_ci_high"))
+    if lo is None or hi is None:
+        return f3(m.get("sr"))
+    return f"{f3(m['sr'])} [{f3(lo)}, {f3(hi)}]"
+
+
+def _norm_cell(m: Mapping[str, Any]) -> str:
+    norm = m.get("normalized")
+    if norm is None:
+        return "-"
+    lo, hi = m.get("normalized_ci_low"), m.get("normalized_ci_high")
+    if lo is None or hi is None:
+        return f3(norm)
+    return f"{f3(norm)} [{f3(lo)}, {f3(hi)}]"
+
+
+def _agent_cell(doc: Mapping[str, Any]) -> str:
+    from agl_bench.compare import agent_name, privileged
+
+    return agent_name(doc) + (" [privileged]" if privileged(doc) else "")
+
+
+def comparison_table(docs: Sequence[Mapping[str, Any]], names: Sequence[str]) -> str:
+    """One table comparing results documents of one setting (:func:`agl_bench.compare.group_runs`):
+    agents as rows; per C (or per bin of C, search track) the SR with its 95 % interval; the
+    track's SR with its interval, the normalized score with its interval, SPL; then the exact
+    random-walk and blind references as rows; footnotes on the interval and the blind."""
+    from agl_bench.compare import setting_of
+    from agl_bench.tracks import track_from
+
+    first = docs[0]
+    if len({setting_of(d) for d in docs}) > 1:
+        from agl_bench.errors import AglError
+
+        raise AglError("comparison_table needs runs of one setting; group them first")
+    pooled = track_from(first.get("protocol")).pooled
+    blind = blind_of(first)
+    ref = first.get("reference") or {}
+    if pooled:
+        keys = list((first["metrics"].get("per_bin") or {}).keys())
+        for d in docs[1:]:
+            keys += [k for k in d["metrics"].get("per_bin") or {} if k not in keys]
+        per_key, overall = "per_bin", "pooled SR [95% CI]"
+        rw, rw_all = ref.get("random_walk_sr_bins") or {}, ref.get("random_walk_sr_pooled")
+        bl = blind.get("bins") or {}
+    else:
+        keys = [str(c) for c in first["protocol"]["distances"]]
+        per_key, overall = "per_distance", "mean SR [95% CI]"
+        rw = ref.get("random_walk_sr") or {}
+        rw_all = sum(rw.values()) / len(rw) if rw else None
+        bl = blind["sr"]
+    rows: list[list[Any]] = []
+    for doc, name in zip(docs, names, strict=True):
+        m = doc["metrics"]
+        per = m.get(per_key) or {}
+        rows.append(
+            [
+                _agent_cell(doc),
+                Path(name).name,
+                doc["protocol"].get("trials", ""),
+                m.get("n", ""),
+                *[_cell(per.get(k)) for k in keys],
+                _cell(m),
+                _norm_cell(m),
+                f3(m.get("spl")),
+            ]
+        )
+    rows.append(
+        ["random walk (exact)", "", "", "", *[f4(rw.get(k)) for k in keys], f4(rw_all), "", ""]
+    )
+    rows.append(
+        [
+            blind_label(blind),
+            "",
+            "",
+            "",
+            *[f4(bl.get(k)) for k in keys],
+            f4(blind["mean"]),
+            f3(0.0),
+            "",
+        ]
+    )
+    headers = ["agent", "file", "trials", "n", *[f"C={k}" for k in keys], overall]
+    headers += ["norm. [95% CI]", "SPL"]
+    ci = first["metrics"].get("ci_method") or "Wilson score interval (older results file)"
+    notes = [
+        f"95% CI: {ci}",
+        f"{blind_label(blind)}: SR of the best agent that never looks (one fixed path per start); "
+        "norm. = (SR - blind) / (1 - blind): 0 = the blind optimum, 1 = perfect.",
+    ]
+    if any(_agent_cell(d).endswith("[privileged]") for d in docs):
+        notes.append(
+            "[privileged]: the agent reads state no observation holds (e.g. the goal's "
+            "position); not a result of the task as posed."
+        )
+    return table(headers, rows, "ll" + "r" * (len(headers) - 2)) + "\n" + "\n".join(notes)
+
+
+def sweep_rows(doc: Mapping[str, Any]) -> list[list[Any]]:
+    """Rows of :func:`sweep_table`: B, n, SR, 95 % CI, random walk, blind, norm. per budget."""
+    from agl_bench.reference import normalized
+
+    rows = []
+    for entry in doc["sweep"]:
+        m = entry["metrics"]
+        b = entry.get("blind_sr")
+        norm = entry.get("normalized", m.get("normalized"))
+        if norm is None and b is not None:
+            norm = normalized(float(m["sr"]), float(b))
+        rows.append(
+            [
+                entry["budget"],
+                m.get("n", ""),
+                f4(m["sr"]),
+                f"[{f3(m.get('ci_low'))}, {f3(m.get('ci_high'))}]",
+                f4(entry.get("random_walk_sr")),
+                f4(b),
+                f3(norm),
+            ]
+        )
+    return rows
+
+
+def sweep_table(doc: Mapping[str, Any]) -> str:
+    """The table of one budget sweep (``agl-bench sweep``): one row per budget B at fixed C."""
+    exact = all(e.get("blind_exact", True) for e in doc["sweep"])
+    blind_header = "blind (exact)" if exact else "blind (lower bound)"
+    headers = ["B", "n", "SR", "95% CI", "random walk (exact)", blind_header, "norm."]
+    return (
+        f"{table(headers, sweep_rows(doc))}\n"
+        f"blind: the best agent that never looks, for episodes at C={doc['distance']} alone; "
+        "norm. = (SR - blind) / (1 - blind), '-' where blind = 1"
+    )
+
+
+def sweep_comparison_table(docs: Sequence[Mapping[str, Any]], names: Sequence[str]) -> str:
+    """Budget sweeps of one setting side by side: agents as rows, ``SR [95% CI]`` per B, then
+    the exact random-walk and blind references per B."""
+    budgets: list[int] = []
+    for doc in docs:
+        budgets += [int(e["budget"]) for e in doc["sweep"] if int(e["budget"]) not in budgets]
+    budgets.sort()
+    rows: list[list[Any]] = []
+    refs: dict[int, Mapping[str, Any]] = {}
+    for doc, name in zip(docs, names, strict=True):
+        by_b = {int(e["budget"]): e for e in doc["sweep"]}
+        for b, e in by_b.items():
+            refs.setdefault(b, e)
+        row: list[Any] = [_agent_cell(doc), Path(name).name]
+        rows.append(row + [_cell(by_b[b]["metrics"]) if b in by_b else "-" for b in budgets])
+    rows.append(["random walk (exact)", ""] + [f4(refs[b].get("random_walk_sr")) for b in budgets])
+    exact = all(r.get("blind_exact", True) for r in refs.values())
+    label = "blind (exact)" if exact else "blind (lower bound)"
+    rows.append([label, ""] + [f4(refs[b].get("blind_sr")) for b in budgets])
+    headers = ["agent", "file", *[f"B={b}" for b in budgets]]
+    return (
+        f"{table(headers, rows, 'll' + 'r' * len(budgets))}\n"
+        f"SR [95% CI] at C={docs[0]['distance']} per step budget B; blind: the best agent that "
+        "never looks, for episodes at that C alone"
+    )
