@@ -56,10 +56,20 @@ def cmd_export(args: argparse.Namespace) -> int:
     from agl_bench.datasets import resolve_manifest
 
     manifest = resolve_manifest(args.manifest, quiet=True)
-    dd = export_manifest(manifest, args.to, overwrite=args.overwrite, progress=not args.quiet)
-    print(f"{manifest.id}: exported to {args.to} (datasets.load_from_disk reads it)")
-    for name, part in dd.items():
-        print(f"  {name:<16} {part.num_rows:>6} rows")
+    tables = export_manifest(
+        manifest,
+        args.to,
+        overwrite=args.overwrite,
+        progress=not args.quiet,
+        patches=not args.no_patches,
+    )
+    print(
+        f"{manifest.id}: exported to {args.to} (card README.md; "
+        f"datasets.load_dataset(DIR, CONFIG) or datasets.load_from_disk(DIR/CONFIG) reads it)"
+    )
+    for config, dd in tables.items():
+        for split, part in dd.items():
+            print(f"  {config:<14} {split:<11} {part.num_rows:>6} rows")
     if args.push_to_hub:
         url = push_to_hub(args.to, args.push_to_hub, private=args.private)
         print(f"pushed to {url}")
@@ -97,14 +107,22 @@ def add_subcommands(sub: Any, make_parser: Callable[..., argparse.ArgumentParser
     p = make_parser(
         sub,
         "export",
-        "export a manifest as a Hugging Face DatasetDict (load_from_disk), optionally pushed",
+        "export a manifest as a Hugging Face dataset (configs areas / episodes, splits train / "
+        "validation / test, a dataset card), optionally pushed",
         [
-            "agl-bench export masa-5x5-v1 --to ~/exports/masa",
+            "agl-bench export synthetic-5x5-v1 --to ~/exports/synthetic",
+            "agl-bench export masa-5x5-v1 --to ~/exports/masa --no-patches",
             "agl-bench export ~/.agl-bench/manifests/mmgag-5x5-v1 --to out --push-to-hub me/mmgag",
         ],
     )
     p.add_argument("manifest", help="manifest folder or id")
-    p.add_argument("--to", required=True, help="folder to write the DatasetDict into")
+    p.add_argument("--to", required=True, help="folder to write the export into")
+    p.add_argument(
+        "--no-patches",
+        action="store_true",
+        help="do not cut areas stored whole into per-cell PNG patches (smaller; `image` holds "
+        "every pixel)",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty --to")
     p.add_argument("--push-to-hub", metavar="REPO_ID", help="also push to this hub dataset repo")
     p.add_argument("--private", action="store_true", help="make the pushed repo private")

@@ -329,6 +329,18 @@ class MasaBuilder:
 
     name: ClassVar[str] = "masa"
     summary: ClassVar[str] = "Massachusetts Buildings GeoTIFF scenes (needs --source)"
+    licence: ClassVar[str] = (
+        "No licence beyond the imagery's publication with the thesis cited below: use it for "
+        "research and cite it"
+    )
+    licence_id: ClassVar[str] = "other"
+    citation: ClassVar[str] = """@phdthesis{mnih2013machine,
+  author = {Volodymyr Mnih},
+  title  = {Machine Learning for Aerial Image Labeling},
+  school = {University of Toronto},
+  year   = {2013}
+}"""
+    homepage: ClassVar[str] = "https://www.cs.toronto.edu/~vmnih/data/"
     examples: ClassVar[tuple[str, ...]] = (
         "agl-bench download masa --to ~/data/masa",
         "agl-bench build masa --source ~/data/masa",

@@ -47,7 +47,7 @@ from agl_bench.dataset_builders._common import (
     skip,
     stream_results,
 )
-from agl_bench.dataset_builders.base import add_common_arguments
+from agl_bench.dataset_builders.base import GOMAA_GEO_BIBTEX, add_common_arguments
 from agl_bench.episodes import DEFAULT_K, DEFAULT_PROTOCOL_SEED, draw_area_episodes
 from agl_bench.errors import AglError, DatasetFormatError, DatasetNotFoundError
 from agl_bench.io import sha256_bytes, sha256_file
@@ -330,6 +330,14 @@ class MmgagBuilder:
 
     name: ClassVar[str] = "mmgag"
     summary: ClassVar[str] = "MM-GAG photos, captions and 11x11 patches (--source DIR|HUB_ID)"
+    licence: ClassVar[str] = (
+        "As stated on the dataset card of the release (Hugging Face dataset Gomaa-Geo/MM-GAG); "
+        "the satellite patches are subject to their imagery provider's terms, the captions were "
+        "generated with LLaVA-1.5-7b"
+    )
+    licence_id: ClassVar[str] = "other"
+    citation: ClassVar[str] = GOMAA_GEO_BIBTEX
+    homepage: ClassVar[str] = "https://huggingface.co/datasets/Gomaa-Geo/MM-GAG"
     examples: ClassVar[tuple[str, ...]] = (
         "agl-bench build mmgag --source ~/data/MM-GAG",
         f"agl-bench build mmgag --source {HUB_ID}        # downloads through huggingface_hub",

@@ -31,7 +31,7 @@ from PIL import Image
 from tqdm import tqdm
 
 from agl_bench import __version__
-from agl_bench.dataset_builders.base import add_common_arguments
+from agl_bench.dataset_builders.base import GOMAA_GEO_BIBTEX, add_common_arguments
 from agl_bench.episodes import DEFAULT_K, DEFAULT_PROTOCOL_SEED, draw_track_episodes, stream
 from agl_bench.errors import AglError, unknown
 from agl_bench.manifest import ManifestWriter
@@ -106,6 +106,12 @@ class SyntheticBuilder:
 
     name: ClassVar[str] = "synthetic"
     summary: ClassVar[str] = "procedural aerial world, built offline (the default)"
+    licence: ClassVar[str] = (
+        "MIT: the generated images are released with agl-bench, under its licence"
+    )
+    licence_id: ClassVar[str] = "mit"
+    citation: ClassVar[str] = GOMAA_GEO_BIBTEX  # the task; the world itself is agl-bench's
+    homepage: ClassVar[str] = ""
     examples: ClassVar[tuple[str, ...]] = (
         "agl-bench build synthetic",
         "agl-bench build synthetic --grid 10",

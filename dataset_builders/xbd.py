@@ -390,6 +390,17 @@ class XbdBuilder:
 
     name: ClassVar[str] = "xbd"
     summary: ClassVar[str] = "xBD pre/post-disaster pairs with damage labels (needs --source)"
+    licence: ClassVar[str] = "CC BY-NC-SA 4.0 under the xView2 terms (Maxar Open Data imagery)"
+    licence_id: ClassVar[str] = "cc-by-nc-sa-4.0"
+    citation: ClassVar[str] = """@inproceedings{gupta2019creating,
+  title     = {Creating xBD: A Dataset for Assessing Building Damage from Satellite Imagery},
+  author    = {Gupta, Ritwik and Goodman, Bryce and Patel, Nirav and Hosfelt, Ricky and
+               Sajeev, Sandra and Heim, Eric and Doshi, Jigar and Lucas, Keane and
+               Choset, Howie and Gaston, Matthew},
+  booktitle = {CVPR Workshops},
+  year      = {2019}
+}"""
+    homepage: ClassVar[str] = "https://xview2.org"
     examples: ClassVar[tuple[str, ...]] = (
         "agl-bench build xbd --source ~/data/xBD                 # xbd_disaster: observe post",
         "agl-bench build xbd --source ~/data/xBD --observe pre   # xbd_pre, same episodes",

@@ -1,22 +1,30 @@
-"""``agl-bench export``: a Hugging Face DatasetDict that ``datasets.load_from_disk`` reads back."""
+"""``agl-bench export``: configs ``areas`` / ``episodes`` with standard split names, image
+features filled, nested ``meta``, and a dataset card; read back with the ``datasets`` library."""
 
 from __future__ import annotations
 
-import io
 import json
 from pathlib import Path
 
 import datasets
 import numpy as np
 import pytest
+from huggingface_hub import DatasetCard
 
-from agl_bench.areas import read_image
+from agl_bench.areas import AreaStore, read_image
 from agl_bench.cli import main
-from agl_bench.dataset_builders.export import export_manifest
+from agl_bench.dataset_builders.export import export_manifest, meta_feature, push_to_hub
 from agl_bench.dataset_builders.mmgag import MmgagBuilder
+from agl_bench.dataset_builders.synthetic import SyntheticBuilder
 from agl_bench.dataset_builders.xbd import XbdBuilder
 from agl_bench.errors import AglError
 from agl_bench.manifest import load_manifest
+
+
+def _hub_load(folder: Path, config: str) -> datasets.DatasetDict:
+    """``load_dataset`` on the export folder, as from the Hub; its cache inside the folder's
+    parent (the test's own folder)."""
+    return datasets.load_dataset(str(folder), config, cache_dir=str(folder.parent / "hf-cache"))
 
 
 @pytest.fixture(scope="module")
@@ -31,36 +39,138 @@ def _pixels(image: object) -> np.ndarray:
     return np.asarray(image.convert("RGB"))  # type: ignore[attr-defined]
 
 
-def test_export_mmgag_round_trip(mmgag_manifest: Path, tmp_path: Path) -> None:
+def test_synthetic_export_has_standard_splits_patches_and_a_card(
+    manifest_path: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "hf"
+    tables = export_manifest(manifest_path, out, progress=False)
+    m = load_manifest(manifest_path)
+    assert set(tables) == {"areas", "episodes"}
+    assert sorted(p.name for p in out.iterdir()) == [
+        "README.md",
+        "agl_manifest.json",
+        "areas",
+        "episodes",
+    ]
+    areas = datasets.load_from_disk(str(out / "areas"))
+    assert list(areas) == ["train", "validation", "test"]
+    assert [areas[s].split for s in areas] == ["train", "validation", "test"]
+    assert [areas[s].num_rows for s in areas] == [4, 3, 6]
+    feats = areas["test"].features
+    assert isinstance(feats["image"], datasets.Image)
+    assert isinstance(feats["patches"], datasets.List)
+    assert isinstance(feats["patches"].feature, datasets.Image)
+    row = areas["test"][0]
+    area = m.areas("test")[row["area_id"]]
+    assert row["split"] == "test" and len(row["patches"]) == 25
+    cells = AreaStore(m).cells(area.area_id)
+    for k in (0, 7, 24):  # row-major: patch 7 is row 1, column 2
+        assert np.array_equal(_pixels(row["patches"][k]), cells[k // 5, k % 5])
+    assert np.array_equal(_pixels(row["image"]), read_image(m, area.image or ""))
+    # meta: nested features, not a JSON string
+    assert isinstance(feats["meta"], dict) and isinstance(feats["meta"]["seed"], datasets.Value)
+    assert row["meta"]["seed"] == area.meta["seed"]
+    assert row["meta"]["cells"][3]["dominant"] == area.meta["cells"][3]["dominant"]
+    # DatasetInfo: version from the manifest, licence and citation from the builder
+    info = areas["test"].info
+    assert str(info.version) == "1.0.0" and info.config_name == "areas"
+    assert info.license.startswith("mit: ") and "sarkar2024gomaa" in info.citation
+    assert m.sha256 in info.description
+    assert json.loads((out / "agl_manifest.json").read_text())["sha256"] == m.sha256
+
+    # The Hub's way in: the card's configs, read by load_dataset from the folder.
+    episodes = _hub_load(out, "episodes")
+    assert list(episodes) == ["validation", "test"] and episodes["test"].split == "test"
+    first = m.episodes("test")[0]
+    got = episodes["test"][0]
+    assert (got["episode_id"], got["goal"], got["distance"]) == (
+        first.episode_id,
+        list(first.goal),
+        first.distance,
+    )
+    hub_areas = _hub_load(out, "areas")
+    assert hub_areas["validation"].split == "validation"
+    assert hub_areas["test"].features == feats
+
+    card = DatasetCard.load(out / "README.md")
+    assert card.data.license == "mit"
+    configs = {c["config_name"]: c for c in card.data.configs}
+    assert set(configs) == {"areas", "episodes"}
+    assert [f["split"] for f in configs["areas"]["data_files"]] == ["train", "validation", "test"]
+    assert {i["config_name"] for i in card.data.dataset_info} == {"areas", "episodes"}
+    text = card.text
+    assert m.sha256 in text and "| version | 1 (the manifest's" in text
+    assert "## Licence" in text and "MIT: the generated images" in text
+    assert "@inproceedings{sarkar2024gomaa" in text
+    params = json.loads(text.split("## Builder parameters\n\n```json\n")[1].split("```")[0])
+    assert params == m.doc["builder"]["params"]
+    assert "| `episodes` | `test` | 150 |" in text
+
+
+def test_the_version_comes_from_the_manifest(tmp_path: Path) -> None:
+    builder = SyntheticBuilder(grid=5, n_train=0, n_val=0, n_test=1, cell_px=16, version=3)
+    path, _ = builder.build(tmp_path / "m", progress=False)
+    tables = export_manifest(path, tmp_path / "hf", progress=False, patches=False)
+    assert set(tables["areas"]) == {"test"}
+    test = tables["areas"]["test"]
+    assert str(test.info.version) == "3.0.0" and test[0]["patches"] is None
+    assert (
+        "| version | 3 (the manifest's; `datasets` version 3.0.0) |"
+        in (tmp_path / "hf" / "README.md").read_text()
+    )
+
+
+def test_export_mmgag_keeps_its_stored_patches_and_ground_photos(
+    mmgag_manifest: Path, tmp_path: Path
+) -> None:
     export_manifest(mmgag_manifest, tmp_path / "hf", progress=False)
-    dd = datasets.load_from_disk(str(tmp_path / "hf"))
     m = load_manifest(mmgag_manifest)
-    assert set(dd) == {"test_areas", "test_episodes", "ground_photos"}
-    assert dd["test_areas"].num_rows == 3 and dd["test_episodes"].num_rows == 75
-    row = dd["test_areas"][0]
+    areas = datasets.load_from_disk(str(tmp_path / "hf" / "areas"))
+    assert list(areas) == ["test"] and areas["test"].split == "test"
+    row = areas["test"][0]
     area = m.areas("test")[row["area_id"]]
     assert len(row["patches"]) == 121 and row["image"] is None
     assert np.array_equal(_pixels(row["patches"][60]), read_image(m, area.patches[60]))
-    assert json.loads(row["meta"]) == area.meta
-    ep = dd["test_episodes"][0]
-    first = m.episodes("test")[0]
-    assert ep["window"] == list(first.window) and ep["text"] == first.text
-    assert ep["ground"] in dd["ground_photos"]["path"]
-    assert m.sha256 in dd["test_areas"].info.description
-    assert json.loads((tmp_path / "hf" / "agl_manifest.json").read_text())["sha256"] == m.sha256
+    assert row["meta"]["caption"] == area.meta["caption"] and row["meta"]["gsd_m"] == 0.6
+    assert row["meta"]["centre"] == [5, 5]
+    episodes = _hub_load(tmp_path / "hf", "episodes")
+    photos = _hub_load(tmp_path / "hf", "ground_photos")
+    ep = episodes["test"][0]
+    assert ep["window"] == list(m.episodes("test")[0].window)
+    assert ep["ground"] in photos["test"]["path"]
+    card = DatasetCard.load(tmp_path / "hf" / "README.md")
+    assert card.data.license == "other" and card.data.license_name == "mmgag-terms"
+    assert "dataset card of the release" in card.data.license_details
+    assert "Gomaa-Geo/MM-GAG" in card.text and "ground_photos" in card.text
+    assert "dataset card of the release" in areas["test"].info.license
 
 
-def test_export_xbd_keeps_goal_images(xbd_data: Path, tmp_path: Path, capsys) -> None:
+def test_export_xbd_from_the_command_line(xbd_data: Path, tmp_path: Path, capsys) -> None:
     path, _ = XbdBuilder(source=str(xbd_data), cell_px=20).build(tmp_path / "m", progress=False)
-    assert main(["export", str(path), "--to", str(tmp_path / "hf"), "--quiet"]) == 0
-    assert "exported" in capsys.readouterr().out
-    dd = datasets.load_from_disk(str(tmp_path / "hf"))
-    row = dd["test_areas"][0]
+    out = tmp_path / "hf"
+    assert main(["export", str(path), "--to", str(out), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "exported" in printed and "episodes       validation      25 rows" in printed
     m = load_manifest(path)
+    areas = datasets.load_from_disk(str(out / "areas"))
+    row = areas["test"][0]
     area = m.areas("test")[row["area_id"]]
     assert np.array_equal(_pixels(row["goal_image"]), read_image(m, area.goal_image or ""))
-    assert row["patches"] is None and dd["val_episodes"].num_rows == 25
-    assert "train_episodes" not in dd
+    assert len(row["patches"]) == 25
+    assert row["meta"]["buildings"] == area.meta["buildings"]
+    assert (
+        row["meta"]["cells"][2]["damage"]["destroyed"]
+        == 1
+        == area.meta["cells"][2]["damage"]["destroyed"]
+    )
+    episodes = datasets.load_from_disk(str(out / "episodes"))
+    assert list(episodes) == ["validation", "test"]  # no train episodes: tasks drawn at run time
+    card = DatasetCard.load(out / "README.md")
+    assert card.data.license == "cc-by-nc-sa-4.0" and "gupta2019creating" in card.text
+    again = ["export", str(path), "--to", str(out), "--quiet", "--overwrite", "--no-patches"]
+    assert main(again) == 0
+    capsys.readouterr()
+    assert datasets.load_from_disk(str(out / "areas"))["test"][0]["patches"] is None
 
 
 def test_export_refuses_a_non_empty_folder(mmgag_manifest: Path, tmp_path: Path) -> None:
@@ -68,8 +178,17 @@ def test_export_refuses_a_non_empty_folder(mmgag_manifest: Path, tmp_path: Path)
     (tmp_path / "busy" / "keep.txt").write_text("x")
     with pytest.raises(AglError, match="--overwrite"):
         export_manifest(mmgag_manifest, tmp_path / "busy", progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith("hf")) == ["busy"]
     export_manifest(mmgag_manifest, tmp_path / "busy", overwrite=True, progress=False)
     assert not (tmp_path / "busy" / "keep.txt").exists()
-    buffer = io.StringIO()
-    print(datasets.load_from_disk(str(tmp_path / "busy")), file=buffer)
-    assert "test_areas" in buffer.getvalue()
+    assert (tmp_path / "busy" / "README.md").exists()
+    with pytest.raises(AglError, match="not an agl-bench export"):
+        push_to_hub(tmp_path / "hf-nothing", "me/x")  # refused before any network
+
+
+def test_meta_of_mixed_types_falls_back_to_json_text() -> None:
+    feature, note = meta_feature([{"a": 1, "b": {}}, {"a": 2.5, "b": None}])
+    assert feature == {"a": datasets.Value("float64"), "b": datasets.Value("null")}
+    assert note is None
+    feature, note = meta_feature([{"a": 1}, {"a": "one"}])
+    assert feature == datasets.Value("string") and note and "mixed types" in note
