@@ -14,9 +14,16 @@ from pathlib import Path
 from typing import Any
 
 from agl_bench import __version__
+from agl_bench.cli_support import (
+    AglArgumentParser,
+    LazySubParsersAction,
+    print_json,
+    refuse_overwrite,
+)
 from agl_bench.errors import AglError
 
 Handler = Callable[[argparse.Namespace], int]
+JSON_HELP = "print one JSON object instead of the table (keys: README, Output for scripts)"
 
 #: Modules that add subcommands with ``add_subcommands(sub, make_parser)``; each imports nothing
 #: heavy at module level.
@@ -108,6 +115,17 @@ def cmd_verify(args: argparse.Namespace) -> int:
     from agl_bench.manifest import verify_manifest
 
     report = verify_manifest(args.manifest)
+    if args.json:
+        print_json(
+            {
+                "ok": bool(report.ok),
+                "path": str(report.path),
+                "n_files": report.n_files,
+                "sha256": report.sha256,
+                "problems": list(report.problems),
+            }
+        )
+        return 0 if report.ok else 1
     if report.ok:
         print(f"OK: {report.path} ({report.n_files} files, sha256 {report.sha256})")
         return 0
@@ -122,9 +140,18 @@ def cmd_datasets(args: argparse.Namespace) -> int:
     from agl_bench.datasets import DATASETS, manifests_dir
     from agl_bench.tables import table
 
-    print(table(["dataset", "builder"], [[e.name, e.summary] for e in DATASETS.entries()]))
     root = manifests_dir()
     built = sorted(root.glob("*/manifest.json")) if root.exists() else []
+    if args.json:
+        print_json(
+            {
+                "datasets": [{"name": e.name, "summary": e.summary} for e in DATASETS.entries()],
+                "manifests_dir": str(root),
+                "manifests": [{"id": p.parent.name, "path": str(p.parent)} for p in built],
+            }
+        )
+        return 0
+    print(table(["dataset", "builder"], [[e.name, e.summary] for e in DATASETS.entries()]))
     print(f"\nbuilt manifests in {root}:" if built else f"\nno manifest built yet in {root}")
     for p in built:
         print(f"  {p.parent.name}")
@@ -168,11 +195,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     from agl_bench.runner import run_agent
     from agl_bench.tables import header_line, results_table, trials_line
 
+    out = args.out or "results.json"
+    refuse_overwrite(out, args.force)  # before the agent is built or anything evaluated
     kwargs = {"checkpoint": args.checkpoint} if args.checkpoint else {}
     agent = make_agent(args.agent, **kwargs)  # unknown names fail here, before any build
     manifest, budget, distances = _manifest_and_protocol(args)
-    if args.out and Path(args.out).is_dir():
-        raise AglError(f"--out {args.out} is a folder; give a file name such as results.json")
     doc = run_agent(
         agent,
         manifest,
@@ -189,7 +216,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(header_line(doc))
     print(results_table(doc))
     print(trials_line(doc))
-    out = args.out or "results.json"
     write_results(out, doc)
     print(f"wrote {out} ({len(doc['episodes'])} episode records)")
     return 0
@@ -346,6 +372,11 @@ def cmd_reference(args: argparse.Namespace) -> int:
         return _reference_pooled(args, track, grid, budget, distances)
     if args.agent == "random":
         sr = random_walk_sr(grid, budget, distances)
+        if args.json:
+            pairs = {str(d): len(grid.pairs_at(d)) for d in sr}
+            mean = sum(sr.values()) / len(sr)
+            print_json(_reference_doc(args, track, grid, budget, distances, pairs, sr, mean))
+            return 0
         rows = [[d, len(grid.pairs_at(d)), f"{v:.4f}"] for d, v in sr.items()]
         rows.append(["mean", "", f"{sum(sr.values()) / len(sr):.4f}"])
         print(f"exact SR of the uniform-valid-action random walk, {grid.label()}, B={budget}")
@@ -354,6 +385,12 @@ def cmd_reference(args: argparse.Namespace) -> int:
         return 0
     kwargs = {"max_states": args.max_states} if args.max_states is not None else {}
     ref = blind_reference(grid, budget, distances, **kwargs)
+    if args.json:
+        pairs = {str(d): len(grid.pairs_at(d)) for d in ref.sr}
+        print_json(
+            _reference_doc(args, track, grid, budget, distances, pairs, ref.sr, ref.mean, ref)
+        )
+        return 0
     what = "exact" if ref.exact else "bound"
     print(f"blind reference ({what}), {grid.label()}, B={budget}: the best SR of an agent that")
     print("never looks at a patch or the goal (one fixed path per start); C uniform, pairs uniform")
@@ -376,6 +413,37 @@ def cmd_reference(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reference_doc(
+    args: argparse.Namespace,
+    track: Any,
+    grid: Any,
+    budget: int,
+    distances: Sequence[int],
+    pairs: dict[Any, int],
+    sr: dict[Any, float],
+    mean: float,
+    blind: Any = None,
+) -> dict[str, Any]:
+    """``reference --json``: the keys documented under "Output for scripts" in the README."""
+    upper = dict(blind.upper) if blind is not None and blind.upper else None
+    return {
+        "reference": args.agent,
+        "track": track.name,
+        "grid": [grid.rows, grid.cols],
+        "budget": budget,
+        "distances": list(distances),
+        "aggregation": track.aggregation,
+        "by": "bin" if track.pooled else "distance",
+        "exact": True if blind is None else bool(blind.exact),
+        "sr": {str(k): float(v) for k, v in sr.items()},
+        "pairs": {str(k): int(v) for k, v in pairs.items()},
+        "mean": float(mean),
+        "upper": {str(k): float(v) for k, v in upper.items()} if upper else None,
+        "upper_mean": None if blind is None or blind.upper_mean is None else blind.upper_mean,
+        "method": None if blind is None else blind.method,
+    }
+
+
 def _reference_pooled(
     args: argparse.Namespace, track: Any, grid: Any, budget: int, distances: tuple[int, ...]
 ) -> int:
@@ -394,6 +462,12 @@ def _reference_pooled(
     )
     if args.agent == "random":
         per_bin = random_walk_bins(grid, budget, bins)
+        if args.json:
+            pooled = random_walk_pooled(grid, budget, distances)
+            print_json(
+                _reference_doc(args, track, grid, budget, distances, n_pairs, per_bin, pooled)
+            )
+            return 0
         rows = [[label, n_pairs[label], f"{per_bin[label]:.4f}"] for label in bins]
         rows.append(["pooled", total, f"{random_walk_pooled(grid, budget, distances):.4f}"])
         print(f"exact SR of the uniform-valid-action random walk, {where}")
@@ -403,6 +477,11 @@ def _reference_pooled(
     kwargs = {"max_states": args.max_states} if args.max_states is not None else {}
     ref = blind_reference(grid, budget, distances, objective=track.aggregation, **kwargs)
     per_bin = ref.bin_sr(bins)
+    if args.json:
+        doc = _reference_doc(args, track, grid, budget, distances, n_pairs, per_bin, ref.mean, ref)
+        doc["upper"] = ref.bin_upper(bins) if not ref.exact else None
+        print_json(doc)
+        return 0
     what = "exact" if ref.exact else "bound"
     print(f"blind reference ({what}), {where}:")
     print("the best SR of an agent that never looks at a patch or the goal (one fixed path per")
@@ -429,6 +508,13 @@ def cmd_agents(args: argparse.Namespace) -> int:
     from agl_bench.tables import table
 
     problems = load_plugins()
+    if args.json:
+        agents = [
+            {"name": e.name, "origin": e.origin, "target": e.target, "summary": describe(e.name)}
+            for e in AGENTS.entries()
+        ]
+        print_json({"agents": agents, "warnings": problems})
+        return 0
     rows = [[e.name, e.origin, describe(e.name)] for e in AGENTS.entries()]
     print(table(["agent", "from", "what it is"], rows, "lll"))
     for problem in problems:
@@ -443,6 +529,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from agl_bench.runner import run_agent
     from agl_bench.tables import blind_of, f3, f4, table
 
+    if args.out:
+        refuse_overwrite(args.out, args.force)
     agent = make_agent(args.agent)
     manifest, _, _ = _manifest_and_protocol(args)
     distance = args.distance
@@ -504,8 +592,28 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 # -- parser ---------------------------------------------------------------------------------------
+def _builder_loader(name: str) -> Callable[[argparse.ArgumentParser], None]:
+    """Fill the ``build NAME`` parser in from the builder class (imported only now)."""
+
+    def load(bp: argparse.ArgumentParser) -> None:
+        from agl_bench.datasets import DATASETS
+
+        try:
+            builder_cls = DATASETS.get(name)
+        except AglError as exc:  # one broken builder must not take the whole CLI down
+            bp.set_defaults(func=_unavailable, reason=str(exc))
+            return
+        entry = DATASETS.entry(name)
+        bp.description = (builder_cls.__doc__ or entry.summary).strip().splitlines()[0]
+        bp.epilog = _examples(*getattr(builder_cls, "examples", (f"agl-bench build {name}",)))
+        builder_cls.add_arguments(bp)
+        bp.set_defaults(func=cmd_build, builder_cls=builder_cls)
+
+    return load
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = AglArgumentParser(
         prog="agl-bench",
         description="Active geo-localization benchmark: build manifests, run agents, score them.",
         epilog=_examples(
@@ -533,37 +641,45 @@ def build_parser() -> argparse.ArgumentParser:
             "agl-bench build DATASET --help               # a builder's own flags",
         ],
     )
-    builders = p.add_subparsers(dest="dataset", metavar="DATASET")
+    # Builders load lazily: listing them (`build --help`, `--help`) imports none of them.
+    builders: Any = p.add_subparsers(dest="dataset", metavar="DATASET", action=LazySubParsersAction)
     from agl_bench.datasets import DATASETS
 
     for entry in DATASETS.entries():
-        try:
-            builder_cls = DATASETS.get(entry.name)
-        except AglError as exc:  # one broken builder must not take the whole CLI down
-            bp = builders.add_parser(entry.name, help=f"{entry.summary} (unavailable)")
-            bp.set_defaults(func=_unavailable, reason=str(exc))
-            continue
-        bp = builders.add_parser(
+        builders.add_lazy(
             entry.name,
+            _builder_loader(entry.name),
             help=entry.summary,
-            description=(builder_cls.__doc__ or entry.summary).strip().splitlines()[0],
-            epilog=_examples(*getattr(builder_cls, "examples", (f"agl-bench build {entry.name}",))),
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
-        builder_cls.add_arguments(bp)
-        bp.set_defaults(func=cmd_build, builder_cls=builder_cls)
 
     p = _parser(
         sub,
         "verify",
         "recompute a manifest's hashes and name the first file that differs",
-        ["agl-bench verify ~/.agl-bench/manifests/synthetic-5x5-v1"],
+        [
+            "agl-bench verify ~/.agl-bench/manifests/synthetic-5x5-v1",
+            "agl-bench verify ~/.agl-bench/manifests/synthetic-5x5-v1 --json",
+        ],
     )
     p.add_argument("manifest", help="manifest folder")
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help=JSON_HELP,
+    )
     p.set_defaults(func=cmd_verify)
 
     p = _parser(
-        sub, "datasets", "list dataset builders and built manifests", ["agl-bench datasets"]
+        sub,
+        "datasets",
+        "list dataset builders and built manifests",
+        ["agl-bench datasets", "agl-bench datasets --json"],
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help=JSON_HELP,
     )
     p.set_defaults(func=cmd_datasets)
 
@@ -577,6 +693,7 @@ def build_parser() -> argparse.ArgumentParser:
             "agl-bench run --agent random --grid 10 --budget 20 --trials 5",
             "agl-bench run --agent random --modality text --split val",
             "agl-bench run --agent random --track search   # synthetic-search-8x8-v1, B=14",
+            "agl-bench run --agent random --force          # overwrite results.json",
         ],
     )
     p.add_argument("--agent", required=True, help="agent name (see `agl-bench agents`)")
@@ -591,6 +708,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="evaluator: batched when the agent can (auto), or the plain gym loop",
     )
     g.add_argument("--out", help="results file to write (default results.json)")
+    g.add_argument("--force", action="store_true", help="overwrite the results file if it exists")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.add_argument(
         "--checkpoint", metavar="DIR", help="checkpoint of a learned agent (default: the shipped)"
@@ -665,7 +783,13 @@ def build_parser() -> argparse.ArgumentParser:
             "agl-bench reference blind --grid 10 --budget 20 --distances 12-16",
             "agl-bench reference blind --track search        # 8x8, B=14: 14/63 = 0.2222",
             "agl-bench reference random --track search",
+            "agl-bench reference blind --json                # one JSON object",
         ],
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help=JSON_HELP,
     )
     p.add_argument(
         "agent",
@@ -697,7 +821,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_reference, reference_parser=p)
 
-    p = _parser(sub, "agents", "list the agents (built-in and plug-ins)", ["agl-bench agents"])
+    p = _parser(
+        sub,
+        "agents",
+        "list the agents (built-in and plug-ins)",
+        ["agl-bench agents", "agl-bench agents --json"],
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help=JSON_HELP,
+    )
     p.set_defaults(func=cmd_agents)
 
     p = _parser(
@@ -718,6 +852,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trials", type=int, default=None, help="trials (default 5 if stochastic)")
     p.add_argument("--seed", type=int, default=0, help="seed of trial 0")
     p.add_argument("--out", help="JSON file for the sweep")
+    p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.set_defaults(func=cmd_sweep)
     # Commands contributed by the leaderboard, dataset and encoder packages.
     for module in PLUGGED_COMMANDS:

@@ -27,6 +27,19 @@ def cmd_submit(args: argparse.Namespace) -> int:
                 "--reproduce; run `agl-bench submit RESULTS.json` separately"
             )
         manifest, board, added = register_manifest(args.register_manifest, args.leaderboard)
+        if args.json:
+            from agl_bench.cli_support import print_json
+
+            print_json(
+                {
+                    "action": "registered" if added else "already-known",
+                    "written": bool(added),
+                    "manifest_id": manifest.id,
+                    "manifest_sha256": manifest.sha256,
+                    "leaderboard": str(board),
+                }
+            )
+            return 0
         state = "registered" if added else "already known (nothing changed)"
         print(f"{manifest.id} ({manifest.sha256[:12]}): {state}\n  leaderboard {board}")
         return 0
@@ -46,6 +59,26 @@ def cmd_submit(args: argparse.Namespace) -> int:
         reproduce=args.reproduce,
         checkpoint=args.checkpoint,
     )
+    if args.json:
+        from agl_bench.cli_support import print_json
+
+        if outcome.upgraded:
+            action = "upgraded" if outcome.written else "would-upgrade"
+        else:
+            action = "accepted" if outcome.written else "checked"
+        print_json(
+            {
+                "action": action,
+                "written": bool(outcome.written),
+                "rank": outcome.rank,
+                "of": outcome.of,
+                "tier": outcome.entry.get("tier", "self-reported"),
+                "entry": outcome.entry,
+                "leaderboard": str(outcome.board),
+                "notes": list(outcome.notes),
+            }
+        )
+        return 0
     for note in outcome.notes:
         print(f"note: {note}", file=sys.stderr)
     e = outcome.entry
@@ -110,6 +143,7 @@ def add_subcommands(sub: Any, make_parser: MakeParser) -> None:
             "agl-bench submit ppo.json --reproduce --checkpoint downloaded/ppo",
             "agl-bench submit results.json --manifest ~/manifests/synthetic-5x5-v1",
             "agl-bench submit --register-manifest synthetic-10x10-v1   # maintainers",
+            "agl-bench submit results.json --dry-run --json   # one JSON object",
         ],
     )
     p.add_argument("results", nargs="?", help="results file written by `agl-bench run`")
@@ -146,6 +180,11 @@ def add_subcommands(sub: Any, make_parser: MakeParser) -> None:
         "--register-manifest",
         metavar="PATH|ID",
         help="instead of submitting: verify a manifest and add it to the known dataset versions",
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON object (action, written, rank, of, tier, entry, leaderboard, notes)",
     )
     p.set_defaults(func=cmd_submit)
 

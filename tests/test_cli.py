@@ -141,8 +141,16 @@ def test_tampered_manifest_is_refused_and_nothing_is_written(
     episodes.write_text(episodes.read_text().replace('"distance":4', '"distance":4 ', 1))
     out_file = tmp_path / "r.json"
     out_file.write_text("keep me")
-    code, _, err = run(
-        capsys, "run", "--agent", "random", "--manifest", str(copy), "--out", str(out_file)
+    code, _, err = run(  # --force: even allowed to overwrite, a failed run writes nothing
+        capsys,
+        "run",
+        "--agent",
+        "random",
+        "--manifest",
+        str(copy),
+        "--out",
+        str(out_file),
+        "--force",
     )
     assert code == 1 and "modified after it was built" in err
     assert out_file.read_text() == "keep me"
