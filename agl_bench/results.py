@@ -22,6 +22,7 @@ Top-level keys (``ResultsDoc``):
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import subprocess
@@ -32,7 +33,7 @@ from typing import Any, TypedDict
 
 from agl_bench import __version__
 from agl_bench.errors import ResultsError
-from agl_bench.io import atomic_write_json, canonical_json, read_json, sha256_bytes
+from agl_bench.io import atomic_write_text, canonical_json, read_json, sha256_bytes
 
 RESULTS_SCHEMA_VERSION = 1
 REQUIRED = ("schema_version", "agent", "dataset", "protocol", "metrics", "episodes", "provenance")
@@ -96,9 +97,31 @@ def results_hash(doc: dict[str, Any]) -> str:
     return sha256_bytes(canonical_json(keep).encode("utf-8"))
 
 
+def results_json(doc: ResultsDoc | dict[str, Any]) -> str:
+    """The text of a results file: one top-level key per line, the small sections indented one
+    space per level, and each episode record on a line of its own.
+
+    Every episode record goes through the C JSON encoder (``json.dumps(..., indent=1)`` of the
+    whole document would run the pure-Python encoder over hundreds of thousands of records);
+    the sections whose size does not grow with the episodes keep ``indent=1``. The text parses to
+    the same document, so :func:`results_hash` and every reader are unaffected by the layout.
+    """
+    small = json.JSONEncoder(indent=1, ensure_ascii=False, allow_nan=False)
+    line = json.JSONEncoder(ensure_ascii=False, allow_nan=False, separators=(", ", ": "))
+    parts = []
+    for key, value in doc.items():
+        name = line.encode(str(key))
+        if key == "episodes" and isinstance(value, list) and value:
+            records = ",\n  ".join(map(line.encode, value))
+            parts.append(f" {name}: [\n  {records}\n ]")
+        else:
+            parts.append(f" {name}: " + small.encode(value).replace("\n", "\n "))
+    return "{\n" + ",\n".join(parts) + "\n}\n"
+
+
 def write_results(path: str | os.PathLike[str], doc: ResultsDoc | dict[str, Any]) -> None:
-    """Write atomically (temp file, then rename)."""
-    atomic_write_json(path, doc, indent=1)
+    """Write :func:`results_json` atomically (temp file, then rename)."""
+    atomic_write_text(path, results_json(doc))
 
 
 def load_results(path: str | os.PathLike[str]) -> dict[str, Any]:
