@@ -146,6 +146,7 @@ class EmbeddingCache:
 
     Attributes:
         encoded: Items encoded by this object (0 on a run that found everything cached).
+        reused: Items read from the cache instead of encoded, each counted once per object.
         hits, misses: Cache files found valid / (re)computed.
     """
 
@@ -155,8 +156,18 @@ class EmbeddingCache:
         self.progress = progress
         self.folder = self.root / str(encoder.encoder_id)
         self.encoded = 0
+        self.reused = 0
         self.hits = 0
         self.misses = 0
+        self._counted: set[Any] = set()  # items already in `encoded` or `reused`
+
+    def _tally(self, keys: Sequence[Any], encoded: bool = False, size: int = 1) -> None:
+        """Count items (by key; ``size`` items per key) as read from the cache, or mark them as
+        encoded here, so that nothing is counted twice."""
+        new = [k for k in dict.fromkeys(keys) if k not in self._counted]
+        self._counted.update(new)
+        if not encoded:
+            self.reused += size * len(new)
 
     # -- cells -----------------------------------------------------------------------------------
     def manifest_folder(self, manifest: Manifest) -> Path:
@@ -183,15 +194,19 @@ class EmbeddingCache:
             "shapes": [list(a.cells) for a in areas.values()],
         }
         found = self._read_cells(folder, stem, keys)
+        items, rows = [(str(folder), stem)], sum(h * w for h, w in keys["shapes"])
         if found is not None:
             self.hits += 1
+            self._tally(items, size=rows)
             return found
         with folder_lock(folder):
             found = self._read_cells(folder, stem, keys)  # another run may have written it
             if found is not None:
                 self.hits += 1
+                self._tally(items, size=rows)
                 return found
             self.misses += 1
+            self._tally(items, encoded=True)
             self._write_encoder_json()
             vectors = self._encode_cells(manifest, split, which)
             _save_npy(folder / f"{stem}.npy", vectors)
@@ -262,6 +277,7 @@ class EmbeddingCache:
         table, vectors = self._read_keyed(folder, stem, dim)
         if all(k in table for k in keys):
             self.hits += 1
+            self._tally([(str(folder), stem, k) for k in keys])
             return self._gather(table, vectors, keys, dim)
         with folder_lock(folder):
             table, vectors = self._read_keyed(folder, stem, dim)
@@ -271,6 +287,8 @@ class EmbeddingCache:
             unique: dict[str, int] = {}
             for i in missing:
                 unique.setdefault(keys[i], i)
+            self._tally([(str(folder), stem, k) for k in unique], encoded=True)
+            self._tally([(str(folder), stem, k) for k in keys])
             if unique:
                 self.misses += 1
                 self._write_encoder_json()

@@ -18,7 +18,8 @@ import argparse
 import difflib
 import json
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -146,3 +147,43 @@ class LazySubParsersAction(argparse._SubParsersAction):
         if values and values[0] in self.choices:
             self.load(values[0])
         super().__call__(parser, namespace, values, option_string)
+
+
+@contextmanager
+def quiet_libraries(active: bool = True) -> Iterator[None]:
+    """Silence the progress bars of the libraries a command loads (``--quiet``), then restore.
+
+    transformers' "Loading weights" bar follows huggingface_hub's progress-bar switch (read when
+    transformers is first imported, so it is set before); ``TQDM_DISABLE`` covers any other
+    tqdm bar. Everything is put back afterwards, so a caller in the same process (a test, a
+    notebook) keeps its bars.
+    """
+    if not active:
+        yield
+        return
+    import os
+
+    saved = os.environ.get("TQDM_DISABLE")
+    os.environ["TQDM_DISABLE"] = "1"
+    hub: Any = None
+    with suppress(ImportError):  # without the encoders extra there is nothing to silence
+        from huggingface_hub import utils as hub
+    hub_was_on = hub is not None and not hub.are_progress_bars_disabled()
+    if hub_was_on:
+        hub.disable_progress_bars()
+    tf = sys.modules.get("transformers.utils.logging")
+    tf_was_on = tf is None or tf.is_progress_bar_enabled()
+    if tf is not None:
+        tf.disable_progress_bar()
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop("TQDM_DISABLE", None)
+        else:
+            os.environ["TQDM_DISABLE"] = saved
+        if hub_was_on:
+            hub.enable_progress_bars()
+        tf = sys.modules.get("transformers.utils.logging")
+        if tf is not None and tf_was_on:
+            tf.enable_progress_bar()

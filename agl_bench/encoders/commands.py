@@ -26,6 +26,13 @@ def _add_device(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_embed(args: argparse.Namespace) -> int:
+    from agl_bench.cli_support import quiet_libraries
+
+    with quiet_libraries(args.quiet):  # also transformers' / huggingface_hub's bars
+        return _embed(args)
+
+
+def _embed(args: argparse.Namespace) -> int:
     from agl_bench.cache import EmbeddingCache, SplitEmbeddings
     from agl_bench.datasets import resolve_manifest
     from agl_bench.encoders.base import make_encoder
@@ -52,13 +59,20 @@ def cmd_embed(args: argparse.Namespace) -> int:
         f"{manifest.id} with encoder {encoder.describe()}\n"
         f"  cache   {cache.manifest_folder(manifest)}\n"
         f"  splits  {', '.join(splits)}; goals: {', '.join(modalities)}\n"
-        f"  encoded {cache.encoded} items ({cache.hits} cached, {cache.misses} computed) "
-        f"in {seconds:.1f} s"
+        f"  items   {cache.encoded} encoded, {cache.reused} read from the cache "
+        f"({cache.misses} cache file(s) written, {cache.hits} found) in {seconds:.1f} s"
     )
     return 0
 
 
 def cmd_train_default(args: argparse.Namespace) -> int:
+    from agl_bench.cli_support import quiet_libraries
+
+    with quiet_libraries(args.quiet):  # also transformers' / huggingface_hub's bars
+        return _train_default(args)
+
+
+def _train_default(args: argparse.Namespace) -> int:
     from agl_bench.datasets import resolve_manifest
     from agl_bench.encoders.train import train_default
 
@@ -84,6 +98,13 @@ def cmd_train_default(args: argparse.Namespace) -> int:
 
 
 def cmd_train_satellite(args: argparse.Namespace) -> int:
+    from agl_bench.cli_support import quiet_libraries
+
+    with quiet_libraries(args.quiet):  # also transformers' / huggingface_hub's bars
+        return _train_satellite(args)
+
+
+def _train_satellite(args: argparse.Namespace) -> int:
     from agl_bench.datasets import resolve_manifest
     from agl_bench.encoders.openclip import OpenClipEncoder
     from agl_bench.encoders.train import satellite_pairs, train_satellite
@@ -147,7 +168,11 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
         "--modality", action="append", help="goal modality to embed (repeatable; default: all)"
     )
     p.add_argument("--cache-dir", default=None, help="cache folder (default: DATA_HOME/embeddings)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no progress bars (the weight-loading bars of transformers and huggingface_hub too)",
+    )
     _add_device(p)
     p.set_defaults(func=cmd_embed)
 

@@ -109,7 +109,25 @@ def test_embed_cli_second_run_encodes_nothing(
         "--device",
         "cpu",
     ]
+    manifest = load_manifest(enc_manifest_path)
+    cells = sum(r * c for r, c in (a.cells for a in manifest.areas("test").values()))
+    texts = {t for a in manifest.areas("test").values() for t in a.cell_text or ()}
+    total = cells + len(texts)  # goal cells are the observed cells: one file serves both
     assert main(args) == 0
-    assert "encoded 0 items" not in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert f"items   {total} encoded, 0 read from the cache" in out
     assert main(args) == 0
-    assert "encoded 0 items" in capsys.readouterr().out
+    assert f"items   0 encoded, {total} read from the cache" in capsys.readouterr().out
+
+
+def test_embed_quiet_prints_no_progress_bar(enc_manifest_path: Path, tmp_path: Path) -> None:
+    """--quiet silences the weight-loading bars of transformers too (a fresh process: the text
+    model is loaded there for the first time)."""
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "agl_bench.cli", "embed", "--manifest", str(enc_manifest_path)]
+    cmd += ["--split", "test", "--modality", "text", "--device", "cpu", "--quiet"]
+    cmd += ["--cache-dir", str(tmp_path / "cache")]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    assert out.stderr == "" and "0 read from the cache" in out.stdout

@@ -169,6 +169,7 @@ def test_cli_train_satellite_then_embed(
     texts = {
         t for a in load_manifest(enc_manifest_path).areas("test").values() for t in a.cell_text
     }
-    assert f"encoded {50 + len(texts)} items" in capsys.readouterr().out  # cells + texts
+    out = capsys.readouterr().out  # cells + texts
+    assert f"items   {50 + len(texts)} encoded, 0 read from the cache" in out
     assert main(args) == 0
-    assert "encoded 0 items" in capsys.readouterr().out
+    assert f"items   0 encoded, {50 + len(texts)} read from the cache" in capsys.readouterr().out
