@@ -335,17 +335,25 @@ class LearnedAgent(Agent):
         return self.decide(feats, batch.action_mask, batch.steps)
 
 
-def sample_masked(logits: np.ndarray, mask: np.ndarray, rng: Any) -> np.ndarray:
+def sample_masked(
+    logits: np.ndarray, mask: np.ndarray, rng: Any, rows: np.ndarray | None = None
+) -> np.ndarray:
     """Actions from masked logits: sampled with ``rng`` (an
     :class:`~agl_bench.agents.base.EpisodeRandom`, one uniform per episode, or a numpy
-    ``Generator``), or the argmax when ``rng`` is None."""
+    ``Generator``), or the argmax when ``rng`` is None.
+
+    ``rows``: the logits are those of these episodes of ``rng`` only (the others have ended);
+    every stream still advances, so each episode draws the same numbers either way."""
     z = np.where(mask, logits.astype(np.float64), -np.inf)
     if rng is None:
         return z.argmax(axis=1)
     z = z - z.max(axis=1, keepdims=True)
     p = np.exp(z)
     p /= p.sum(axis=1, keepdims=True)
-    u = rng.random(1) if isinstance(rng, EpisodeRandom) else rng.random((len(p), 1))
+    if isinstance(rng, EpisodeRandom):
+        u = rng.random(1) if rows is None else rng.random(1)[rows]
+    else:
+        u = rng.random((len(p), 1))
     choice = (p.cumsum(axis=1) < u).sum(axis=1)
     # Guard against rounding: never pick a masked action.
     choice = np.minimum(choice, 3)

@@ -255,7 +255,7 @@ def evaluate(
     seed: int = 0,
     mode: str = "auto",
     episodes: Sequence[Episode] | None = None,
-    batch_size: int = 1 << 16,
+    batch_size: int | None = None,
     progress: bool = False,
     blank_observations: bool = False,
 ) -> Run:
@@ -272,7 +272,9 @@ def evaluate(
         seed: Seed of trial 0; trial ``t`` uses ``seed + t``.
         mode: ``auto`` (batched when the agent supports it), ``batched`` or ``gym``.
         episodes: Episodes to run instead of the split's (e.g. every pair of the grid).
-        batch_size: Episodes per chunk on the batched path (never changes a record).
+        batch_size: Episodes per chunk on the batched path (never changes a record; default:
+            the agent's ``eval_batch_size`` if it has one, else 65,536). Learned agents bound it
+            so that their activations stay small; chunks are evaluated one after another.
         progress: Show a progress bar.
         blank_observations: Replace every patch and goal by a blank one (zeros, empty text):
             the agent checker's leak test.
@@ -298,6 +300,8 @@ def evaluate(
         raise ProtocolError(f"no episodes to run in split {split!r}")
     if not wanted:
         wanted = tuple(sorted({e.distance for e in episodes}))
+    if batch_size is None:
+        batch_size = int(getattr(agent, "eval_batch_size", None) or 1 << 16)
     if batch_size < 1:
         raise ProtocolError(f"batch_size must be >= 1, got batch_size={batch_size}")
     n_trials = trials if trials is not None else (5 if agent.stochastic else 1)

@@ -69,7 +69,11 @@ def planner_spaces(width: int) -> tuple[Any, Any]:
 
 
 def planner_policy(width: int, hidden: list[int]) -> Any:
-    """The planner: actor and critic MLPs (Tanh) on the ``width``-long GASP latent."""
+    """The planner: actor and critic MLPs (Tanh) on the ``width``-long GASP latent.
+
+    Built only to receive a checkpoint's tensors, so SB3's orthogonal initialisation (QR
+    decompositions, about 2 s on 2 CPU cores, all overwritten by the load) is skipped.
+    """
     import torch
     from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
 
@@ -80,6 +84,7 @@ def planner_policy(width: int, hidden: list[int]) -> Any:
         lambda _: 0.0,
         net_arch={"pi": list(hidden), "vf": list(hidden)},
         activation_fn=torch.nn.Tanh,
+        ortho_init=False,
     )
 
 
@@ -117,6 +122,12 @@ class GomaaAgent(LearnedAgent):
     checkpoint_agent: ClassVar[str | None] = None
     #: Mask the goal token out of attention at test time (Mask-GOMAA).
     hide_goal: ClassVar[bool] = False
+    #: Episodes per chunk of the batched evaluator (:func:`agl_bench.evaluate.evaluate`):
+    #: bounded, so that the key/value cache and the activations stay in the CPU's caches.
+    eval_batch_size: ClassVar[int] = 1024
+    #: Stop computing episodes that have ended (False: the first release's behaviour, kept for
+    #: ``benchmarks/bench_gomaa.py``; the records are the same either way).
+    drop_finished: ClassVar[bool] = True
 
     def __init__(
         self,
@@ -259,12 +270,27 @@ class GomaaAgent(LearnedAgent):
 
     def reset_batch(self, batch: Any, seed: int) -> None:
         self.rng = batch.rng
+        self._rows = np.arange(batch.n)  # the episodes of the batch the context still holds
         self._begin(self.featuriser.batch_goals(batch))
 
     def act_batch(self, batch: Any) -> np.ndarray:
-        patches = self.featuriser.batch_patches(batch)
-        latent = self.context.latent(patches, batch.positions, batch.last_actions)
-        return self._choose(self.logits(latent), batch.action_mask)
+        """Actions of the episodes still running; the context drops the ones that ended (their
+        actions are ignored, 0 is returned for them). Every episode's random stream advances
+        as before, so the records are those of running every episode to the budget."""
+        rows = np.flatnonzero(batch.active) if self.drop_finished else np.arange(batch.n)
+        actions = np.zeros(batch.n, dtype=np.int64)
+        if len(rows) == 0:
+            return actions
+        if len(rows) < len(self._rows):  # ended episodes never run again: rows <= _rows
+            self.context.select(np.searchsorted(self._rows, rows))
+            self._rows = rows
+        patches = self.featuriser.batch_patches(batch)[rows]
+        latent = self.context.latent(patches, batch.positions[rows], batch.last_actions[rows])
+        logits = self.logits(latent)
+        mask = batch.action_mask[rows]
+        rng = self.rng if self.stochastic else None
+        actions[rows] = sample_masked(logits, mask, rng, rows=rows)
+        return actions
 
 
 class MaskGomaaAgent(GomaaAgent):

@@ -333,6 +333,17 @@ class Context:
         self.t += 1
         return hidden[:, -1]
 
+    def select(self, keep: np.ndarray) -> None:
+        """Keep only the episodes at ``keep`` (indices into the current ones, ascending): the
+        goal vectors and the key/value cache drop the others, so the transformer computes
+        nothing more for episodes that have ended."""
+        import torch
+
+        index = torch.as_tensor(np.asarray(keep, dtype=np.int64), device=self.device)
+        self.goal = self.goal.index_select(0, index)
+        if self.cache is not None:
+            self.cache.batch_select_indices(index)
+
 
 #: GASP pretraining defaults (the paper: Adam 1e-4, batch 1, 300 epochs on an A100; a CPU run
 #: needs larger batches and a larger step size to learn in minutes).

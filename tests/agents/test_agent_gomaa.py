@@ -283,3 +283,34 @@ def test_public_code_walks_stay_at_the_border_and_have_random_lengths() -> None:
     plain = sample_walks(cells, cells, Grid(5, 5), 9, 400, np.random.default_rng(0))
     assert "lengths" not in plain
     assert (np.abs(np.diff(plain["positions"], axis=1)).sum(axis=2) == 1).all()
+
+
+@pytest.mark.parametrize("name", ["gomaa", "mask-gomaa", "llm-geo"])
+def test_records_do_not_depend_on_chunks_or_on_dropping_ended_episodes(
+    name: str, trained: Path, tiny_manifest, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Bounded chunks and ended episodes dropped from the key/value cache give the very records
+    of one batch run to the budget (per-episode random streams), and the transformer then
+    computes one latent per step an episode actually takes."""
+    from agl_bench.agents.gomaa.gasp import Context
+
+    computed = []
+    latent = Context.latent
+
+    def counting(self: Any, obs: np.ndarray, *args: Any) -> Any:
+        computed.append(len(obs))
+        return latent(self, obs, *args)
+
+    monkeypatch.setattr(Context, "latent", counting)
+    folder = trained / "gasp" if name == "llm-geo" else trained
+    agent = make_agent(name, checkpoint=str(folder), encoder=TinyEncoder())
+    agent.drop_finished = False
+    whole = evaluate(agent, tiny_manifest, split="test", trials=2, seed=3, batch_size=1 << 16)
+    steps = sum(r["steps"] for r in whole.records)
+    assert sum(computed) > steps  # ended episodes were computed too
+    agent.drop_finished = True
+    for batch_size in (1 << 16, 16, 5):
+        computed.clear()
+        run = evaluate(agent, tiny_manifest, split="test", trials=2, seed=3, batch_size=batch_size)
+        assert run.records == whole.records, batch_size
+        assert sum(computed) == steps, batch_size
