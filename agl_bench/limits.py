@@ -62,6 +62,7 @@ CLI_BOUNDS: Mapping[str, tuple[float, float]] = {
     "areas_per_batch": (1, 10_000),
     "lr": (1e-12, 10.0),
     "max_nodata": (0.0, 1.0),
+    "dpi": (10, 2400),
 }
 #: Options holding a list of numbers in text (``4-8``, ``0,2,4``, ``300,50,50``): every number in
 #: them is bounded.

@@ -76,7 +76,7 @@ def test_an_unknown_extension_is_refused(runs: dict[str, Path], tmp_path: Path, 
     assert main(["plot", str(runs["random.json"]), "--out", str(tmp_path / "sr")]) == 1
     assert "no extension" in capsys.readouterr().err
     assert main(["plot", str(runs["random.json"]), "--out", str(tmp_path / "a.png"), "--dpi", "0"])
-    assert "--dpi 0" in capsys.readouterr().err
+    assert "--dpi=0 is outside" in capsys.readouterr().err
 
 
 def test_other_settings_get_their_own_panels(runs: dict[str, Path], tmp_path: Path, capsys) -> None:

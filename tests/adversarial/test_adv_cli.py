@@ -183,6 +183,9 @@ def numeric_options() -> list[tuple[str, Any]]:
     def walk(parser: argparse.ArgumentParser, path: str) -> Any:
         for action in parser._actions:
             if isinstance(action, argparse._SubParsersAction):
+                for name in list(action.choices):
+                    if hasattr(action, "load"):  # builders' flags are added on first use
+                        action.load(name)
                 for name, sub in action.choices.items():
                     yield from walk(sub, f"{path} {name}".strip())
             elif action.type in (int, float):
