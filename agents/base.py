@@ -23,7 +23,7 @@ the rest (its registry name, not privileged, stochastic).
 **What an agent observes** (the protocol's sealed boundary): the current cell's patch, the goal
 description, its own position and step, the action mask and its own past actions. ``observation``
 holds ``patch``, ``goal``, ``position`` and ``step``; ``info`` holds ``action_mask``, ``step``,
-``position`` and an opaque ``episode`` token (a salted hash: equal within an episode, meaningless
+``position`` and an opaque ``episode_token`` (a salted hash: equal within an episode, meaningless
 across runs). The batched :class:`BatchView` holds the same per episode and nothing else: no
 episode id, no distance, no goal position, no manifest, no unvisited cell. Privileged agents get a
 :class:`PrivilegedBatchView` (and ``info["goal_position"]``), and results mark them.

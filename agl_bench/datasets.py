@@ -148,3 +148,22 @@ def resolve_manifest(
         f"no manifest at {spec!r}: not a folder, and no manifest of that id in {root} "
         f"(built: {', '.join(built) or 'none yet'}); build one with `agl-bench build`"
     )
+
+
+def locate_manifest(spec: str) -> Path:
+    """The folder of a built manifest given as ``--manifest`` takes it (a folder, a
+    ``manifest.json``, ``~`` expanded, or an id under the data home), without loading or
+    building it (``agl-bench verify`` checks what is on disk)."""
+    path = Path(spec).expanduser()
+    if path.exists():
+        return path
+    if os.sep not in spec and "/" not in spec.strip("/"):
+        candidate = manifests_dir() / spec
+        if candidate.exists():
+            return candidate
+    root = manifests_dir()
+    built = sorted(p.parent.name for p in root.glob("*/manifest.json")) if root.exists() else []
+    raise ManifestError(
+        f"no manifest at {spec!r}: not a folder, and no manifest of that id in {root} "
+        f"(built: {', '.join(built) or 'none yet'}); build one with `agl-bench build`"
+    )

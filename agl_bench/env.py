@@ -9,7 +9,7 @@ Observation (a ``Dict``):
 * ``position``: ``(row, col)`` of the agent;
 * ``step``: the number of steps taken so far.
 
-``info`` holds ``action_mask`` (bool, 4), ``step``, ``position``, an opaque ``episode`` token
+``info`` holds ``action_mask`` (bool, 4), ``step``, ``position``, an opaque ``episode_token``
 (a salted hash of the episode: the same within an episode, meaningless outside this env object)
 and, after a step, ``valid_action`` and ``success``. Nothing in it names the episode, its area, its
 distance or the goal's cell: an agent sees only what the protocol says it observes. An environment
@@ -25,6 +25,7 @@ Actions: ``0 up``, ``1 right``, ``2 down``, ``3 left``. Rewards and termination 
 from __future__ import annotations
 
 import hashlib
+import os
 import secrets
 import string
 from typing import Any
@@ -36,7 +37,7 @@ from gymnasium import spaces
 from agl_bench.areas import AreaStore
 from agl_bench.episodes import TaskSampler
 from agl_bench.errors import ManifestError, ProtocolError
-from agl_bench.manifest import Manifest, load_manifest
+from agl_bench.manifest import Manifest
 from agl_bench.protocol import (
     Grid,
     RewardKind,
@@ -56,9 +57,14 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
     """Active geo-localization over one manifest split.
 
     Args:
-        manifest: A manifest folder, or a loaded :class:`~agl_bench.manifest.Manifest`.
+        manifest: A manifest folder (``~`` expanded), a manifest id such as
+            ``synthetic-5x5-v1`` (as ``--manifest`` takes it: under ``$AGL_BENCH_HOME/manifests``,
+            the default synthetic ids built on first use), a loaded
+            :class:`~agl_bench.manifest.Manifest`, or None: the command line's default manifest
+            (``synthetic-5x5-v1``, built on first use).
         split: ``train``, ``val`` or ``test``.
-        budget: Step budget B.
+        budget: Step budget B (default: the manifest's track's budget for its grid: 10 on the
+            paper track's 5 x 5, 14 on the search track's 8 x 8).
         modality: Goal modality: ``aerial``, ``ground`` or ``text``.
         reward: ``dense`` (default) or ``sparse``.
         distances: Restrict fixed episodes to these distances (evaluation splits).
@@ -76,9 +82,9 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
 
     def __init__(
         self,
-        manifest: str | Manifest,
+        manifest: str | os.PathLike[str] | Manifest | None = None,
         split: str = "test",
-        budget: int = 10,
+        budget: int | None = None,
         modality: str = "aerial",
         reward: RewardKind = "dense",
         distances: tuple[int, ...] | list[int] | None = None,
@@ -86,8 +92,10 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
         privileged: bool = False,
         render_mode: str | None = None,
     ) -> None:
-        self.manifest = manifest if isinstance(manifest, Manifest) else load_manifest(manifest)
+        self.manifest = manifest if isinstance(manifest, Manifest) else _resolve(manifest)
         info = self.manifest.check_split(split)
+        if budget is None:
+            budget = self.manifest.track.budget_for(self.manifest.grid)
         check_budget(budget)
         check_modality(modality)
         if modality not in self.manifest.modalities:
@@ -222,6 +230,14 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
         cells = self.store.area(self._task.area_id).cells
         return draw_path(image, self.grid, self._path, self._task, self._task.window, cells)
 
+    def action_masks(self) -> np.ndarray:
+        """The valid actions at the current cell, ``(4,)`` bool (what ``info["action_mask"]``
+        holds): the method sb3-contrib's ``MaskablePPO`` and ``ActionMasker`` look for, so
+        ``MaskablePPO("MultiInputPolicy", env)`` masks invalid moves with no wrapper."""
+        if self._task is None:
+            raise gym.error.ResetNeeded("call reset() before action_masks()")
+        return self.grid.action_mask(*self._pos)
+
     # -- helpers -----------------------------------------------------------------------------------
     @property
     def task(self) -> Episode:
@@ -312,7 +328,7 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
         task = self.task
         info: dict[str, Any] = {
             "action_mask": self.grid.action_mask(*self._pos),
-            "episode": self._token,
+            "episode_token": self._token,
             "step": self._step,
             "position": self._pos,
         }
@@ -331,6 +347,13 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
         for episode in self.episode_list:
             chars.update(episode.text or "")
         return "".join(sorted(chars))
+
+
+def _resolve(manifest: str | os.PathLike[str] | None) -> Manifest:
+    """A manifest folder, id or None (the default manifest), as ``--manifest`` resolves it."""
+    from agl_bench.datasets import resolve_manifest
+
+    return resolve_manifest(None if manifest is None else os.fspath(manifest))
 
 
 def register() -> None:

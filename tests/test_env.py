@@ -200,16 +200,18 @@ def test_info_names_nothing_of_the_episode(manifest_path: Path) -> None:
     obs, info = env.reset(seed=0)
     task = env.unwrapped.task
     assert set(obs) == {"patch", "goal", "position", "step"}
-    assert set(info) == {"action_mask", "episode", "step", "position"}
-    assert task.episode_id not in info["episode"] and task.area_id not in info["episode"]
+    assert set(info) == {"action_mask", "episode_token", "step", "position"}
+    assert (
+        task.episode_id not in info["episode_token"] and task.area_id not in info["episode_token"]
+    )
     _, _, _, _, info = env.step(int(np.flatnonzero(info["action_mask"])[0]))
     assert not {"episode_id", "area_id", "goal_position", "distance"} & set(info)
-    first = info["episode"]
+    first = info["episode_token"]
     env.reset(seed=0)
-    assert env.unwrapped._info()["episode"] == first  # stable within one env object
+    assert env.unwrapped._info()["episode_token"] == first  # stable within one env object
     other = make(manifest_path)
     other.reset(seed=0)
-    assert other.unwrapped._info()["episode"] != first  # salted: meaningless across objects
+    assert other.unwrapped._info()["episode_token"] != first  # salted: meaningless across objects
 
 
 def test_privileged_env_names_the_goal(manifest_path: Path) -> None:
