@@ -47,6 +47,12 @@ AGENTS.add(
 )
 
 AGENTS.add(
+    "sb3",
+    "agl_bench.agents.sb3:SB3Agent",
+    'your stable-baselines3 / sb3-contrib model: --agent-args \'{"path": "model.zip"}\'',
+)
+
+AGENTS.add(
     "gomaa",
     "agl_bench.agents.gomaa.agent:GomaaAgent",
     "GOMAA-Geo (Sarkar et al. 2024): GASP transformer over the history + PPO planner",
@@ -96,7 +102,7 @@ def load_plugins() -> list[str]:
     return problems
 
 
-def make_agent(name: str, **kwargs: Any) -> Any:
+def make_agent(name: str, /, **kwargs: Any) -> Any:
     """Build the agent registered as ``name`` (built-in or plug-in).
 
     A plug-in may be a class or a ready object; one that defines only ``act`` (and maybe

@@ -17,6 +17,17 @@ from agl_bench.errors import AglError
 
 ParserFactory = Callable[..., argparse.ArgumentParser]
 
+
+def machine_cores() -> int:
+    """The CPU cores this process may run on (the default of ``--threads``)."""
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1
+
+
 #: Default training length per agent (what the shipped checkpoints used).
 DEFAULT_STEPS = {"ppo": 344_064, "airloc": 250_000, "dit": 160}
 
@@ -83,6 +94,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         resume=not args.no_resume,
         progress=not args.quiet,
         options=_stage_and_device(args),
+        threads=args.threads if args.threads is not None else machine_cores(),
     )
     t0 = time.perf_counter()
     record = train_agent(job)
@@ -90,10 +102,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(
         f"{args.agent}: trained {record['steps']} steps on {manifest.id} (train split) in "
-        f"{seconds:.0f} s this run, {record['seconds']:.0f} s in all; "
-        f"peak memory {peak_mb:.0f} MB\n"
+        f"{seconds:.0f} s this run, {record['seconds']:.0f} s in all (torch threads "
+        f"{job.threads}); peak memory {peak_mb:.0f} MB\n"
         f"  selected on val: step {record['selected_step']}, val SR {record['val_sr']:.4f}\n"
-        f"  wrote {out}/model.safetensors and {out}/config.json\n"
+        f"  wrote {out}/model.safetensors and {out}/config.json; log {out}/train_log.csv, "
+        f"TensorBoard: tensorboard --logdir {out}/logs\n"
         f"  evaluate: agl-bench run --agent {args.agent} --checkpoint {out}"
     )
     return 0
@@ -102,11 +115,10 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_check_agent(args: argparse.Namespace) -> int:
     from agl_bench.agents import make_agent
     from agl_bench.agents.check import check_agent
-    from agl_bench.cli import _manifest_and_protocol
+    from agl_bench.cli import _manifest_and_protocol, agent_kwargs
     from agl_bench.tables import table
 
-    kwargs = {"checkpoint": args.checkpoint} if args.checkpoint else {}
-    agent = make_agent(args.agent, **kwargs)
+    agent = make_agent(args.agent, **agent_kwargs(args))
     manifest, budget, _ = _manifest_and_protocol(args)
     report = check_agent(
         agent,
@@ -129,7 +141,7 @@ def cmd_check_agent(args: argparse.Namespace) -> int:
 
 
 def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
-    from agl_bench.cli import _add_protocol
+    from agl_bench.cli import _add_agent_args, _add_protocol
 
     p = make_parser(
         sub,
@@ -147,6 +159,7 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
     _add_protocol(p)
     p.add_argument("--episodes", type=int, default=120, help="episodes per check (default 120)")
     p.add_argument("--checkpoint", metavar="DIR", help="checkpoint of a learned agent")
+    _add_agent_args(p)
     p.add_argument("--quiet", action="store_true", help="no build progress")
     p.set_defaults(func=cmd_check_agent)
 
@@ -163,6 +176,8 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
             "agl-bench train --agent gomaa --device cuda      # same commands on a GPU",
             "agl-bench run --agent ppo --checkpoint ckpt/ppo  # evaluate what was trained",
             "agl-bench train --agent ppo --out ckpt/ppo       # again: resumes from ckpt/ppo/last",
+            "agl-bench train --agent ppo --threads 1          # one torch thread",
+            "tensorboard --logdir ckpt/ppo/logs               # watch a run (also train_log.csv)",
         ],
     )
     p.add_argument(
@@ -199,5 +214,11 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
     )
     p.add_argument("--device", default=None, help="torch device, e.g. cuda (default cpu)")
     p.add_argument("--no-resume", action="store_true", help="start afresh even if OUT/last exists")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch threads, set once for the run (default: the machine's cores)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar or log lines")
     p.set_defaults(func=cmd_train)

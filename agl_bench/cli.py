@@ -83,6 +83,43 @@ def _add_protocol(p: argparse.ArgumentParser, with_budget: bool = True) -> None:
     )
 
 
+def _add_agent_args(g: Any) -> None:
+    g.add_argument(
+        "--agent-args",
+        metavar="JSON",
+        help='constructor arguments of the agent as a JSON object, e.g. \'{"path": '
+        '"model.zip"}\' (the agent is built as AgentClass(**ARGS); results record them)',
+    )
+
+
+def agent_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """The agent's constructor arguments: ``--agent-args`` JSON, plus ``--checkpoint DIR`` as
+    ``checkpoint=DIR`` (the learned agents' argument)."""
+    import json
+
+    kwargs: dict[str, Any] = {}
+    text = getattr(args, "agent_args", None)
+    if text:
+        try:
+            kwargs = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise AglError(
+                f'--agent-args must be a JSON object such as \'{{"path": "model.zip"}}\', '
+                f"got {text!r} ({exc})"
+            ) from None
+        if not isinstance(kwargs, dict):
+            raise AglError(
+                f"--agent-args must be a JSON object of keyword arguments, got "
+                f"{type(kwargs).__name__}"
+            )
+    checkpoint = getattr(args, "checkpoint", None)
+    if checkpoint:
+        if "checkpoint" in kwargs and kwargs["checkpoint"] != checkpoint:
+            raise AglError("--checkpoint and --agent-args both set checkpoint; give it once")
+        kwargs["checkpoint"] = checkpoint
+    return kwargs
+
+
 # -- build / verify / datasets --------------------------------------------------------------------
 def cmd_build(args: argparse.Namespace) -> int:
     from agl_bench.datasets import manifests_dir
@@ -105,9 +142,10 @@ def _unavailable(args: argparse.Namespace) -> int:
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
+    from agl_bench.datasets import locate_manifest
     from agl_bench.manifest import verify_manifest
 
-    report = verify_manifest(args.manifest)
+    report = verify_manifest(locate_manifest(args.manifest))
     if report.ok:
         print(f"OK: {report.path} ({report.n_files} files, sha256 {report.sha256})")
         return 0
@@ -168,7 +206,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from agl_bench.runner import run_agent
     from agl_bench.tables import header_line, results_table, trials_line
 
-    kwargs = {"checkpoint": args.checkpoint} if args.checkpoint else {}
+    kwargs = agent_kwargs(args)
     agent = make_agent(args.agent, **kwargs)  # unknown names fail here, before any build
     manifest, budget, distances = _manifest_and_protocol(args)
     if args.out and Path(args.out).is_dir():
@@ -185,6 +223,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         mode=args.mode,
         progress=not args.quiet,
         agent_kwargs=kwargs,
+        registry_name=args.agent,
     )
     print(header_line(doc))
     print(results_table(doc))
@@ -443,7 +482,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from agl_bench.runner import run_agent
     from agl_bench.tables import blind_of, f3, f4, table
 
-    agent = make_agent(args.agent)
+    agent = make_agent(args.agent, **agent_kwargs(args))
     manifest, _, _ = _manifest_and_protocol(args)
     distance = args.distance
     manifest.grid.check_distance(distance)
@@ -557,9 +596,12 @@ def build_parser() -> argparse.ArgumentParser:
         sub,
         "verify",
         "recompute a manifest's hashes and name the first file that differs",
-        ["agl-bench verify ~/.agl-bench/manifests/synthetic-5x5-v1"],
+        [
+            "agl-bench verify synthetic-5x5-v1",
+            "agl-bench verify ~/.agl-bench/manifests/synthetic-5x5-v1",
+        ],
     )
-    p.add_argument("manifest", help="manifest folder")
+    p.add_argument("manifest", metavar="PATH|ID", help="manifest folder or id")
     p.set_defaults(func=cmd_verify)
 
     p = _parser(
@@ -577,6 +619,7 @@ def build_parser() -> argparse.ArgumentParser:
             "agl-bench run --agent random --grid 10 --budget 20 --trials 5",
             "agl-bench run --agent random --modality text --split val",
             "agl-bench run --agent random --track search   # synthetic-search-8x8-v1, B=14",
+            'agl-bench run --agent sb3 --agent-args \'{"path": "my_ppo.zip"}\'',
         ],
     )
     p.add_argument("--agent", required=True, help="agent name (see `agl-bench agents`)")
@@ -593,8 +636,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--out", help="results file to write (default results.json)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.add_argument(
-        "--checkpoint", metavar="DIR", help="checkpoint of a learned agent (default: the shipped)"
+        "--checkpoint",
+        metavar="DIR",
+        help="checkpoint of a learned agent (default: the shipped); passed as checkpoint=DIR",
     )
+    _add_agent_args(g)
     p.set_defaults(func=cmd_run)
 
     p = _parser(sub, "show", "print results files as tables", ["agl-bench show results.json"])
@@ -717,6 +763,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_protocol(p, with_budget=False)
     p.add_argument("--trials", type=int, default=None, help="trials (default 5 if stochastic)")
     p.add_argument("--seed", type=int, default=0, help="seed of trial 0")
+    _add_agent_args(p)
     p.add_argument("--out", help="JSON file for the sweep")
     p.set_defaults(func=cmd_sweep)
     # Commands contributed by the leaderboard, dataset and encoder packages.

@@ -28,20 +28,23 @@ def run_agent(
     mode: str = "auto",
     progress: bool = False,
     agent_kwargs: dict[str, Any] | None = None,
+    registry_name: str | None = None,
 ) -> ResultsDoc:
     """Evaluate an agent (an instance or a registered name) and return the results document.
 
     ``agent_kwargs`` are the constructor arguments: with a name, the agent is built with them;
     with an instance, pass the ones it was built with. Either way the results record them
     (``agent.kwargs``) so that ``agl-bench reproduce`` can build the same agent again.
+    ``registry_name``: the registry name an instance was built from (when its ``name`` differs,
+    e.g. ``sb3`` with ``name="my-ppo"``), recorded so that it can be rebuilt.
 
     The manifest's track (:attr:`~agl_bench.manifest.Manifest.track`) sets the default budget
     (the track's for the grid: 10 on the paper track's 5 x 5, 14 on the search track's 8 x 8),
     how SR aggregates and which references the results carry; the results record it as
     ``protocol.track``.
     """
-    registry_name = agent if isinstance(agent, str) else None
     if isinstance(agent, str):
+        registry_name = agent
         agent = make_agent(agent, **(agent_kwargs or {}))
     track = manifest.track
     if budget is None:

@@ -74,6 +74,10 @@ class EmbeddingObservation(gym.ObservationWrapper[dict[str, Any], int, dict[str,
         self._goal: np.ndarray | None = None
         self._goal_task: Any = None
 
+    def action_masks(self) -> np.ndarray:
+        """The valid actions at the current cell (for sb3-contrib's ``MaskablePPO``)."""
+        return self.base.action_masks()
+
     def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
         task = self.base.task
         if task is not self._goal_task:

@@ -12,6 +12,7 @@ CHECKED = {
     "ppo": "tests/agents/test_agent_roundtrip.py",
     "airloc": "tests/agents/test_agent_roundtrip.py",
     "dit": "tests/agents/test_agent_roundtrip.py",
+    "sb3": "tests/agents/test_sb3.py",
     "gomaa": "tests/agents/test_agent_gomaa.py",
     "llm-geo": "tests/agents/test_agent_gomaa.py",
     "gomaa-goalblind": "tests/agents/test_agent_gomaa.py",
