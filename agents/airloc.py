@@ -234,6 +234,9 @@ def train(job: TrainJob) -> dict[str, Any]:
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
         optim.step()
         step += int(alive_t.sum())
+        selector.advance(
+            step, {"train/loss": float(loss.item()), "train/reward": float(rew.sum(0).mean())}
+        )
         if step >= next_eval or step >= job.steps:
             selector.checkpoint(step, net, {"optimizer": optim.state_dict()})
             net.train()

@@ -215,9 +215,6 @@ class LearnedAgent(Agent):
         config: CheckpointConfig | None = None,
         encoder: Any = None,
     ) -> None:
-        import torch
-
-        torch.set_num_threads(min(2, torch.get_num_threads()))
         #: No checkpoint given: the shipped one of the run's track is used (see ``setup``).
         self.default_checkpoint = checkpoint is None and model is None
         self.loaded_track = "paper"

@@ -225,6 +225,7 @@ def train(job: TrainJob) -> dict[str, Any]:
         torch.nn.utils.clip_grad_norm_(net.parameters(), 0.25)
         optim.step()
         step += 1
+        selector.advance(step, {"train/loss": float(loss.item())})
         if step % every == 0 or step >= job.steps:
             selector.checkpoint(step, net, {"optimizer": optim.state_dict()})
             net.train()

@@ -192,12 +192,26 @@ def learn_selecting_on_val(
     """Train ``model`` in chunks of ``every`` steps up to ``job.steps``; after each chunk the
     selector evaluates ``module`` on val and keeps the best (and the resumable last) state."""
     import torch
+    from stable_baselines3.common.callbacks import BaseCallback
 
+    class Progress(BaseCallback):
+        """Moves the run's progress bar after every rollout."""
+
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_end(self) -> None:
+            selector.advance(int(self.model.num_timesteps))
+
+    # SB3's own scalars (train/*, rollout/*, time/*) go to the run's TensorBoard and CSV logs.
+    model.set_logger(selector.monitor.logger)
     step = start
     torch.manual_seed(job.seed + start)
     while step < job.steps:
         chunk = min(every, job.steps - step)
-        model.learn(max(chunk, 1), reset_num_timesteps=False, progress_bar=False)
+        model.learn(
+            max(chunk, 1), reset_num_timesteps=False, progress_bar=False, callback=Progress()
+        )
         step = int(model.num_timesteps)
         selector.checkpoint(step, module, {"optimizer": model.policy.optimizer.state_dict()})
         if after_chunk is not None:

@@ -74,6 +74,8 @@ class TrainJob:
         resume: Continue from ``out/last`` when it exists.
         progress: Show progress bars and log lines.
         options: Agent-specific settings (hyperparameters), recorded in the config.
+        threads: Torch threads for the run, set once by :func:`train_agent` (None: leave
+            torch's setting alone). ``agl-bench train --threads`` defaults to the machine's cores.
     """
 
     agent: str
@@ -87,10 +89,14 @@ class TrainJob:
     resume: bool = True
     progress: bool = True
     options: dict[str, Any] = field(default_factory=dict)
+    threads: int | None = None
 
     def log(self, message: str) -> None:
         if self.progress:
-            print(message, file=sys.stderr, flush=True)
+            from tqdm import tqdm
+
+            tqdm.write(message, file=sys.stderr)  # above the progress bar, never through it
+            sys.stderr.flush()
 
 
 def make_encoder_for(job: TrainJob) -> Any:
@@ -220,6 +226,123 @@ def val_sr(agent: Any, manifest: Manifest, budget: int) -> dict[str, Any]:
     return {"sr": metrics["sr"], "per_distance": per}
 
 
+LOG_FOLDER = "logs"
+CSV_LOG = "train_log.csv"
+
+
+def _latest_values() -> Any:
+    """An SB3 logger output that keeps the last value of every scalar (for the CSV rows)."""
+    from stable_baselines3.common.logger import KVWriter
+
+    class LatestValues(KVWriter):
+        def __init__(self) -> None:
+            self.values: dict[str, float] = {}
+
+        def write(self, key_values: dict[str, Any], key_excluded: Any, step: int = 0) -> None:
+            for key, value in key_values.items():
+                if isinstance(value, int | float | np.floating | np.integer) and not isinstance(
+                    value, bool
+                ):
+                    self.values[key] = float(value)
+
+        def close(self) -> None:
+            pass
+
+    return LatestValues()
+
+
+class TrainMonitor:
+    """What a training run shows and leaves behind, besides its checkpoints.
+
+    * a tqdm bar over the run's steps with rate and ETA (stderr; off with ``progress=False``);
+    * TensorBoard event files in ``OUT/logs`` through stable-baselines3's logger: SB3 trainers
+      log their own ``train/*`` and ``rollout/*`` scalars into it (``model.set_logger``), the
+      other trainers their loss, and every validation adds ``val/sr`` and ``val/sr_C<C>``;
+    * ``OUT/train_log.csv``: one row per validation (step, seconds, val SR, val SR per C or
+      bin, best so far, and the last training scalars), rewritten from the run's history at
+      each validation so that a resumed run continues the same file.
+
+    ``tensorboard --logdir OUT/logs`` shows the run.
+    """
+
+    def __init__(self, job: TrainJob, start: int) -> None:
+        from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
+        from tqdm import tqdm
+
+        self.job = job
+        self.folder = job.out / LOG_FOLDER
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.latest = _latest_values()
+        outputs: list[Any] = [self.latest]
+        try:
+            outputs.append(TensorBoardOutputFormat(str(self.folder)))
+        except (AssertionError, ImportError):  # tensorboard missing: the CSV still records
+            job.log("note: tensorboard is not installed (pip install tensorboard); CSV log only")
+        self.logger = Logger(str(self.folder), outputs)
+        self.bar = tqdm(
+            total=job.steps,
+            initial=min(start, job.steps),
+            unit="step",
+            desc=f"train {job.agent}",
+            disable=not job.progress,
+            dynamic_ncols=True,
+            file=sys.stderr,
+        )
+
+    def advance(self, step: int, scalars: dict[str, float] | None = None) -> None:
+        """The run is at ``step``; ``scalars`` (e.g. ``{"train/loss": 0.3}``) go to TensorBoard."""
+        self.bar.update(max(0, min(step, self.job.steps) - self.bar.n))
+        if scalars:
+            for key, value in scalars.items():
+                self.logger.record(key, float(value))
+            self.logger.dump(step)
+
+    def flush(self, step: int) -> None:
+        """Write scalars recorded but not yet dumped (SB3 records ``train/*`` after its dump)."""
+        if self.logger.name_to_value:
+            self.logger.dump(step)
+
+    def validated(self, step: int, scores: dict[str, Any], best: float, best_step: int) -> None:
+        self.logger.record("val/sr", float(scores["sr"]))
+        for c, value in scores["per_distance"].items():
+            self.logger.record(f"val/sr_C{c}", float(value))
+        self.logger.record("val/best_sr", float(best))
+        self.logger.dump(step)
+        self.bar.set_postfix_str(f"val SR {scores['sr']:.3f}, best {best:.3f} @ {best_step}")
+
+    def write_csv(self, history: list[dict[str, Any]]) -> None:
+        import csv
+        import io
+
+        from agl_bench.io import atomic_write_text
+
+        per = sorted({str(c) for h in history for c in h.get("per_distance", {})}, key=_c_order)
+        train_keys = sorted({k for h in history for k in h.get("train", {})})
+        columns = ["step", "seconds", "val_sr", *[f"val_sr_C{c}" for c in per], "best_sr"]
+        columns += ["best_step", *train_keys]
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(columns)
+        best, best_step = -1.0, 0
+        for h in history:
+            if h["sr"] > best:
+                best, best_step = float(h["sr"]), int(h["step"])
+            row = [h["step"], h.get("seconds", ""), h["sr"]]
+            row += [h.get("per_distance", {}).get(c, "") for c in per]
+            row += [best, best_step, *[h.get("train", {}).get(k, "") for k in train_keys]]
+            writer.writerow(row)
+        atomic_write_text(self.job.out / CSV_LOG, buffer.getvalue())
+
+    def close(self) -> None:
+        self.bar.close()
+        self.logger.close()
+
+
+def _c_order(label: str) -> tuple[int, str]:
+    head = label.split("-")[0]
+    return (int(head), label) if head.isdigit() else (10**6, label)
+
+
 class Selector:
     """Val-based checkpoint selection, periodic saving and resuming for one :class:`TrainJob`.
 
@@ -242,6 +365,18 @@ class Selector:
         self.seconds = 0.0
         self.t0 = time.perf_counter()
         self.resumed_from = 0
+        self._monitor: TrainMonitor | None = None
+
+    @property
+    def monitor(self) -> TrainMonitor:
+        """The run's progress bar and logs (:class:`TrainMonitor`), opened on first use."""
+        if self._monitor is None:
+            self._monitor = TrainMonitor(self.job, self.resumed_from)
+        return self._monitor
+
+    def advance(self, step: int, scalars: dict[str, float] | None = None) -> None:
+        """Report training progress (the bar) and training scalars (TensorBoard)."""
+        self.monitor.advance(step, scalars)
 
     def identity(self) -> dict[str, Any]:
         b = self.base
@@ -302,7 +437,11 @@ class Selector:
         scores = val_sr(agent, self.job.manifest, self.job.budget)
         if was_training:
             model.train()
-        self.history.append({"step": step, **scores})
+        self.monitor.flush(step)
+        train = {k: v for k, v in self.monitor.latest.values.items() if not k.startswith("val/")}
+        self.history.append(
+            {"step": step, **scores, "seconds": round(self.elapsed(), 1), "train": train}
+        )
         improved = scores["sr"] > self.best
         if improved:
             self.best, self.best_step = float(scores["sr"]), step
@@ -318,6 +457,9 @@ class Selector:
             "seconds": self.elapsed(),
         }
         save_last(self.job.out, {"model": state, **extra_state}, progress)
+        self.monitor.advance(step)
+        self.monitor.validated(step, scores, self.best, self.best_step)
+        self.monitor.write_csv(self.history)
         self.job.log(
             f"[{self.base.agent}] step {step:>8}  val SR {scores['sr']:.4f}  best "
             f"{self.best:.4f} @ {self.best_step}  ({self.elapsed():.0f} s)"
@@ -331,6 +473,9 @@ class Selector:
         _, state = load_weights(self.job.out)
         config = self.config(step)
         save_weights(self.job.out, state, config)
+        if self._monitor is not None:
+            self._monitor.close()
+            self._monitor = None
         return config.train
 
 
@@ -363,9 +508,12 @@ def train_agent(job: TrainJob) -> dict[str, Any]:
                 f"manifest {job.manifest.id} has no {split!r} split; training needs train (tasks) "
                 f"and val (checkpoint selection); build one with `agl-bench build`"
             )
-    import torch
+    if job.threads is not None:
+        if job.threads < 1:
+            raise TrainingError(f"--threads must be >= 1, got threads={job.threads}")
+        import torch
 
-    torch.set_num_threads(min(2, torch.get_num_threads()))
+        torch.set_num_threads(job.threads)  # once per run; agents never set it
     job.out.mkdir(parents=True, exist_ok=True)
     trainer = TRAINERS.get(job.agent)
     return dict(trainer(job))

@@ -126,9 +126,6 @@ class GomaaAgent(LearnedAgent):
         encoder: Any = None,
         device: str = "cpu",
     ) -> None:
-        import torch
-
-        torch.set_num_threads(min(2, torch.get_num_threads()))
         self.device = device
         self.default_checkpoint = checkpoint is None and model is None
         self.loaded_track = "paper"

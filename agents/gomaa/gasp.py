@@ -419,6 +419,7 @@ def pretrain(job: Any, encoder: Any, settings: dict[str, Any], device: str) -> d
         step += 1
         value = loss.item()
         running = value if running is None else 0.98 * running + 0.02 * value
+        selector.advance(step, {"train/bce": running} if step % 10 == 0 else None)
         if step % every == 0 or step >= job.steps:
             job.log(f"[{job.agent} gasp] step {step}  train BCE {running:.4f}")
             selector.checkpoint(step, net, {"optimizer": optim.state_dict()})
