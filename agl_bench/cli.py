@@ -92,6 +92,43 @@ def _add_protocol(p: argparse.ArgumentParser, with_budget: bool = True) -> None:
     )
 
 
+def _add_agent_args(g: Any) -> None:
+    g.add_argument(
+        "--agent-args",
+        metavar="JSON",
+        help='constructor arguments of the agent as a JSON object, e.g. \'{"path": '
+        '"model.zip"}\' (the agent is built as AgentClass(**ARGS); results record them)',
+    )
+
+
+def agent_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """The agent's constructor arguments: ``--agent-args`` JSON, plus ``--checkpoint DIR`` as
+    ``checkpoint=DIR`` (the learned agents' argument)."""
+    import json
+
+    kwargs: dict[str, Any] = {}
+    text = getattr(args, "agent_args", None)
+    if text:
+        try:
+            kwargs = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise AglError(
+                f'--agent-args must be a JSON object such as \'{{"path": "model.zip"}}\', '
+                f"got {text!r} ({exc})"
+            ) from None
+        if not isinstance(kwargs, dict):
+            raise AglError(
+                f"--agent-args must be a JSON object of keyword arguments, got "
+                f"{type(kwargs).__name__}"
+            )
+    checkpoint = getattr(args, "checkpoint", None)
+    if checkpoint:
+        if "checkpoint" in kwargs and kwargs["checkpoint"] != checkpoint:
+            raise AglError("--checkpoint and --agent-args both set checkpoint; give it once")
+        kwargs["checkpoint"] = checkpoint
+    return kwargs
+
+
 # -- build / verify / datasets --------------------------------------------------------------------
 def cmd_build(args: argparse.Namespace) -> int:
     from agl_bench.datasets import manifests_dir
@@ -114,9 +151,10 @@ def _unavailable(args: argparse.Namespace) -> int:
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
+    from agl_bench.datasets import locate_manifest
     from agl_bench.manifest import verify_manifest
 
-    report = verify_manifest(args.manifest)
+    report = verify_manifest(locate_manifest(args.manifest))
     if args.json:
         print_json(
             {
@@ -199,7 +237,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     out = args.out or "results.json"
     refuse_overwrite(out, args.force)  # before the agent is built or anything evaluated
-    kwargs = {"checkpoint": args.checkpoint} if args.checkpoint else {}
+    kwargs = agent_kwargs(args)
     agent = make_agent(args.agent, **kwargs)  # unknown names fail here, before any build
     manifest, budget, distances = _manifest_and_protocol(args)
     _check_run_size(args, agent, manifest, budget, distances)
@@ -217,6 +255,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         mode=args.mode,
         progress=not args.quiet,
         agent_kwargs=kwargs,
+        registry_name=args.agent,
     )
     write_results(out, doc)  # before printing: a reader that leaves (`| head`) loses nothing
     print(header_line(doc))
@@ -569,7 +608,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         ) from None
     if args.out:
         refuse_overwrite(args.out, args.force)
-    agent = make_agent(args.agent)
+    agent = make_agent(args.agent, **agent_kwargs(args))
     manifest, _, _ = _manifest_and_protocol(args)
     distance = args.distance
     manifest.grid.check_distance(distance)
@@ -684,11 +723,12 @@ def build_parser() -> argparse.ArgumentParser:
         "verify",
         "recompute a manifest's hashes and name the first file that differs",
         [
+            "agl-bench verify synthetic-5x5-v1",
             "agl-bench verify ~/.agl-bench/manifests/synthetic-5x5-v1",
-            "agl-bench verify ~/.agl-bench/manifests/synthetic-5x5-v1 --json",
+            "agl-bench verify synthetic-5x5-v1 --json",
         ],
     )
-    p.add_argument("manifest", help="manifest folder")
+    p.add_argument("manifest", metavar="PATH|ID", help="manifest folder or id")
     p.add_argument(
         "--json",
         action="store_true",
@@ -720,6 +760,7 @@ def build_parser() -> argparse.ArgumentParser:
             "agl-bench run --agent random --modality text --split val",
             "agl-bench run --agent random --track search   # synthetic-search-8x8-v1, B=14",
             "agl-bench run --agent random --force          # overwrite results.json",
+            'agl-bench run --agent sb3 --agent-args \'{"path": "my_ppo.zip"}\'',
         ],
     )
     p.add_argument("--agent", required=True, help="agent name (see `agl-bench agents`)")
@@ -737,8 +778,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--force", action="store_true", help="overwrite the results file if it exists")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.add_argument(
-        "--checkpoint", metavar="DIR", help="checkpoint of a learned agent (default: the shipped)"
+        "--checkpoint",
+        metavar="DIR",
+        help="checkpoint of a learned agent (default: the shipped); passed as checkpoint=DIR",
     )
+    _add_agent_args(g)
     p.set_defaults(func=cmd_run)
 
     p = _parser(
@@ -898,6 +942,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_protocol(p, with_budget=False)
     p.add_argument("--trials", type=int, default=None, help="trials (default 5 if stochastic)")
     p.add_argument("--seed", type=int, default=0, help="seed of trial 0")
+    _add_agent_args(p)
     p.add_argument("--out", help="JSON file for the sweep")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.set_defaults(func=cmd_sweep)

@@ -63,6 +63,7 @@ CLI_BOUNDS: Mapping[str, tuple[float, float]] = {
     "lr": (1e-12, 10.0),
     "max_nodata": (0.0, 1.0),
     "dpi": (10, 2400),
+    "threads": (1, 1024),
 }
 #: Options holding a list of numbers in text (``4-8``, ``0,2,4``, ``300,50,50``): every number in
 #: them is bounded.
