@@ -2,19 +2,24 @@
 
 Rules (recorded in every manifest that uses them, see ``docs/datasets.md``):
 
-* **Bands.** Bands tagged red, green and blue are used in that order; otherwise the first three
-  bands; a file with one or two bands is read as grey (band 1 repeated three times). A band tagged
-  alpha marks pixels with alpha 0 as no-data.
+* **Bands.** A single paletted band is expanded through its colour map to red, green and blue
+  (palette entries with alpha 0 are no-data). Otherwise bands tagged red, green and blue are used
+  in that order; else the first three bands; a file with one or two bands is read as grey (band 1
+  repeated three times). A band tagged alpha marks pixels with alpha 0 as no-data.
 * **dtype.** ``uint8`` is used as is. Any other dtype (``uint16``, ``int16``, ``float32``...) is
   rescaled per band by a linear stretch from its 2nd to its 98th percentile onto 0..255 (clipped,
   rounded), percentiles taken over the valid pixels of every 4th row and column; a band whose two
   percentiles are equal maps to 0.
 * **No-data.** A pixel is no-data when every used band equals the file's ``nodata`` value, or it
-  is NaN, or masked by alpha, or after conversion it is pure black (0, 0, 0) or pure white
-  (255, 255, 255).
+  is NaN, or masked by alpha, or in the source values it is pure black (0 in every band) or pure
+  white (the dtype's maximum in every band, integer dtypes). Pixels that the stretch saturates
+  are valid pixels.
+* **Maps.** A building map's band 1 is read as 0/1 when its largest value is 1 (building = 1),
+  else as 0/255 (building = above 127); the encoding found is recorded.
 * **Footprints.** A cell's footprint is the polygon of its four corners through the area's affine
   transform, in the source CRS (rounded to 1 mm for metric CRSs) and in lon/lat (EPSG:4326,
-  x = lon, y = lat, rounded to 1e-7 degrees) through pyproj.
+  x = lon, y = lat, rounded to 1e-7 degrees) through pyproj. A file without a CRS has no
+  footprints (None) and a warning.
 """
 
 from __future__ import annotations
@@ -44,6 +49,7 @@ class Raster:
     band_count: int
     used_bands: list[int]
     rescale: dict[str, Any] | None
+    band_rule: str = "bands 1-3"
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -81,15 +87,17 @@ def _open(data: bytes, name: str) -> Any:
         raise SceneError(f"{name} is not a readable raster image", str(exc)) from None
 
 
-def _select_bands(colorinterp: tuple[Any, ...], count: int) -> tuple[list[int], int | None]:
-    """1-based band indexes to use as R, G, B, and the alpha band if any."""
+def _select_bands(colorinterp: tuple[Any, ...], count: int) -> tuple[list[int], int | None, str]:
+    """1-based band indexes to use as R, G, B, the alpha band if any, and the rule applied."""
     names = [getattr(ci, "name", str(ci)).lower() for ci in colorinterp]
     alpha = names.index("alpha") + 1 if "alpha" in names else None
+    if names and names[0] == "palette":
+        return [1], None, "palette"
     if all(c in names for c in ("red", "green", "blue")):
-        return [names.index(c) + 1 for c in ("red", "green", "blue")], alpha
+        return [names.index(c) + 1 for c in ("red", "green", "blue")], alpha, "rgb tags"
     if count >= 3:
-        return [1, 2, 3], alpha
-    return [1, 1, 1], alpha
+        return [1, 2, 3], alpha, "bands 1-3"
+    return [1, 1, 1], alpha, "grey"
 
 
 def _stretch(band: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, float, float]:
@@ -104,6 +112,44 @@ def _stretch(band: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, float, fl
     return np.clip(np.rint(scaled), 0, 255).astype(np.uint8), low, high
 
 
+def _expand_palette(
+    index: np.ndarray, colormap: dict[int, tuple[int, ...]]
+) -> tuple[list[np.ndarray], np.ndarray]:
+    """Palette indexes to R, G, B uint8 bands and the mask of alpha-0 entries."""
+    size = max(int(index.max()) + 1, max(colormap, default=0) + 1)
+    lut = np.zeros((size, 4), dtype=np.uint8)
+    lut[:, 3] = 255
+    for key, rgba in colormap.items():
+        lut[int(key), : len(rgba)] = rgba
+    flat = index.astype(np.intp, copy=False)
+    bands = [np.ascontiguousarray(lut[:, c][flat]) for c in range(3)]
+    return bands, lut[:, 3][flat] == 0
+
+
+def _extremes(bands: list[np.ndarray]) -> np.ndarray:
+    """Pixels pure black (0 in every band) or pure white (the dtype's maximum in every band, for
+    integer dtypes): OR / AND of the bands, much faster than reducing ``(H, W, 3)``."""
+    dtype = bands[0].dtype
+    if not np.issubdtype(dtype, np.integer):
+        out = np.ones(bands[0].shape, dtype=bool)
+        for band in bands:
+            out &= band == 0
+        return out
+    top = np.iinfo(dtype).max
+    if np.issubdtype(dtype, np.signedinteger):  # no bitwise shortcut for signed values
+        black = np.ones(bands[0].shape, dtype=bool)
+        white = np.ones(bands[0].shape, dtype=bool)
+        for band in bands:
+            black &= band == 0
+            white &= band == top
+        return black | white
+    low, high = bands[0].copy(), bands[0].copy()
+    for band in bands[1:]:
+        np.bitwise_or(low, band, out=low)
+        np.bitwise_and(high, band, out=high)
+    return (low == 0) | (high == top)
+
+
 def read_raster(data: bytes, name: str) -> Raster:
     """Decode a GeoTIFF (or any raster GDAL reads) from bytes.
 
@@ -113,12 +159,15 @@ def read_raster(data: bytes, name: str) -> Raster:
     from rasterio.errors import RasterioError
 
     memfile, ds = _open(data, name)
+    colormap: dict[int, tuple[int, ...]] | None = None
     try:
         with memfile, ds:
-            indexes, alpha = _select_bands(tuple(ds.colorinterp), ds.count)
+            indexes, alpha, rule = _select_bands(tuple(ds.colorinterp), ds.count)
             wanted = sorted(set(indexes) | ({alpha} if alpha else set()))
             try:
                 stack = ds.read(indexes=wanted)
+                if rule == "palette":
+                    colormap = ds.colormap(1)
             except (RasterioError, ValueError) as exc:
                 raise SceneError(
                     f"{name}: its pixels cannot be read (truncated or corrupt file)", _why(exc)
@@ -141,11 +190,15 @@ def read_raster(data: bytes, name: str) -> Raster:
         for band in bands:
             same &= band == np.asarray(nodata_value).astype(band.dtype)
         nodata |= same
+    if colormap is not None:
+        bands, transparent = _expand_palette(bands[0], colormap)
+        nodata |= transparent
     if np.issubdtype(bands[0].dtype, np.floating):
         for band in bands:
             nodata |= np.isnan(band)
     if alpha:
         nodata |= stack[wanted.index(alpha)] == 0
+    nodata |= _extremes(bands)
     rescale: dict[str, Any] | None = None
     if bands[0].dtype == np.uint8:
         out = bands
@@ -160,18 +213,16 @@ def read_raster(data: bytes, name: str) -> Raster:
             lows.append(low)
             highs.append(high)
         rescale = {"rule": RESCALE_RULE, "low": lows, "high": highs}
-    # pure black / pure white: OR / AND of the bands (much faster than reducing (H, W, 3))
-    low, high = out[0].copy(), out[0].copy()
-    for band in out[1:]:
-        np.bitwise_or(low, band, out=low)
-        np.bitwise_and(high, band, out=high)
-    nodata |= (low == 0) | (high == 255)
     out = [np.ascontiguousarray(band) for band in out]
-    return Raster(out, nodata, crs, transform, dtype, count, indexes, rescale)
+    return Raster(out, nodata, crs, transform, dtype, count, indexes, rescale, rule)
 
 
-def read_mask(data: bytes, name: str) -> np.ndarray:
-    """A building map (GeoTIFF or PNG): band 1 above 127 is building. ``(H, W)`` bool."""
+MAP_ENCODINGS = ("0/1", "0/255")
+
+
+def read_mask(data: bytes, name: str) -> tuple[np.ndarray, str]:
+    """A building map (GeoTIFF or PNG): ``(H, W)`` bool and its encoding, ``0/1`` (band 1's
+    largest value is 1: building = 1) or ``0/255`` (building = above 127)."""
     from rasterio.errors import RasterioError
 
     memfile, ds = _open(data, name)
@@ -182,7 +233,9 @@ def read_mask(data: bytes, name: str) -> np.ndarray:
             raise SceneError(
                 f"{name}: its pixels cannot be read (truncated or corrupt file)", _why(exc)
             ) from None
-    return np.asarray(band > 127)
+    if band.size and band.max() == 1:
+        return np.asarray(band == 1), "0/1"
+    return np.asarray(band > 127), "0/255"
 
 
 @lru_cache(maxsize=16)
@@ -201,9 +254,12 @@ def _is_geographic(crs: str) -> bool:
 def cell_footprints(
     transform: tuple[float, ...], crs: str | None, rows: int, cols: int, cell_px: int
 ) -> list[dict[str, str | None]]:
-    """Row-major footprints of each cell: WKT in the source CRS and in lon/lat."""
+    """Row-major footprints of each cell: WKT in the source CRS and in lon/lat; None for both
+    without a CRS (pixel coordinates are no place)."""
     from shapely import Polygon, to_wkt
 
+    if crs is None:
+        return [{"footprint": None, "footprint_lonlat": None} for _ in range(rows * cols)]
     a, b, c, d, e, f = transform
     geographic = crs is not None and _is_geographic(crs)
     digits = 7 if geographic else 3
@@ -215,16 +271,15 @@ def cell_footprints(
             xs = [a * x + b * y + c for x, y in zip(px, py, strict=True)]
             ys = [d * x + e * y + f for x, y in zip(px, py, strict=True)]
             src = Polygon(zip(xs, ys, strict=True))
-            record: dict[str, str | None] = {
-                "footprint": to_wkt(src, rounding_precision=digits, trim=True),
-                "footprint_lonlat": None,
-            }
-            if crs is not None:
-                lon, lat = _to_lonlat(crs).transform(xs, ys)
-                record["footprint_lonlat"] = to_wkt(
-                    Polygon(zip(lon, lat, strict=True)), rounding_precision=7, trim=True
-                )
-            out.append(record)
+            lon, lat = _to_lonlat(crs).transform(xs, ys)
+            out.append(
+                {
+                    "footprint": to_wkt(src, rounding_precision=digits, trim=True),
+                    "footprint_lonlat": to_wkt(
+                        Polygon(zip(lon, lat, strict=True)), rounding_precision=7, trim=True
+                    ),
+                }
+            )
     return out
 
 

@@ -22,7 +22,6 @@ et al., *GOMAA-Geo: GOal Modality Agnostic Active Geo-localization*, NeurIPS 202
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import io
@@ -32,32 +31,28 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
-from agl_bench import __version__
 from agl_bench.dataset_builders._common import (
     HF_INSTALL,
-    SceneCache,
+    Scene,
     SceneError,
     SceneResult,
-    build_fields,
-    cache_folder,
-    cache_key,
-    check_skips,
-    report_skips,
+    Skip,
     require,
-    skip,
-    stream_results,
 )
-from agl_bench.dataset_builders.base import add_common_arguments
-from agl_bench.episodes import DEFAULT_K, DEFAULT_PROTOCOL_SEED, draw_area_episodes
+from agl_bench.dataset_builders._files import JUNK_RULE, list_dirs, list_files, listing
+from agl_bench.dataset_builders._options import option
+from agl_bench.dataset_builders._run import SceneJob
+from agl_bench.dataset_builders.base import Discovery, SceneBuilder
 from agl_bench.errors import AglError, DatasetFormatError, DatasetNotFoundError
-from agl_bench.io import sha256_bytes, sha256_file
+from agl_bench.io import sha256_file
 from agl_bench.manifest import ManifestWriter
-from agl_bench.protocol import Grid, default_distances
+from agl_bench.protocol import Grid
 from agl_bench.specs import Area, Episode
 
 HUB_ID = "Gomaa-Geo/MM-GAG"
 HUB_ID_RE = re.compile(r"^[A-Za-z0-9][\w.-]*/[\w.-]+$")
 PATCH_GRID = 11
+PATCH_NAMES = tuple(f"sat_{r}_{c}" for r in range(PATCH_GRID) for c in range(PATCH_GRID))
 PHOTO_SUFFIXES = (".jpg", ".jpeg")
 FILENAME_COLUMNS = ("filename", "file_name", "image", "image_name", "name", "file")
 LAT_COLUMNS = ("lat", "latitude")
@@ -108,15 +103,13 @@ def find_root(source: Path) -> Path:
             f"MM-GAG not found: root={str(source)!r} is not a folder; pass --source DIR or the "
             f"hub id --source {HUB_ID}"
         )
-    candidates = [source, *sorted(p for p in source.iterdir() if p.is_dir())]
-    for folder in candidates:
+    for folder in (source, *list_dirs(source)):
         if (folder / "sat_images_patches").is_dir() and (folder / "ground_images_jpg").is_dir():
             return folder
-    listed = sorted(p.name for p in source.iterdir())[:10]
     raise DatasetNotFoundError(
         f"root={str(source)!r} is not in the MM-GAG layout: expected ground_images_jpg/, "
         f"sat_images_patches/<photo>/sat_{{r}}_{{c}}.jpg and coords_captions.csv; found "
-        f"{', '.join(listed) or 'an empty folder'}"
+        f"{listing(source)}"
     )
 
 
@@ -168,18 +161,9 @@ def read_table(path: Path, need_caption: bool) -> dict[str, dict[str, Any]]:
     return out
 
 
-@dataclass(frozen=True)
-class MmgagPhoto:
-    stem: str
-    photo: str
-    folder: str
-    caption: str
-    lat: float | None
-    lon: float | None
-
-
-def discover(root: Path) -> tuple[list[MmgagPhoto], list[dict[str, Any]], dict[str, str]]:
-    """Complete photos, the ones left out, and the checksums of the CSV files."""
+def discover(root: Path) -> tuple[list[Scene], list[Skip], dict[str, str]]:
+    """Complete photos, the ones left out, and the checksums of the CSV files. Paths in reasons
+    are relative to the dataset root."""
     captions_csv = root / "coords_captions.csv"
     if not captions_csv.is_file():
         raise DatasetNotFoundError(
@@ -192,17 +176,10 @@ def discover(root: Path) -> tuple[list[MmgagPhoto], list[dict[str, Any]], dict[s
     if (root / "coordinates.csv").is_file():
         coords = read_table(root / "coordinates.csv", need_caption=False)
         sources["coordinates.csv"] = sha256_file(root / "coordinates.csv")
-    photos = {
-        p.stem: p
-        for p in sorted((root / "ground_images_jpg").iterdir())
-        if p.is_file() and p.suffix.lower() in PHOTO_SUFFIXES
-    }
-    folders = {
-        Path(p.name).stem: p for p in sorted((root / "sat_images_patches").iterdir()) if p.is_dir()
-    }
-    wanted = [f"sat_{r}_{c}.jpg" for r in range(PATCH_GRID) for c in range(PATCH_GRID)]
-    found: list[MmgagPhoto] = []
-    skipped: list[dict[str, Any]] = []
+    photos = {p.stem: p for p in list_files(root / "ground_images_jpg", PHOTO_SUFFIXES)}
+    folders = {Path(p.name).stem: p for p in list_dirs(root / "sat_images_patches")}
+    found: list[Scene] = []
+    skipped: list[Skip] = []
     for stem in sorted(set(photos) | set(folders)):
         reason = None
         if stem not in photos:
@@ -217,32 +194,36 @@ def discover(root: Path) -> tuple[list[MmgagPhoto], list[dict[str, Any]], dict[s
         elif not captions.get(stem, {}).get("caption"):
             reason = f"ground_images_jpg/{photos[stem].name} has no caption in coords_captions.csv"
         else:
-            missing = [n for n in wanted if not (folders[stem] / n).is_file()]
+            have = {p.name for p in list_files(folders[stem], (".jpg",))}
+            missing = [f"{n}.jpg" for n in PATCH_NAMES if f"{n}.jpg" not in have]
             if missing:
                 reason = (
                     f"sat_images_patches/{folders[stem].name}/ lacks {len(missing)} of "
-                    f"{len(wanted)} patches ({', '.join(missing[:3])}"
+                    f"{len(PATCH_NAMES)} patches ({', '.join(missing[:3])}"
                     f"{', ...' if len(missing) > 3 else ''})"
                 )
         if reason:
-            skipped.append({"scene": stem, "reason": reason})
+            skipped.append(Skip(stem, reason))
             continue
-        where = {**captions.get(stem, {}), **{k: v for k, v in coords.get(stem, {}).items()}}
-        found.append(
-            MmgagPhoto(
-                stem,
-                photos[stem].relative_to(root).as_posix(),
-                folders[stem].relative_to(root).as_posix(),
-                captions[stem]["caption"],
-                where.get("lat"),
-                where.get("lon"),
-            )
-        )
+        where = {**captions.get(stem, {}), **coords.get(stem, {})}
+        folder = folders[stem].relative_to(root).as_posix()
+        photo = photos[stem].relative_to(root).as_posix()
+        files = {name: f"{folder}/{name}.jpg" for name in PATCH_NAMES}
+        files["ground"] = photo
+        info = {
+            "photo": photo,
+            "sat_folder": folder,
+            "caption": captions[stem]["caption"],
+            "lat": where.get("lat"),
+            "lon": where.get("lon"),
+        }
+        found.append(Scene(stem, files, "test", info))
     return found, skipped, sources
 
 
 # -- worker ----------------------------------------------------------------------------------------
-def _check_jpeg(data: bytes, name: str, draft: bool = False) -> tuple[int, int]:
+def _jpeg_size(data: bytes, name: str, draft: bool = False) -> tuple[int, int]:
+    """``(height, width)`` of a JPEG, decoded in full (so a truncated file fails here)."""
     from PIL import Image, UnidentifiedImageError
 
     try:
@@ -258,38 +239,27 @@ def _check_jpeg(data: bytes, name: str, draft: bool = False) -> tuple[int, int]:
         ) from None
 
 
-def process_photo(job: dict[str, Any]) -> SceneResult:
-    """Read and check one photo and its 121 patches (runs in a worker process)."""
-    stem, root = job["stem"], Path(job["root"])
-    names = [f"sat_{r}_{c}.jpg" for r in range(PATCH_GRID) for c in range(PATCH_GRID)]
-    files: dict[str, bytes] = {}
-    try:
-        for name in names:
-            files[name] = (root / job["folder"] / name).read_bytes()
-        files["ground" + Path(job["photo"]).suffix.lower()] = (root / job["photo"]).read_bytes()
-    except OSError as exc:
-        return skip(stem, SceneError(f"{job['folder']} cannot be read", str(exc)))
-    sources = {f"{stem}/{Path(k).stem}": sha256_bytes(v) for k, v in files.items()}
-    cache = SceneCache(Path(job["cache"]) if job["cache"] else None)
-    key = cache_key("mmgag", job["params"], *sorted(sources.items()))
-    hit = cache.get(key, stem)
-    if hit is not None:
-        return hit
-    try:
-        sizes = {_check_jpeg(files[n], f"{job['folder']}/{n}") for n in names}
-        photo_px = _check_jpeg(
-            files[next(k for k in files if k.startswith("ground"))], job["photo"], True
+def derive_photo(job: SceneJob, blobs: dict[str, bytes]) -> SceneResult:
+    """Check one photo and its 121 patches (runs in a worker process): every patch decodes and
+    is ``cell_px`` square, as the environment serves it."""
+    folder = job.scene.info["sat_folder"]
+    cell = job.params["cell_px"]
+    sizes = {n: _jpeg_size(blobs[n], f"{folder}/{n}.jpg") for n in PATCH_NAMES}
+    wrong = [n for n in PATCH_NAMES if sizes[n] != (cell, cell)]
+    if wrong:
+        h, w = sizes[wrong[0]]
+        raise SceneError(
+            f"{folder}/{wrong[0]}.jpg is {w}x{h} px, not --cell-px {cell} square ({len(wrong)} "
+            f"of {len(PATCH_NAMES)} patches differ); pass --cell-px with the release's patch size"
         )
-        result = SceneResult(
-            scene=stem,
-            files=files,
-            record={"patch_px": sorted(list(s) for s in sizes), "photo_px": list(photo_px)},
-            sources=sources,
-        )
-    except SceneError as exc:
-        result = skip(stem, exc, sources)
-    cache.put(key, result)
-    return result
+    photo_px = _jpeg_size(blobs["ground"], job.scene.info["photo"], True)
+    files = {f"{n}.jpg": blobs[n] for n in PATCH_NAMES}
+    files["ground" + Path(job.scene.files["ground"]).suffix.lower()] = blobs["ground"]
+    return SceneResult(
+        scene=job.scene.scene,
+        files=files,
+        record={"patch_px": [[cell, cell]], "photo_px": list(photo_px)},
+    )
 
 
 def window_for_goal(goal: tuple[int, int], centre: int) -> tuple[int, int]:
@@ -298,199 +268,99 @@ def window_for_goal(goal: tuple[int, int], centre: int) -> tuple[int, int]:
 
 
 # -- builder ---------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class MmgagBuilder:
+@dataclass(frozen=True, kw_only=True)
+class MmgagBuilder(SceneBuilder):
     """Build the MM-GAG manifest (evaluation only) with aerial, ground and text goals.
 
-    Args:
-        source: The release folder, or a hub id such as ``Gomaa-Geo/MM-GAG``.
-        grid: Cells per side of the agent's window (5; at most 6 fits the 11 x 11 grid).
-        cell_px: Cell size the patches are served at (256, their size in the release).
-        revision: Hub revision, when ``source`` is a hub id.
-        protocol_seed: Seed of the per-(area, C) episode streams.
-        k: Episodes per area and distance.
-        version: Manifest version.
-        workers: Processes checking photos.
-        cache_dir: Resume cache folder.
-        keep_cache: Keep the resume cache after success.
-        strict: Fail instead of skipping an incomplete photo.
+    Options (flags ``--name-with-dashes``): ``source`` (the release folder, or a hub id such as
+    ``Gomaa-Geo/MM-GAG``), ``grid`` (the agent's window, 5; at most 6 fits the 11 x 11 grid),
+    ``cell_px`` (256: the patches' size in the release; patches of another size are skipped),
+    ``revision`` (hub revision), and those of
+    :class:`~agl_bench.dataset_builders.base.SceneBuilder`.
     """
 
-    source: str
-    grid: int = 5
-    cell_px: int = 256
-    revision: str | None = None
-    protocol_seed: int = DEFAULT_PROTOCOL_SEED
-    k: int = DEFAULT_K
-    version: int = 1
-    workers: int = 1
-    cache_dir: str | None = None
-    keep_cache: bool = False
-    strict: bool = False
+    source: str = option(help=f"release folder or hub id ({HUB_ID})", record=False)
+    grid: int = option(5, help="agent's grid", scene=True)
+    cell_px: int = option(256, help="patch size in px (the release's: 256)", scene=True)
+    revision: str | None = option(None, help="hub revision (with a hub id)", record=False)
 
     name: ClassVar[str] = "mmgag"
     summary: ClassVar[str] = "MM-GAG photos, captions and 11x11 patches (--source DIR|HUB_ID)"
+    unit: ClassVar[str] = "photo"
+    modalities: ClassVar[tuple[str, ...]] = ("aerial", "ground", "text")
     examples: ClassVar[tuple[str, ...]] = (
         "agl-bench build mmgag --source ~/data/MM-GAG",
         f"agl-bench build mmgag --source {HUB_ID}        # downloads through huggingface_hub",
         "agl-bench run --agent random --manifest mmgag-5x5-v1 --modality text",
     )
+    derive = staticmethod(derive_photo)
 
-    @classmethod
-    def add_arguments(cls, parser: argparse.ArgumentParser) -> None:
-        parser.add_argument("--source", required=True, help=f"release folder or hub id ({HUB_ID})")
-        parser.add_argument("--grid", type=int, default=5, help="agent's grid (default 5)")
-        parser.add_argument("--cell-px", type=int, default=256, help="cell size (default 256)")
-        parser.add_argument("--revision", help="hub revision (with a hub id)")
-        g = parser.add_argument_group("build")
-        g.add_argument("--workers", type=int, default=1, help="processes (default 1)")
-        g.add_argument("--cache-dir", help="resume cache (default under --out)")
-        g.add_argument("--keep-cache", action="store_true", help="keep the resume cache")
-        g.add_argument("--strict", action="store_true", help="fail instead of skipping a photo")
-        add_common_arguments(parser)
-
-    @classmethod
-    def from_args(cls, args: argparse.Namespace) -> MmgagBuilder:
-        return cls(
-            source=args.source,
-            grid=args.grid,
-            cell_px=args.cell_px,
-            revision=args.revision,
-            **build_fields(args, images=False),
-        )
-
-    def params(self) -> dict[str, Any]:
+    def policies(self) -> dict[str, Any]:
         return {
-            "grid": self.grid,
-            "cell_px": self.cell_px,
-            "protocol_seed": self.protocol_seed,
-            "k": self.k,
-            "version": self.version,
+            "window": "per episode, the window that puts the centre patch (5, 5) on the "
+            "goal cell (PROTOCOL.md)",
+            "images": "patches and photos stored as released (no re-encoding); patches must be "
+            f"{self.cell_px} px square",
+            "split": "evaluation only: every photo is a test area",
+            "files": JUNK_RULE,
         }
 
-    def resolve_source(self) -> Path:
-        path = Path(self.source).expanduser()
-        if not path.exists() and HUB_ID_RE.match(self.source):
-            return fetch_hub(self.source, revision=self.revision)
-        return path
-
-    def build(self, root: str | os.PathLike[str], progress: bool = True) -> tuple[Path, bool]:
-        """Write the manifest under ``root``; returns ``(path, created)``."""
-        from tqdm import tqdm
-
-        grid = Grid.square(self.grid)
+    def check(self) -> None:
+        super().check()
         centre = PATCH_GRID // 2
-        if not (grid.rows - 1 <= centre and grid.rows <= PATCH_GRID - centre):
+        if not (self.grid - 1 <= centre and self.grid <= PATCH_GRID - centre):
             raise AglError(
                 f"--grid {self.grid} does not fit the {PATCH_GRID}x{PATCH_GRID} patch grid with "
                 f"the centre cell on every goal; use --grid {PATCH_GRID - centre} or smaller"
             )
-        if self.cell_px < 8 or self.workers < 1:
-            raise AglError(
-                f"need --cell-px >= 8 and --workers >= 1, got {self.cell_px}, {self.workers}"
-            )
-        source = find_root(self.resolve_source())
-        photos, skipped, csv_sources = discover(source)
-        distances = default_distances(grid.rows)
-        writer = ManifestWriter(
-            root,
-            dataset="mmgag",
-            version=self.version,
-            grid=grid,
-            distances=distances,
-            k=self.k,
-            seed=self.protocol_seed,
-            modalities=("aerial", "ground", "text"),
-            builder={
-                "name": "mmgag",
-                "params": self.params(),
-                "policies": {
-                    "window": "per episode, the window that puts the centre patch (5, 5) on the "
-                    "goal cell (PROTOCOL.md)",
-                    "images": "patches and photos stored as released (no re-encoding)",
-                    "split": "evaluation only: every photo is a test area",
-                },
-                "agl_bench": __version__,
+
+    def prepare(self) -> Path:
+        path = Path(self.source).expanduser()
+        if not path.exists() and HUB_ID_RE.match(self.source):
+            path = fetch_hub(self.source, revision=self.revision)
+        return find_root(path)
+
+    def discover(self, source: Path) -> Discovery:
+        photos, skipped, sources = discover(source)
+        return Discovery(source, photos, skipped, sources)
+
+    def area(self, writer: ManifestWriter, result: SceneResult, split: str, scene: Scene) -> Area:
+        area_id = f"mmgag-{result.scene}"
+        patches = tuple(
+            writer.add_file(f"patches/{area_id}/{n}.jpg", result.files[f"{n}.jpg"])
+            for n in PATCH_NAMES
+        )
+        ground_name = next(k for k in result.files if k.startswith("ground"))
+        writer.add_file(f"ground/{area_id}{Path(ground_name).suffix}", result.files[ground_name])
+        centre = PATCH_GRID // 2
+        return Area(
+            area_id=area_id,
+            scene=result.scene,
+            split="test",
+            cells=(PATCH_GRID, PATCH_GRID),
+            cell_px=(self.cell_px, self.cell_px),
+            patches=patches,
+            meta={
+                "photo": scene.info["photo"],
+                "sat_folder": scene.info["sat_folder"],
+                "lat": scene.info["lat"],
+                "lon": scene.info["lon"],
+                "caption": scene.info["caption"],
+                "centre": [centre, centre],
+                "gsd_m": 0.6,
+                **result.record,
             },
         )
-        cache = SceneCache(cache_folder(root, writer.id, self.cache_dir))
-        jobs = [
-            {
-                "stem": p.stem,
-                "root": str(source),
-                "folder": p.folder,
-                "photo": p.photo,
-                "params": {"cell_px": self.cell_px},
-                "cache": str(cache.folder),
-            }
-            for p in photos
+
+    def episodes(self, grid: Grid, area: Area, scene: Scene) -> list[Episode]:
+        centre = PATCH_GRID // 2
+        ground = f"ground/{area.area_id}{Path(scene.files['ground']).suffix.lower()}"
+        return [
+            dataclasses.replace(
+                ep,
+                window=window_for_goal(ep.goal, centre),
+                ground=ground,
+                text=area.meta["caption"],
+            )
+            for ep in super().episodes(grid, area, scene)
         ]
-        by_stem = {p.stem: p for p in photos}
-        areas: list[Area] = []
-        episodes: list[Episode] = []
-        details: dict[str, str] = {}
-        with writer:
-            for name, digest in csv_sources.items():
-                writer.add_source(name, digest)
-            results = stream_results(process_photo, jobs, self.workers)
-            bar = tqdm(results, total=len(jobs), desc="mmgag", unit="photo", disable=not progress)
-            for result in bar:
-                if result.skipped is not None:
-                    skipped.append({"scene": result.scene, "reason": result.skipped})
-                    details[result.scene] = result.detail
-                    continue
-                photo = by_stem[result.scene]
-                area_id = f"mmgag-{result.scene}"
-                for name in sorted(result.sources):
-                    writer.add_source(name, result.sources[name])
-                patches = tuple(
-                    writer.add_file(
-                        f"patches/{area_id}/sat_{r}_{c}.jpg", result.files[f"sat_{r}_{c}.jpg"]
-                    )
-                    for r in range(PATCH_GRID)
-                    for c in range(PATCH_GRID)
-                )
-                ground_name = next(k for k in result.files if k.startswith("ground"))
-                ground = writer.add_file(
-                    f"ground/{area_id}{Path(ground_name).suffix}", result.files[ground_name]
-                )
-                areas.append(
-                    Area(
-                        area_id=area_id,
-                        scene=result.scene,
-                        split="test",
-                        cells=(PATCH_GRID, PATCH_GRID),
-                        cell_px=(self.cell_px, self.cell_px),
-                        patches=patches,
-                        meta={
-                            "photo": photo.photo,
-                            "sat_folder": photo.folder,
-                            "lat": photo.lat,
-                            "lon": photo.lon,
-                            "caption": photo.caption,
-                            "centre": [centre, centre],
-                            "gsd_m": 0.6,
-                            **result.record,
-                        },
-                    )
-                )
-                for ep in draw_area_episodes(
-                    grid, area_id, "test", distances, self.k, self.protocol_seed
-                ):
-                    episodes.append(
-                        dataclasses.replace(
-                            ep,
-                            window=window_for_goal(ep.goal, centre),
-                            ground=ground,
-                            text=photo.caption,
-                        )
-                    )
-            skipped.sort(key=lambda s: s["scene"])
-            check_skips("mmgag", skipped, self.strict, len(areas))
-            writer.add_split("test", areas, episodes)
-            writer.doc["builder"]["skipped"] = skipped
-            out = writer.finish()
-        report_skips("mmgag", skipped, details)
-        if not self.keep_cache:
-            cache.remove()
-        return out

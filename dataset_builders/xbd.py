@@ -1,7 +1,9 @@
 """xBD (xView2): pre- and post-disaster image pairs with building damage labels.
 
 Format: ``{train,tier3,test,hold}/{images,labels}/<disaster>_<id>_{pre,post}_disaster.{png,json}``;
-1024 x 1024 RGB PNGs without georeferencing, paired by their ``<disaster>_<id>`` prefix. A label
+1024 x 1024 RGB PNGs without georeferencing, paired by their ``<disaster>_<id>`` prefix. The
+xView2 GeoTIFF release names its images ``<disaster>_<id>_{pre,post}_disaster.tif`` (georeferenced,
+read with rasterio under the Masa band and dtype rules); both kinds pair the same way. A label
 JSON holds ``metadata`` and ``features.xy`` / ``features.lng_lat``: building polygons as WKT in
 pixel and lon/lat coordinates, with a damage ``subtype`` (``no-damage``, ``minor-damage``,
 ``major-damage``, ``destroyed``, ``un-classified``) in the post-disaster file.
@@ -19,10 +21,8 @@ Licence: CC BY-NC-SA 4.0 (xView2 terms, Maxar Open Data). Citation: Ritwik Gupta
 
 from __future__ import annotations
 
-import argparse
 import io
 import json
-import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,59 +30,41 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from agl_bench import __version__
 from agl_bench.dataset_builders._common import (
     GEO_INSTALL,
-    IMAGE_FORMATS,
-    SIZE_POLICIES,
-    SPLIT_ORDER,
-    Fit,
-    SceneCache,
+    Scene,
     SceneError,
     SceneResult,
-    add_build_arguments,
-    build_fields,
-    cache_folder,
-    cache_key,
+    Skip,
+    require,
+)
+from agl_bench.dataset_builders._files import JUNK_RULE, list_files, listing
+from agl_bench.dataset_builders._images import (
+    IMAGE_FORMATS,
+    MAX_UPSCALE,
+    SIZE_POLICIES,
+    Fit,
     check_image_args,
-    check_skips,
     encode_image,
     image_format_record,
     plan_fit,
-    report_skips,
-    require,
-    skip,
-    split_key,
-    stream_results,
 )
-from agl_bench.dataset_builders.base import add_common_arguments
-from agl_bench.episodes import DEFAULT_K, DEFAULT_PROTOCOL_SEED, draw_area_episodes
+from agl_bench.dataset_builders._options import option
+from agl_bench.dataset_builders._run import SceneJob
+from agl_bench.dataset_builders.base import Discovery, SceneBuilder
 from agl_bench.errors import AglError, DatasetNotFoundError, unknown
-from agl_bench.io import sha256_bytes
 from agl_bench.manifest import ManifestWriter
-from agl_bench.protocol import Grid, default_distances
-from agl_bench.specs import Area, Episode
+from agl_bench.specs import Area
 
 #: Official folders and the split each one feeds.
 FOLDERS = {"train": "train", "tier3": "train", "hold": "val", "test": "test"}
 NAME_RE = re.compile(
     r"^(?P<prefix>(?P<disaster>[a-z0-9-]+)_(?P<id>\d+))_(?P<phase>pre|post)_disaster$"
 )
+#: Image suffixes, in the order of preference when one image exists in two formats.
+IMAGE_SUFFIXES = (".png", ".tif", ".tiff")
 DAMAGE_CLASSES = ("no-damage", "minor-damage", "major-damage", "destroyed", "un-classified")
 OBSERVE = ("post", "pre")
-
-
-@dataclass(frozen=True)
-class XbdPair:
-    """One pre/post pair found on disk; paths relative to the source folder."""
-
-    prefix: str
-    disaster: str
-    split: str
-    pre: str
-    post: str
-    pre_label: str | None
-    post_label: str | None
 
 
 def _folders(source: Path) -> list[tuple[str, str]]:
@@ -99,70 +81,83 @@ def _folders(source: Path) -> list[tuple[str, str]]:
         return found
     if (source / "images").is_dir():  # one official folder given directly
         return [("", FOLDERS.get(source.name, "test"))]
-    listed = sorted(p.name for p in source.iterdir())[:10]
     raise DatasetNotFoundError(
         f"root={str(source)!r} is not in the xBD layout: expected "
-        f"{{train,tier3,test,hold}}/images/<disaster>_<id>_{{pre,post}}_disaster.png; found "
-        f"{', '.join(listed) or 'an empty folder'}"
+        f"{{train,tier3,test,hold}}/images/<disaster>_<id>_{{pre,post}}_disaster.png|.tif; "
+        f"found {listing(source)}"
     )
 
 
-def discover(source: Path) -> tuple[list[XbdPair], list[dict[str, Any]]]:
-    """Pairs of ``source`` and the files left out (unpaired, misnamed, repeated)."""
-    pairs: list[XbdPair] = []
-    skipped: list[dict[str, Any]] = []
+def discover(source: Path) -> tuple[list[Scene], list[Skip]]:
+    """Pairs of ``source`` (``.png`` or ``.tif`` images) and the files left out (unpaired,
+    misnamed, repeated). Reasons name files, not folders (see :class:`Skip`)."""
+    pairs: list[Scene] = []
+    skipped: list[Skip] = []
     seen: dict[str, str] = {}
     for folder, split in _folders(source):
         images = source / folder / "images"
         labels = source / folder / "labels"
-        by_prefix: dict[str, dict[str, str]] = {}
-        for path in sorted(images.iterdir()):
-            if not path.is_file() or path.suffix.lower() != ".png":
-                continue
+        by_prefix: dict[str, dict[str, Path]] = {}
+        for path in list_files(images, IMAGE_SUFFIXES):
             rel = path.relative_to(source).as_posix()
             match = NAME_RE.match(path.stem)
             if not match:
                 skipped.append(
-                    {
-                        "scene": path.stem,
-                        "reason": f"{rel}: name is not <disaster>_<id>_{{pre,post}}_disaster.png",
-                    }
+                    Skip(
+                        path.stem,
+                        f"{path.name}: name is not <disaster>_<id>_{{pre,post}}_disaster.png|.tif",
+                        rel,
+                    )
                 )
                 continue
-            by_prefix.setdefault(match["prefix"], {})[match["phase"]] = rel
+            phases = by_prefix.setdefault(match["prefix"], {})
+            twin = phases.get(match["phase"])
+            if twin is not None:  # the same image as .png and .tif: keep the preferred one
+                keep, drop = sorted(
+                    (twin, path), key=lambda p: IMAGE_SUFFIXES.index(p.suffix.lower())
+                )
+                skipped.append(
+                    Skip(
+                        f"{match['prefix']}_{match['phase']}",
+                        f"{drop.name} repeats {keep.name}; one format per image is read",
+                        drop.relative_to(source).as_posix(),
+                    )
+                )
+                phases[match["phase"]] = keep
+                continue
+            phases[match["phase"]] = path
         for prefix in sorted(by_prefix):
             phases = by_prefix[prefix]
             if len(phases) != 2:
-                ((have, rel),) = phases.items()
+                ((have, path),) = phases.items()
                 other = "post" if have == "pre" else "pre"
                 skipped.append(
-                    {
-                        "scene": prefix,
-                        "reason": f"{rel} has no {other}-disaster image "
-                        f"{prefix}_{other}_disaster.png; pairs are matched by prefix",
-                    }
+                    Skip(
+                        prefix,
+                        f"{path.name} has no {other}-disaster image "
+                        f"{prefix}_{other}_disaster.png|.tif; pairs are matched by prefix",
+                        path.relative_to(source).as_posix(),
+                    )
                 )
                 continue
             if prefix in seen:
                 skipped.append(
-                    {
-                        "scene": prefix,
-                        "reason": f"{phases['pre']} repeats a pair already in {seen[prefix]}",
-                    }
+                    Skip(
+                        prefix,
+                        f"{phases['pre'].name} in a {split} folder repeats a pair already found "
+                        f"in the {seen[prefix]} split; a pair feeds one split only",
+                        phases["pre"].relative_to(source).as_posix(),
+                    )
                 )
                 continue
-            seen[prefix] = phases["pre"]
-
-            found = [labels / f"{prefix}_{phase}_disaster.json" for phase in ("pre", "post")]
-            pre_label, post_label = (
-                p.relative_to(source).as_posix() if p.is_file() else None for p in found
-            )
+            seen[prefix] = split
+            files = {p: phases[p].relative_to(source).as_posix() for p in ("pre", "post")}
+            for phase in ("pre", "post"):
+                label = labels / f"{prefix}_{phase}_disaster.json"
+                if label.is_file():
+                    files[f"{phase}.json"] = label.relative_to(source).as_posix()
             disaster = prefix.rsplit("_", 1)[0]
-            pairs.append(
-                XbdPair(
-                    prefix, disaster, split, phases["pre"], phases["post"], pre_label, post_label
-                )
-            )
+            pairs.append(Scene(prefix, files, split, {"disaster": disaster}))
     return pairs, skipped
 
 
@@ -266,46 +261,73 @@ def cell_counts(
 
 
 # -- worker ----------------------------------------------------------------------------------------
-def _decode_png(data: bytes, name: str) -> Any:
-    """The decoded RGB Pillow image (fully loaded, so a truncated file fails here)."""
+@dataclass
+class Decoded:
+    """One decoded image: Pillow RGB, and its georeferencing when it is a GeoTIFF."""
+
+    image: Any
+    crs: str | None = None
+    transform: tuple[float, float, float, float, float, float] | None = None
+
+
+def _decode(data: bytes, name: str) -> Decoded:
+    """A PNG through Pillow (fully loaded, so a truncated file fails here); a GeoTIFF through
+    rasterio with the Masa band and dtype rules (paletted, uint16...)."""
+    if Path(name).suffix.lower() in (".tif", ".tiff"):
+        from agl_bench.dataset_builders._geo import read_raster
+
+        raster = read_raster(data, name)
+        return Decoded(raster.pil(), raster.crs, raster.transform)
     from PIL import Image, UnidentifiedImageError
 
     try:
         with Image.open(io.BytesIO(data)) as img:
-            return img.convert("RGB")
+            return Decoded(img.convert("RGB"))
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
         raise SceneError(
             f"{name} cannot be decoded (not an image, or truncated)", str(exc)
         ) from None
 
 
-def _derive(job: dict[str, Any], blobs: dict[str, bytes]) -> SceneResult:
-    p = job["params"]
+def derive_pair(job: SceneJob, blobs: dict[str, bytes]) -> SceneResult:
+    """One pair's area images and record (runs in a worker process)."""
+    p = job.params
     g, cp = p["grid"], p["cell_px"]
-    pre = _decode_png(blobs["pre"], job["pre"])
-    post = _decode_png(blobs["post"], job["post"])
-    if pre.size != post.size:
+    pre = _decode(blobs["pre"], job.name("pre"))
+    post = _decode(blobs["post"], job.name("post"))
+    if pre.image.size != post.image.size:
         raise SceneError(
-            f"{job['pre']} is {pre.size[0]}x{pre.size[1]} px but {job['post']} is "
-            f"{post.size[0]}x{post.size[1]} px; a pair must have one size"
+            f"{job.name('pre')} is {pre.image.size[0]}x{pre.image.size[1]} px but "
+            f"{job.name('post')} is {post.image.size[0]}x{post.image.size[1]} px; a pair must "
+            f"have one size"
         )
-    w, h = pre.size
+    w, h = pre.image.size
     fit = plan_fit(h, w, g, g, cp, p["size_policy"])
     labels: dict[str, Any] = {}
     parsed: dict[str, list[Building]] = {}
     for phase in ("pre", "post"):
-        if f"{phase}_label" in blobs:
+        if f"{phase}.json" in blobs:
             parsed[phase], labels[phase] = parse_labels(
-                blobs[f"{phase}_label"], job[f"{phase}_label"]
+                blobs[f"{phase}.json"], job.name(f"{phase}.json")
             )
     meta: dict[str, Any] = {
-        "disaster": job["disaster"],
+        "disaster": job.scene.info["disaster"],
         "fit": fit.record(),
         "observe": p["observe"],
         "goal": "pre",
         "labels": labels or None,
         "cells": None,
     }
+    warnings: list[str] = []
+    if pre.transform is not None:  # a GeoTIFF pair: where the area lies
+        from agl_bench.dataset_builders._geo import area_footprint_lonlat
+
+        transform = fit.transform(pre.transform)
+        meta["crs"] = pre.crs
+        meta["transform"] = [round(v, 9) for v in transform]
+        meta["footprint_lonlat"] = area_footprint_lonlat(transform, pre.crs, (fit.side, fit.side))
+        if pre.crs is None:
+            warnings.append(f"{job.name('pre')} has no CRS: built without a footprint")
     if parsed:
         phase = "post" if "post" in parsed else "pre"
         cells, outside = cell_counts(parsed[phase], fit, g, cp, damage=phase == "post")
@@ -317,283 +339,142 @@ def _derive(job: dict[str, Any], blobs: dict[str, bytes]) -> SceneResult:
             meta["damage"] = {k: sum(c["damage"][k] for c in cells) for k in DAMAGE_CLASSES}
     ext = IMAGE_FORMATS[p["image_format"]]
     observed = post if p["observe"] == "post" else pre
-    files = {f"observe{ext}": encode_image(fit.pil(observed), p["image_format"], p["quality"])}
+    files = {
+        f"observe{ext}": encode_image(fit.pil(observed.image), p["image_format"], p["quality"])
+    }
     if p["observe"] == "post":
-        files[f"goal{ext}"] = encode_image(fit.pil(pre), p["image_format"], p["quality"])
-    return SceneResult(scene=job["prefix"], files=files, record={"meta": meta})
-
-
-def process_pair(job: dict[str, Any]) -> SceneResult:
-    """Turn one pre/post pair into its area images and record (runs in a worker process)."""
-    prefix = job["prefix"]
-    blobs: dict[str, bytes] = {}
-    try:
-        for key in ("pre", "post", "pre_label", "post_label"):
-            if job[key]:
-                blobs[key] = (Path(job["root"]) / job[key]).read_bytes()
-    except OSError as exc:
-        return skip(prefix, SceneError(f"{job[key]} cannot be read", str(exc)))
-    names = {"pre": "pre", "post": "post", "pre_label": "pre.json", "post_label": "post.json"}
-    sources = {f"{prefix}/{names[k]}": sha256_bytes(v) for k, v in blobs.items()}
-    cache = SceneCache(Path(job["cache"]) if job["cache"] else None)
-    key = cache_key("xbd", job["params"], *sorted(sources.items()))
-    hit = cache.get(key, prefix)
-    if hit is not None:
-        return hit
-    try:
-        result = _derive(job, blobs)
-        result.sources = sources
-    except SceneError as exc:
-        result = skip(prefix, exc, sources)
-    cache.put(key, result)
-    return result
+        files[f"goal{ext}"] = encode_image(fit.pil(pre.image), p["image_format"], p["quality"])
+    return SceneResult(scene=job.scene.scene, files=files, record={"meta": meta}, warnings=warnings)
 
 
 # -- builder ---------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class XbdBuilder:
-    """Build an xBD manifest (xBD-disaster or xBD-pre) from its PNG pairs and label JSON.
+@dataclass(frozen=True, kw_only=True)
+class XbdBuilder(SceneBuilder):
+    """Build an xBD manifest (xBD-disaster or xBD-pre) from its image pairs and label JSON.
 
-    Args:
-        source: Folder holding ``train``, ``tier3``, ``test`` and/or ``hold``.
-        disasters: Only these disasters (e.g. ``("hurricane-matthew",)``); None for all.
-        observe: ``post`` (observe post-disaster, goals pre-disaster) or ``pre``.
-        grid: Cells per side.
-        cell_px: Cell size in pixels.
-        size_policy: ``resize`` (default, like the paper's code) or ``crop``.
-        image_format: ``jpeg`` or ``png``.
-        quality: JPEG quality.
-        protocol_seed: Seed of the per-(area, C) episode streams.
-        k: Episodes per area and distance.
-        version: Manifest version.
-        workers: Processes decoding pairs.
-        cache_dir: Resume cache folder.
-        keep_cache: Keep the resume cache after success.
-        strict: Fail instead of skipping a pair.
+    Options (flags ``--name-with-dashes``): ``source`` (the folder holding ``train``, ``tier3``,
+    ``test`` and/or ``hold``), ``disasters`` (only these; None for all), ``observe`` (``post``:
+    observe post-disaster, goals pre-disaster; or ``pre``), ``size_policy`` (``resize``, the
+    default, like the paper's code, or ``crop``), ``image_format`` / ``quality``, and those of
+    :class:`~agl_bench.dataset_builders.base.SceneBuilder`.
     """
 
-    source: str
-    disasters: tuple[str, ...] | None = None
-    observe: str = "post"
-    grid: int = 5
-    cell_px: int = 300
-    size_policy: str = "resize"
-    image_format: str = "jpeg"
-    quality: int = 95
-    protocol_seed: int = DEFAULT_PROTOCOL_SEED
-    k: int = DEFAULT_K
-    version: int = 1
-    workers: int = 1
-    cache_dir: str | None = None
-    keep_cache: bool = False
-    strict: bool = False
+    source: str = option(help="xBD folder (train/tier3/test/hold)", record=False)
+    disasters: tuple[str, ...] | None = option(
+        None, help="comma-separated disasters (default: all)", metavar="NAMES"
+    )
+    observe: str = option(
+        "post",
+        help="what the agent observes; goals are always pre-disaster",
+        choices=OBSERVE,
+        scene=True,
+    )
+    size_policy: str = option(
+        "resize",
+        help="resize to grid x cell px (as the paper's code) or centred crop",
+        choices=SIZE_POLICIES,
+        scene=True,
+    )
+    image_format: str = option(
+        "jpeg", help="how area images are stored", choices=tuple(IMAGE_FORMATS), scene=True
+    )
+    quality: int = option(95, help="JPEG quality", scene=True)
 
     name: ClassVar[str] = "xbd"
     summary: ClassVar[str] = "xBD pre/post-disaster pairs with damage labels (needs --source)"
+    unit: ClassVar[str] = "pair"
     examples: ClassVar[tuple[str, ...]] = (
         "agl-bench build xbd --source ~/data/xBD                 # xbd_disaster: observe post",
         "agl-bench build xbd --source ~/data/xBD --observe pre   # xbd_pre, same episodes",
         "agl-bench build xbd --source ~/data/xBD --disasters hurricane-matthew,joplin-tornado",
         "agl-bench build xbd --source ~/data/xBD --size-policy crop --cell-px 204 --version 2",
     )
+    derive = staticmethod(derive_pair)
 
     @property
     def dataset(self) -> str:
         return "xbd_disaster" if self.observe == "post" else "xbd_pre"
 
-    @classmethod
-    def add_arguments(cls, parser: argparse.ArgumentParser) -> None:
-        parser.add_argument("--source", required=True, help="xBD folder (train/tier3/test/hold)")
-        parser.add_argument("--disasters", help="comma-separated disasters (default: all)")
-        parser.add_argument(
-            "--observe",
-            default="post",
-            choices=OBSERVE,
-            help="what the agent observes; goals are always pre-disaster (default post)",
-        )
-        parser.add_argument("--grid", type=int, default=5, help="cells per side (default 5)")
-        parser.add_argument("--cell-px", type=int, default=300, help="cell size (default 300)")
-        parser.add_argument(
-            "--size-policy",
-            default="resize",
-            choices=SIZE_POLICIES,
-            help="resize to grid x cell px (default, as the paper's code) or centred crop",
-        )
-        add_build_arguments(parser)
-        add_common_arguments(parser)
-
-    @classmethod
-    def from_args(cls, args: argparse.Namespace) -> XbdBuilder:
-        disasters = None
-        if args.disasters:
-            disasters = tuple(sorted({d.strip() for d in args.disasters.split(",") if d.strip()}))
-        return cls(
-            source=args.source,
-            disasters=disasters,
-            observe=args.observe,
-            grid=args.grid,
-            cell_px=args.cell_px,
-            size_policy=args.size_policy,
-            **build_fields(args),
-        )
-
     def scene_params(self) -> dict[str, Any]:
-        return {
-            "grid": self.grid,
-            "cell_px": self.cell_px,
-            "size_policy": self.size_policy,
-            "observe": self.observe,
-            "image_format": self.image_format,
-            "quality": self.quality if self.image_format == "jpeg" else None,
-        }
+        out = super().scene_params()
+        if self.image_format != "jpeg":
+            out["quality"] = None
+        return out
 
     def params(self) -> dict[str, Any]:
-        out = self.scene_params()
-        out.update(
-            disasters=list(self.disasters) if self.disasters else None,
-            protocol_seed=self.protocol_seed,
-            k=self.k,
-            version=self.version,
-        )
+        out = super().params()
+        if self.image_format != "jpeg":
+            out["quality"] = None
+        out["disasters"] = sorted(self.disasters) if self.disasters else None
         return out
 
     def policies(self) -> dict[str, Any]:
         side = self.grid * self.cell_px
         return {
-            "pairs": "pre and post matched by <disaster>_<id>; unpaired images left out, reported",
+            "pairs": (
+                "pre and post matched by <disaster>_<id>, .png or .tif (a .png is preferred to a "
+                ".tif of the same image); unpaired images left out, reported"
+            ),
             "goal": "aerial goals from the pre-disaster image",
             "size": (
-                f"bicubic resize of the shorter side to {side} px (aspect kept, at most 2x "
-                f"enlargement), then the centred {side}x{side} px window"
+                f"bicubic resize of the shorter side to {side} px (aspect kept, at most "
+                f"{MAX_UPSCALE:g}x enlargement), then the centred {side}x{side} px window"
                 if self.size_policy == "resize"
                 else f"centred {side}x{side} px crop, pixels untouched; smaller images skipped"
             ),
+            "geotiff": "bands and dtypes as Masa: palettes expanded, non-uint8 stretched p2..p98",
             "counts": (
                 "a building counts in the cell holding its polygon's centroid (features.xy); "
                 "damage classes from the post-disaster label"
             ),
             "split": "train, tier3 -> train; hold -> val; test -> test",
+            "files": JUNK_RULE,
             "image": image_format_record(self.image_format, self.quality),
         }
 
-    def _check(self) -> None:
+    def check(self) -> None:
+        super().check()
         if self.observe not in OBSERVE:
             raise AglError(f"--observe must be post or pre, got observe={self.observe!r}")
-        if self.grid < 2:
-            raise AglError(f"--grid must be >= 2, got grid={self.grid}")
-        if self.cell_px < 8:
-            raise AglError(f"--cell-px must be >= 8, got cell_px={self.cell_px}")
         if self.size_policy not in SIZE_POLICIES:
             raise AglError(
                 f"--size-policy must be one of {SIZE_POLICIES}, got {self.size_policy!r}"
             )
-        if self.workers < 1:
-            raise AglError(f"--workers must be >= 1, got workers={self.workers}")
         check_image_args(self.image_format, self.quality)
 
-    def build(self, root: str | os.PathLike[str], progress: bool = True) -> tuple[Path, bool]:
-        """Write the manifest under ``root``; returns ``(path, created)``."""
-        from tqdm import tqdm
-
-        self._check()
+    def prepare(self) -> Path:
         require("shapely", GEO_INSTALL, "reading xBD labels")
-        source = Path(self.source).expanduser()
+        return Path(self.source).expanduser()
+
+    def discover(self, source: Path) -> Discovery:
         pairs, skipped = discover(source)
         if self.disasters:
-            known = sorted({p.disaster for p in pairs})
+            known = sorted({p.info["disaster"] for p in pairs})
             for name in self.disasters:
                 if name not in known:
                     raise unknown("disaster", name, known)
-            pairs = [p for p in pairs if p.disaster in self.disasters]
-            skipped = [s for s in skipped if s["scene"].split("_")[0] in self.disasters]
-        grid = Grid.square(self.grid)
-        distances = default_distances(grid.rows)
-        writer = ManifestWriter(
-            root,
-            dataset=self.dataset,
-            version=self.version,
-            grid=grid,
-            distances=distances,
-            k=self.k,
-            seed=self.protocol_seed,
-            modalities=("aerial",),
-            builder={
-                "name": "xbd",
-                "params": self.params(),
-                "policies": self.policies(),
-                "agl_bench": __version__,
-            },
-        )
-        cache = SceneCache(cache_folder(root, writer.id, self.cache_dir))
-        params = self.scene_params()
-        ordered = sorted(pairs, key=lambda p: split_key(p.split, p.prefix))
-        split_of = {p.prefix: p.split for p in ordered}
-        jobs = [
-            {
-                "prefix": p.prefix,
-                "disaster": p.disaster,
-                "root": str(source),
-                "pre": p.pre,
-                "post": p.post,
-                "pre_label": p.pre_label,
-                "post_label": p.post_label,
-                "params": params,
-                "cache": str(cache.folder),
-            }
-            for p in ordered
-        ]
-        areas: dict[str, list[Area]] = {s: [] for s in SPLIT_ORDER}
-        episodes: dict[str, list[Episode]] = {s: [] for s in SPLIT_ORDER}
-        details: dict[str, str] = {}
-        with writer:
-            results = stream_results(process_pair, jobs, self.workers)
-            bar = tqdm(
-                results, total=len(jobs), desc=self.dataset, unit="pair", disable=not progress
+            pairs = [p for p in pairs if p.info["disaster"] in self.disasters]
+            skipped = [s for s in skipped if s.scene.split("_")[0] in self.disasters]
+        if any(Path(rel).suffix.lower() != ".png" for p in pairs for rel in p.files.values()):
+            require("rasterio", GEO_INSTALL, "reading xBD GeoTIFF images")
+        return Discovery(source, pairs, skipped)
+
+    def area(self, writer: ManifestWriter, result: SceneResult, split: str, scene: Scene) -> Area:
+        area_id = f"xbd-{result.scene}"
+        stored: dict[str, str] = {}
+        for fname in sorted(result.files):
+            role = Path(fname).stem
+            phase = self.observe if role == "observe" else "pre"
+            stored[role] = writer.add_file(
+                f"images/{split}/{area_id}_{phase}{Path(fname).suffix}", result.files[fname]
             )
-            for result in bar:
-                split = split_of[result.scene]
-                if result.skipped is not None:
-                    skipped.append({"scene": result.scene, "reason": result.skipped})
-                    details[result.scene] = result.detail
-                    continue
-                area_id = f"xbd-{result.scene}"
-                for name in sorted(result.sources):
-                    writer.add_source(name, result.sources[name])
-                stored: dict[str, str] = {}
-                for fname in sorted(result.files):
-                    role = Path(fname).stem
-                    phase = self.observe if role == "observe" else "pre"
-                    stored[role] = writer.add_file(
-                        f"images/{split}/{area_id}_{phase}{Path(fname).suffix}",
-                        result.files[fname],
-                    )
-                areas[split].append(
-                    Area(
-                        area_id=area_id,
-                        scene=result.scene,
-                        split=split,
-                        cells=(grid.rows, grid.cols),
-                        cell_px=(self.cell_px, self.cell_px),
-                        image=stored["observe"],
-                        goal_image=stored.get("goal"),
-                        meta=result.record["meta"],
-                    )
-                )
-                if split != "train":
-                    episodes[split].extend(
-                        draw_area_episodes(
-                            grid, area_id, split, distances, self.k, self.protocol_seed
-                        )
-                    )
-            skipped.sort(key=lambda s: s["scene"])
-            check_skips("xbd", skipped, self.strict, sum(len(a) for a in areas.values()))
-            for split in SPLIT_ORDER:
-                if areas[split]:
-                    eps = episodes[split] if split != "train" else None
-                    writer.add_split(split, areas[split], eps)
-            writer.doc["builder"]["skipped"] = skipped
-            out = writer.finish()
-        report_skips("xbd", skipped, details)
-        if not self.keep_cache:
-            cache.remove()
-        return out
+        return Area(
+            area_id=area_id,
+            scene=result.scene,
+            split=split,
+            cells=(self.grid, self.grid),
+            cell_px=(self.cell_px, self.cell_px),
+            image=stored["observe"],
+            goal_image=stored.get("goal"),
+            meta=result.record["meta"],
+        )

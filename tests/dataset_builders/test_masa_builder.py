@@ -12,9 +12,11 @@ import rasterio
 import shapely
 from dsb_support import no_partial, shared
 
+import agl_bench.dataset_builders.base as base_module
 import agl_bench.dataset_builders.masa as masa_module
 from agl_bench.areas import AreaStore
 from agl_bench.cli import main
+from agl_bench.dataset_builders._run import SceneJob
 from agl_bench.dataset_builders.masa import MasaBuilder, detect_layout
 from agl_bench.errors import AglError, DatasetNotFoundError
 from agl_bench.manifest import load_manifest, verify_manifest
@@ -57,7 +59,7 @@ def test_official_layout_builds_a_valid_manifest(official_manifest: Path) -> Non
 def test_cells_have_footprints_and_building_fractions(
     official_manifest: Path, masa_data: dict[str, Path]
 ) -> None:
-    record = areas(official_manifest)["10000001_15"]
+    record = areas(official_manifest)["10000011_15"]
     meta = record["meta"]
     assert meta["crs"] == "EPSG:26986"
     assert len(meta["cells"]) == 25
@@ -66,7 +68,7 @@ def test_cells_have_footprints_and_building_fractions(
     assert poly.area == pytest.approx(CELL * CELL)  # 1 m/px
     lon, lat = shapely.from_wkt(first["footprint_lonlat"]).centroid.coords[0]
     assert -73.6 < lon < -69.8 and 41.2 < lat < 42.9  # Massachusetts
-    with rasterio.open(masa_data["official"] / "train/map/10000001_15.tif") as src:
+    with rasterio.open(masa_data["official"] / "train/map/10000011_15.tif") as src:
         mask = src.read(1) > 127
         x0, y0 = src.transform.c, src.transform.f
     assert poly.bounds == pytest.approx((x0, y0 - CELL, x0 + CELL, y0))
@@ -104,7 +106,7 @@ def test_mirror_layout_gives_the_same_manifest(
 def test_official_split_policy(masa_data: dict[str, Path], tmp_path: Path) -> None:
     m = load_manifest(build(masa_data["official"], tmp_path, split_policy="official"))
     assert {s: i.n_areas for s, i in m.splits.items()} == {"train": 4, "val": 1, "test": 2}
-    assert {a.scene for a in m.areas("val").values()} == {"10000005_15"}
+    assert {a.scene for a in m.areas("val").values()} == {"10000015_15"}
 
 
 def test_paper_split_is_seeded(masa_data: dict[str, Path], tmp_path: Path) -> None:
@@ -130,27 +132,27 @@ def test_deterministic_across_workers(
 
 def test_uint16_and_band_rules(official_manifest: Path) -> None:
     recs = areas(official_manifest)
-    wide = recs["10000006_15"]["meta"]["source"]
+    wide = recs["10000016_15"]["meta"]["source"]
     assert wide["dtype"] == "uint16" and wide["bands"] == 4 and wide["used_bands"] == [1, 2, 3]
     assert wide["rescale"]["rule"].startswith("per-band linear stretch p2..p98")
     assert all(
         lo < hi for lo, hi in zip(wide["rescale"]["low"], wide["rescale"]["high"], strict=True)
     )
-    grey = recs["10000007_15"]["meta"]["source"]
+    grey = recs["10000017_15"]["meta"]["source"]
     assert grey["bands"] == 1 and grey["used_bands"] == [1, 1, 1] and grey["rescale"] is None
     m = load_manifest(official_manifest)
     store = AreaStore(m)
-    wide_cells = store.cells("masa-10000006_15")
+    wide_cells = store.cells("masa-10000016_15")
     assert wide_cells.min() <= 5 and wide_cells.max() >= 250  # stretched to the full range
-    grey_cells = store.cells("masa-10000007_15").astype(int)
+    grey_cells = store.cells("masa-10000017_15").astype(int)
     assert np.abs(grey_cells[..., 0] - grey_cells[..., 1]).max() <= 3  # grey (JPEG noise only)
 
 
 def test_crop_and_resize_policies(masa_data: dict[str, Path], tmp_path: Path) -> None:
-    src = masa_data["official"] / "valid/sat/10000005_15.tiff"  # 110 x 120 px
+    src = masa_data["official"] / "valid/sat/10000015_15.tiff"  # 110 x 120 px
     with rasterio.open(src) as ds:
         x0, y0 = ds.transform.c, ds.transform.f
-    crop = areas(build(masa_data["official"], tmp_path / "c"))["10000005_15"]["meta"]
+    crop = areas(build(masa_data["official"], tmp_path / "c"))["10000015_15"]["meta"]
     assert crop["fit"] == {
         "policy": "crop",
         "source_px": [120, 110],
@@ -161,21 +163,21 @@ def test_crop_and_resize_policies(masa_data: dict[str, Path], tmp_path: Path) ->
         y0 - 10
     )
     resized = areas(build(masa_data["official"], tmp_path / "r", size_policy="resize"))
-    fit = resized["10000005_15"]["meta"]["fit"]
+    fit = resized["10000015_15"]["meta"]["fit"]
     assert fit["policy"] == "resize" and fit["resized_px"] == [109, 100]
     assert fit["window"] == [4, 0, 100, 100]
-    assert resized["10000005_15"]["meta"]["transform"][0] == pytest.approx(1.1)
+    assert resized["10000015_15"]["meta"]["transform"][0] == pytest.approx(1.1)
 
 
 def test_nodata_policy(masa_data: dict[str, Path], tmp_path: Path) -> None:
-    kept = areas(build(masa_data["official"], tmp_path / "k"))["10000003_15"]["meta"]
+    kept = areas(build(masa_data["official"], tmp_path / "k"))["10000013_15"]["meta"]
     assert kept["nodata_fraction"] == pytest.approx(0.3)
     assert [c["nodata_fraction"] for c in kept["cells"][:5]] == [1.0] * 5
     path = build(masa_data["official"], tmp_path / "s", max_nodata=0.2)
     doc = load_manifest(path).doc
-    assert "10000003_15" not in areas(path)
+    assert "10000013_15" not in areas(path)
     (item,) = doc["builder"]["skipped"]
-    assert item["scene"] == "10000003_15" and "no-data" in item["reason"]
+    assert item["scene"] == "10000013_15" and "no-data" in item["reason"]
     assert "max_nodata" in doc["builder"]["params"]
 
 
@@ -189,23 +191,23 @@ def test_grid_larger_than_the_image_fails_without_a_manifest(
 
 
 def test_bad_files_are_reported_skips(masa_copy: Path, tmp_path: Path) -> None:
-    truncated = masa_copy / "train/sat/10000001_15.tiff"
+    truncated = masa_copy / "train/sat/10000011_15.tiff"
     truncated.write_bytes(truncated.read_bytes()[: truncated.stat().st_size // 2])
-    (masa_copy / "train/sat/10000002_15.tiff").write_text("this is not an image\n")
-    (masa_copy / "train/map/10000004_15.tif").unlink()
+    (masa_copy / "train/sat/10000012_15.tiff").write_text("this is not an image\n")
+    (masa_copy / "train/map/10000014_15.tif").unlink()
     path = build(masa_copy, tmp_path / "out")
     reasons = {s["scene"]: s["reason"] for s in load_manifest(path).doc["builder"]["skipped"]}
-    assert "pixels cannot be read" in reasons["10000001_15"]
-    assert "not a readable raster image" in reasons["10000002_15"]
-    assert "no building map" in reasons["10000004_15"] and "--ignore-maps" in reasons["10000004_15"]
-    assert set(areas(path)) == {"10000003_15", "10000005_15", "10000006_15", "10000007_15"}
+    assert "pixels cannot be read" in reasons["10000011_15"]
+    assert "not a readable raster image" in reasons["10000012_15"]
+    assert "no building map" in reasons["10000014_15"] and "--ignore-maps" in reasons["10000014_15"]
+    assert set(areas(path)) == {"10000013_15", "10000015_15", "10000016_15", "10000017_15"}
     assert verify_manifest(path).ok
     for reason in reasons.values():
         assert str(tmp_path) not in reason  # no machine path in the manifest
 
 
 def test_strict_fails_and_leaves_nothing(masa_copy: Path, tmp_path: Path) -> None:
-    (masa_copy / "train/sat/10000002_15.tiff").write_text("this is not an image\n")
+    (masa_copy / "train/sat/10000012_15.tiff").write_text("this is not an image\n")
     with pytest.raises(AglError, match="--strict"):
         build(masa_copy, tmp_path, strict=True)
     assert not (tmp_path / "masa-5x5-v1").exists()
@@ -213,7 +215,7 @@ def test_strict_fails_and_leaves_nothing(masa_copy: Path, tmp_path: Path) -> Non
 
 
 def test_ignore_maps(masa_copy: Path, tmp_path: Path) -> None:
-    (masa_copy / "train/map/10000004_15.tif").unlink()
+    (masa_copy / "train/map/10000014_15.tif").unlink()
     path = build(masa_copy, tmp_path, ignore_maps=True)
     recs = areas(path)
     assert len(recs) == 7
@@ -223,33 +225,32 @@ def test_ignore_maps(masa_copy: Path, tmp_path: Path) -> None:
 def test_resume_ends_at_the_same_hash(
     official_manifest: Path, masa_data: dict[str, Path], tmp_path: Path, monkeypatch
 ) -> None:
-    real = masa_module.process_scene
+    real = base_module.run_job
     calls: list[str] = []
 
-    def interrupted(job: dict) -> object:
+    def interrupted(job: SceneJob) -> object:
         if len(calls) == 3:
             raise KeyboardInterrupt
-        calls.append(job["scene"])
+        calls.append(job.scene.scene)
         return real(job)
 
-    monkeypatch.setattr(masa_module, "process_scene", interrupted)
+    monkeypatch.setattr(base_module, "run_job", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        build(masa_data["official"], tmp_path)
+        build(masa_data["official"], tmp_path, workers=1)
     assert not (tmp_path / "masa-5x5-v1").exists()
     no_partial(tmp_path)
     cached = list((tmp_path / ".build-cache" / "masa-5x5-v1").glob("*.json"))
     assert len(cached) == 3
 
     derived: list[str] = []
-    real_derive = masa_module._derive
 
-    def counting(job: dict, *args: object) -> object:
-        derived.append(job["scene"])
-        return real_derive(job, *args)  # type: ignore[arg-type]
+    def counting(job: SceneJob, blobs: dict[str, bytes]) -> object:
+        derived.append(job.scene.scene)
+        return masa_module.derive_scene(job, blobs)
 
-    monkeypatch.setattr(masa_module, "process_scene", real)
-    monkeypatch.setattr(masa_module, "_derive", counting)
-    path = build(masa_data["official"], tmp_path)
+    monkeypatch.setattr(base_module, "run_job", real)
+    monkeypatch.setattr(MasaBuilder, "derive", staticmethod(counting))
+    path = build(masa_data["official"], tmp_path, workers=1)
     assert len(derived) == 4  # the three finished scenes came from the cache
     assert load_manifest(path).sha256 == load_manifest(official_manifest).sha256
     assert not (tmp_path / ".build-cache" / "masa-5x5-v1").exists()
@@ -308,5 +309,5 @@ def test_real_scene_sample(tmp_path: Path) -> None:
 def test_real_png_building_map() -> None:
     from agl_bench.dataset_builders._geo import read_mask
 
-    mask = read_mask(shared("masa/map_png/22829035_15.png").read_bytes(), "map.png")
-    assert mask.shape == (1500, 1500) and 0.0 < mask.mean() < 1.0
+    mask, encoding = read_mask(shared("masa/map_png/22829035_15.png").read_bytes(), "map.png")
+    assert mask.shape == (1500, 1500) and 0.0 < mask.mean() < 1.0 and encoding == "0/255"

@@ -12,7 +12,7 @@ from dsb_support import no_partial, shared
 
 from agl_bench.areas import AreaStore
 from agl_bench.cli import main
-from agl_bench.dataset_builders._common import plan_fit
+from agl_bench.dataset_builders._images import plan_fit
 from agl_bench.dataset_builders.xbd import DAMAGE_CLASSES, XbdBuilder, cell_counts, parse_labels
 from agl_bench.errors import DatasetNotFoundError, NotFoundError
 from agl_bench.manifest import load_manifest, verify_manifest

@@ -103,13 +103,13 @@ def write_scene(
 
 #: (official split folder, mirror split folder, scene, size, dtype, bands, white rows)
 SCENES = (
-    ("train", "train", "10000001_15", (100, 100), "uint8", 3, 0),
-    ("train", "train", "10000002_15", (100, 100), "uint8", 3, 0),
-    ("train", "train", "10000003_15", (100, 100), "uint8", 3, 30),
-    ("train", "train", "10000004_15", (100, 100), "uint8", 3, 0),
-    ("valid", "val", "10000005_15", (120, 110), "uint8", 3, 0),
-    ("test", "test", "10000006_15", (100, 100), "uint16", 4, 0),
-    ("test", "test", "10000007_15", (100, 100), "uint8", 1, 0),
+    ("train", "train", "10000011_15", (100, 100), "uint8", 3, 0),
+    ("train", "train", "10000012_15", (100, 100), "uint8", 3, 0),
+    ("train", "train", "10000013_15", (100, 100), "uint8", 3, 30),
+    ("train", "train", "10000014_15", (100, 100), "uint8", 3, 0),
+    ("valid", "val", "10000015_15", (120, 110), "uint8", 3, 0),
+    ("test", "test", "10000016_15", (100, 100), "uint16", 4, 0),
+    ("test", "test", "10000017_15", (100, 100), "uint8", 1, 0),
 )
 
 
