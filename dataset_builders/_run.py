@@ -28,12 +28,15 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from agl_bench import __version__
 from agl_bench.dataset_builders._common import Scene, SceneError, SceneResult, skip
-from agl_bench.errors import AglError
+from agl_bench.errors import AglError, ManifestError
 from agl_bench.io import canonical_json, sha256_bytes
+
+if TYPE_CHECKING:
+    from agl_bench.manifest import ManifestWriter
 
 #: Bumped whenever a worker's output for the same input and parameters changes.
 CACHE_FORMAT = 2
@@ -245,16 +248,54 @@ def stream_results(fn: Callable[[J], R], jobs: Sequence[J], workers: int) -> Ite
         pool.shutdown(wait=True, cancel_futures=True)
 
 
+# -- no-change rebuilds ----------------------------------------------------------------------------
+#: The header keys that, equal, say a manifest was built by the same builder with the same options.
+SAME_BUILD_KEYS = ("schema_version", "id", "dataset", "version", "grid", "protocol", "modalities")
+
+
+def already_built(writer: ManifestWriter) -> bool:
+    """True when ``writer``'s target folder holds a manifest with the header and ``builder``
+    record (name, parameters, agl-bench version) ``writer`` would write, and every file listed
+    in it matches its sha256: rebuilding would give the same bytes, so nothing is generated.
+
+    Raises:
+        ManifestError: The header matches but a file is damaged or missing (a rebuild would
+            not repair it: versions are immutable).
+    """
+    from agl_bench.manifest import MANIFEST_FILE, load_manifest, verify_manifest
+
+    target = writer.target
+    if not (target / MANIFEST_FILE).is_file():
+        return False
+    try:
+        existing = load_manifest(target).doc
+    except AglError:
+        return False
+    wanted = json.loads(json.dumps({k: writer.doc[k] for k in (*SAME_BUILD_KEYS, "builder")}))
+    if any(existing.get(k) != v for k, v in wanted.items()):
+        return False
+    report = verify_manifest(target)
+    if not report.ok:
+        raise ManifestError(
+            f"{target} was built with these options but is damaged ({report.problems[0]}); "
+            f"remove the folder and build again"
+        )
+    return True
+
+
 # -- interruptions ---------------------------------------------------------------------------------
 def _partials(root: Path, manifest_id: str) -> list[Path]:
     return sorted(root.glob(f".{manifest_id}.*.partial"))
 
 
 @contextlib.contextmanager
-def build_lock(root: str | os.PathLike[str], manifest_id: str) -> Iterator[None]:
+def build_lock(
+    root: str | os.PathLike[str], manifest_id: str, wait: bool = False
+) -> Iterator[None]:
     """Hold ``<root>/.<id>.lock`` for the build; a second build of the same id into the same
-    folder fails at once. Holding it, no other build of the id is running, so every
-    ``.<id>.*.partial`` folder left there is a killed build's leftover and is removed."""
+    folder fails at once (``wait=True``: waits for the first to end). Holding it, no other build
+    of the id is running, so every ``.<id>.*.partial`` folder left there is a killed build's
+    leftover and is removed."""
     base = Path(root)
     base.mkdir(parents=True, exist_ok=True)
     lock = base / f".{manifest_id}.lock"
@@ -266,7 +307,7 @@ def build_lock(root: str | os.PathLike[str], manifest_id: str) -> Iterator[None]
     handle = open(lock, "a+b")  # noqa: SIM115 (closed below, after the unlink)
     try:
         try:
-            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
         except OSError:
             raise AglError(
                 f"another build of {manifest_id} into {base} is running (it holds {lock}); wait "

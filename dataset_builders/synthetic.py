@@ -31,13 +31,14 @@ from PIL import Image
 from tqdm import tqdm
 
 from agl_bench import __version__
+from agl_bench.dataset_builders._run import already_built, build_lock
 from agl_bench.dataset_builders.base import add_common_arguments
 from agl_bench.episodes import DEFAULT_K, DEFAULT_PROTOCOL_SEED, draw_track_episodes, stream
 from agl_bench.errors import AglError, unknown
 from agl_bench.manifest import ManifestWriter
 from agl_bench.protocol import Grid
 from agl_bench.specs import Area, Episode
-from agl_bench.tracks import PAPER, TRACKS, get_track
+from agl_bench.tracks import PAPER, TRACKS, Track, get_track
 from agl_bench.worlds.synthetic import generate_area
 
 SPLIT_ORDER = ("train", "val", "test")
@@ -229,6 +230,14 @@ class SyntheticBuilder:
             builder={"name": "synthetic", "params": self.params(), "agl_bench": __version__},
             track=track,
         )
+        with build_lock(root, writer.id, wait=True):  # a concurrent first use: wait, reuse
+            if already_built(writer):  # same options and code, every file intact: no rendering
+                return writer.target, False
+            return self._write(writer, grid, track, distances, progress)
+
+    def _write(
+        self, writer: ManifestWriter, grid: Grid, track: Track, distances: Any, progress: bool
+    ) -> tuple[Path, bool]:
         jobs = self._jobs()
         split_of = {index: split for split, index, _ in jobs}
         areas: dict[str, list[Area]] = {s: [] for s in SPLIT_ORDER}
