@@ -1,17 +1,23 @@
 #!/usr/bin/env python3
-"""Benchmark the Masa builder against rasterio's own decode time, and check that memory is flat.
+"""Benchmark the Masa builder against rasterio's bare decode of the same scenes.
 
-Generates ``--scenes`` Masa-size scenes (1500 x 1500 RGB ``uint8`` GeoTIFF, LZW, tiled, EPSG:26986,
-with a single-band building map each) in the official layout, then in the same run:
+Generates ``--scenes`` Masa-size scenes (1500 x 1500 RGB ``uint8`` GeoTIFF in EPSG:26986, with a
+single-band 0/255 building map each) in the official layout twice: uncompressed and stripped, as
+the official Masa files are, and LZW-compressed and tiled, as many mirrors and re-exports are.
+Then, for ``--rounds`` rounds, interleaved (the order rotates each round, so that a change of
+load on a shared machine falls on every variant alike), each in a fresh process:
 
-1. decodes every scene and map with rasterio alone (the floor: reading the data at all);
-2. builds the manifest with ``--workers 1`` and with ``--workers N`` (default: every core), each
-   in a fresh process whose peak resident memory (its own and its workers') is measured;
-3. builds a subset of ``--small`` scenes the same way, to compare peak memory at two scene counts.
+* ``decode``: rasterio alone reads every scene and map (``rasterio.open(path).read()``), one
+  process: the floor, reading the data at all;
+* ``build wN``: ``MasaBuilder(source=...)`` with the CLI's default options (``agl-bench build masa
+  --source DIR``) and ``--workers N`` for N in ``--workers`` (default 1 and 2), the build call
+  timed inside the process (interpreter start and imports excluded), peak memory measured.
 
-Goal: builder time <= 1.5 x decode time; peak memory flat in the number of scenes.
+Printed per compression: the median wall time of each run over the rounds, and the median over
+rounds of the per-round ratio build / decode (the goal: <= 1.5 with the default workers, and
+``--workers 2`` never slower than 1).
 
-Usage: ``python benchmarks/bench_build.py [--scenes 150] [--small 30] [--workers N] [--json OUT]``
+Usage: ``python benchmarks/bench_build.py [--scenes 40] [--rounds 3] [--workers 1,2] [--json OUT]``
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ import argparse
 import json
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -29,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 SIDE = 1500
+COMPRESSIONS = ("none", "lzw")
 
 
 def _textures(rng: np.random.Generator, n: int) -> list[np.ndarray]:
@@ -46,7 +54,7 @@ def _textures(rng: np.random.Generator, n: int) -> list[np.ndarray]:
     return out
 
 
-def generate(root: Path, n: int, seed: int = 0) -> list[tuple[Path, Path]]:
+def generate(root: Path, n: int, compress: str, seed: int = 0) -> list[tuple[Path, Path]]:
     """``n`` scenes and maps under ``root/train/{sat,map}``; returns their paths."""
     import rasterio
     from affine import Affine
@@ -55,8 +63,10 @@ def generate(root: Path, n: int, seed: int = 0) -> list[tuple[Path, Path]]:
     bases = _textures(rng, 6)
     (root / "train/sat").mkdir(parents=True, exist_ok=True)
     (root / "train/map").mkdir(parents=True, exist_ok=True)
-    common = {"driver": "GTiff", "width": SIDE, "height": SIDE, "crs": "EPSG:26986"}
-    common.update(compress="lzw", tiled=True, blockxsize=256, blockysize=256)
+    common: dict[str, object] = {"driver": "GTiff", "width": SIDE, "height": SIDE}
+    common["crs"] = "EPSG:26986"
+    if compress == "lzw":
+        common.update(compress="lzw", tiled=True, blockxsize=256, blockysize=256)
     paths = []
     for i in range(n):
         name = f"{20000000 + i}_15"
@@ -77,25 +87,32 @@ def generate(root: Path, n: int, seed: int = 0) -> list[tuple[Path, Path]]:
     return paths
 
 
-def decode_all(paths: list[tuple[Path, Path]]) -> tuple[float, float]:
-    """Wall and CPU seconds rasterio takes to decode every scene and map (reads included)."""
-    import rasterio
+DECODE = """
+import json, resource, sys, time
+from pathlib import Path
+import rasterio
+root = Path(sys.argv[1])
+sats = sorted((root / "train/sat").iterdir())
+pairs = [(p, root / "train/map" / (p.stem + ".tif")) for p in sats]
+with rasterio.open(pairs[0][0]) as ds:  # GDAL's first open, outside the timing
+    ds.read(1, window=((0, 1), (0, 1)))
+start, cpu = time.perf_counter(), time.process_time()
+for sat, mp in pairs:
+    with rasterio.open(sat) as ds:
+        ds.read()
+    with rasterio.open(mp) as ds:
+        ds.read(1)
+seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
+me = resource.getrusage(resource.RUSAGE_SELF)
+print(json.dumps({"seconds": seconds, "cpu_s": cpu, "self_mb": me.ru_maxrss / 1024}))
+"""
 
-    start, cpu = time.perf_counter(), time.process_time()
-    for sat, mp in paths:
-        with rasterio.open(sat) as ds:
-            ds.read()
-        with rasterio.open(mp) as ds:
-            ds.read(1)
-    return time.perf_counter() - start, time.process_time() - cpu
-
-
-CHILD = """
+BUILD = """
 import json, resource, sys, time
 from agl_bench.dataset_builders.masa import MasaBuilder
 source, out, workers = sys.argv[1], sys.argv[2], int(sys.argv[3])
+builder = MasaBuilder(source=source, workers=workers)  # the CLI's defaults otherwise
 start = time.perf_counter()
-builder = MasaBuilder(source=source, split_policy="official", workers=workers)
 path, _ = builder.build(out, progress=False)
 seconds = time.perf_counter() - start
 me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -105,82 +122,85 @@ print(json.dumps({"seconds": seconds, "cpu_s": cpu, "self_mb": me.ru_maxrss / 10
 """
 
 
-def build_once(source: Path, out: Path, workers: int) -> dict[str, float]:
-    shutil.rmtree(out, ignore_errors=True)
+def child(code: str, *argv: str) -> dict[str, float]:
     proc = subprocess.run(
-        [sys.executable, "-c", CHILD, str(source), str(out), str(workers)],
-        capture_output=True,
-        text=True,
-        check=True,
+        [sys.executable, "-c", code, *argv], capture_output=True, text=True, check=False
     )
+    if proc.returncode != 0:
+        raise SystemExit(f"benchmark child failed:\n{proc.stderr}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
-
-
-def subset(root: Path, paths: list[tuple[Path, Path]], n: int) -> Path:
-    """A second source folder holding links to the first ``n`` scenes."""
-    for kind in ("sat", "map"):
-        (root / "train" / kind).mkdir(parents=True, exist_ok=True)
-    for sat, mp in paths[:n]:
-        os.symlink(sat, root / "train/sat" / sat.name)
-        os.symlink(mp, root / "train/map" / mp.name)
-    return root
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenes", type=int, default=150)
-    parser.add_argument("--small", type=int, default=30, help="second scene count (memory)")
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--scenes", type=int, default=40)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--workers", default="1,2", help="worker counts to build with")
     parser.add_argument("--dir", help="work folder (default: a temporary one, removed)")
     parser.add_argument("--json", help="write the numbers here")
     args = parser.parse_args()
+    counts = [int(w) for w in args.workers.split(",")]
     work = Path(args.dir) if args.dir else Path(tempfile.mkdtemp(prefix="agl-bench-build-"))
+    runs = [(c, "decode", 0) for c in COMPRESSIONS]
+    runs += [(c, f"build w{w}", w) for c in COMPRESSIONS for w in counts]
+    times: dict[tuple[str, str], list[dict[str, float]]] = {(c, k): [] for c, k, _ in runs}
     try:
         t0 = time.perf_counter()
-        paths = generate(work / "big", args.scenes)
+        for compress in COMPRESSIONS:
+            generate(work / compress, args.scenes, compress)
         print(
-            f"generated {args.scenes} scenes of {SIDE}x{SIDE} in {time.perf_counter() - t0:.1f} s"
+            f"generated {args.scenes} scenes of {SIDE}x{SIDE} (+ maps), uncompressed and LZW, "
+            f"in {time.perf_counter() - t0:.1f} s; {os.cpu_count()} CPUs; "
+            f"load average {os.getloadavg()[0]:.1f}"
         )
-        small = subset(work / "small", paths, args.small)
-        decode_all(paths[:3])  # warm up GDAL
-        decode, decode_cpu = decode_all(paths)
-        share = args.small / args.scenes
-        results: dict[str, object] = {
+        for r in range(args.rounds):
+            order = runs[r % len(runs) :] + runs[: r % len(runs)]
+            for compress, kind, workers in order:
+                source = str(work / compress)
+                if kind == "decode":
+                    result = child(DECODE, source)
+                else:
+                    out = work / f"out-{compress}-{workers}"
+                    shutil.rmtree(out, ignore_errors=True)
+                    result = child(BUILD, source, str(out), str(workers))
+                times[(compress, kind)].append(result)
+            print(f"round {r + 1}/{args.rounds} done (load average {os.getloadavg()[0]:.1f})")
+        summary: dict[str, object] = {
             "scenes": args.scenes,
+            "rounds": args.rounds,
             "cpus": os.cpu_count(),
-            "decode_s": decode,
-            "decode_cpu_s": decode_cpu,
         }
-        print(
-            f"rasterio decode alone: {decode:.2f} s wall, {decode_cpu:.2f} s CPU "
-            f"({args.scenes / decode:.1f} scenes/s)"
-        )
-        rows = []
-        for label, source, n, workers in (
-            ("big-w1", work / "big", args.scenes, 1),
-            (f"big-w{args.workers}", work / "big", args.scenes, args.workers),
-            (f"small-w{args.workers}", small, args.small, args.workers),
-            ("small-w1", small, args.small, 1),
-        ):
-            r = build_once(source, work / f"out-{label}", workers)
-            scale = 1.0 if n == args.scenes else share
-            r.update(
-                n=n,
-                workers=workers,
-                ratio=r["seconds"] / (decode * scale),
-                cpu_ratio=r["cpu_s"] / (decode_cpu * scale),
-                rate=n / r["seconds"],
-            )
-            results[label] = r
-            rows.append(r)
+        for compress in COMPRESSIONS:
+            decode = [t["seconds"] for t in times[(compress, "decode")]]
             print(
-                f"build {n:>4} scenes, workers {workers}: {r['seconds']:6.2f} s "
-                f"({r['rate']:5.1f} scenes/s), {r['ratio']:.2f} x decode wall, CPU "
-                f"{r['cpu_s']:.1f} s = {r['cpu_ratio']:.2f} x decode CPU, peak RSS main "
-                f"{r['self_mb']:.0f} MB, largest worker/child {r['worker_mb']:.0f} MB"
+                f"\n{compress}: rasterio decode alone {statistics.median(decode):.2f} s "
+                f"(median of {len(decode)})"
             )
+            row: dict[str, object] = {"decode_s": decode}
+            for w in counts:
+                builds = times[(compress, f"build w{w}")]
+                walls = [t["seconds"] for t in builds]
+                ratios = [b / d for b, d in zip(walls, decode, strict=True)]
+                row[f"w{w}"] = {"seconds": walls, "ratios": ratios, "runs": builds}
+                print(
+                    f"  build --workers {w}: {statistics.median(walls):6.2f} s, "
+                    f"{statistics.median(ratios):.2f} x decode wall (rounds: "
+                    f"{', '.join(f'{x:.2f}' for x in ratios)}), peak RSS main "
+                    f"{max(t['self_mb'] for t in builds):.0f} MB, largest worker "
+                    f"{max(t['worker_mb'] for t in builds):.0f} MB"
+                )
+            if 1 in counts and 2 in counts:
+                w1 = [t["seconds"] for t in times[(compress, "build w1")]]
+                w2 = [t["seconds"] for t in times[(compress, "build w2")]]
+                speedup = [a / b for a, b in zip(w1, w2, strict=True)]
+                row["w1_over_w2"] = speedup
+                print(
+                    f"  --workers 2 vs 1: {statistics.median(speedup):.2f} x faster (rounds: "
+                    f"{', '.join(f'{x:.2f}' for x in speedup)})"
+                )
+            summary[compress] = row
         if args.json:
-            Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
+            Path(args.json).write_text(json.dumps(summary, indent=2) + "\n")
     finally:
         if not args.dir:
             shutil.rmtree(work, ignore_errors=True)

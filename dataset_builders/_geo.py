@@ -245,6 +245,7 @@ def _to_lonlat(crs: str) -> Any:
     return Transformer.from_crs(crs, "EPSG:4326", always_xy=True)
 
 
+@lru_cache(maxsize=16)
 def _is_geographic(crs: str) -> bool:
     from pyproj import CRS
 
@@ -255,32 +256,27 @@ def cell_footprints(
     transform: tuple[float, ...], crs: str | None, rows: int, cols: int, cell_px: int
 ) -> list[dict[str, str | None]]:
     """Row-major footprints of each cell: WKT in the source CRS and in lon/lat; None for both
-    without a CRS (pixel coordinates are no place)."""
-    from shapely import Polygon, to_wkt
+    without a CRS (pixel coordinates are no place). One pyproj call for every corner."""
+    import shapely
 
     if crs is None:
         return [{"footprint": None, "footprint_lonlat": None} for _ in range(rows * cols)]
     a, b, c, d, e, f = transform
-    geographic = crs is not None and _is_geographic(crs)
-    digits = 7 if geographic else 3
-    out: list[dict[str, str | None]] = []
-    for r in range(rows):
-        for col in range(cols):
-            px = [col * cell_px, (col + 1) * cell_px, (col + 1) * cell_px, col * cell_px]
-            py = [r * cell_px, r * cell_px, (r + 1) * cell_px, (r + 1) * cell_px]
-            xs = [a * x + b * y + c for x, y in zip(px, py, strict=True)]
-            ys = [d * x + e * y + f for x, y in zip(px, py, strict=True)]
-            src = Polygon(zip(xs, ys, strict=True))
-            lon, lat = _to_lonlat(crs).transform(xs, ys)
-            out.append(
-                {
-                    "footprint": to_wkt(src, rounding_precision=digits, trim=True),
-                    "footprint_lonlat": to_wkt(
-                        Polygon(zip(lon, lat, strict=True)), rounding_precision=7, trim=True
-                    ),
-                }
-            )
-    return out
+    digits = 7 if _is_geographic(crs) else 3
+    # corners of every cell, (rows * cols, 4) pixel coordinates, clockwise from the top-left
+    r, col = np.divmod(np.arange(rows * cols), cols)
+    px = np.stack([col, col + 1, col + 1, col], axis=1).astype(np.float64) * cell_px
+    py = np.stack([r, r, r + 1, r + 1], axis=1).astype(np.float64) * cell_px
+    xs, ys = a * px + b * py + c, d * px + e * py + f
+    lon, lat = _to_lonlat(crs).transform(xs.ravel(), ys.ravel())
+    lonlat = np.stack([np.asarray(lon), np.asarray(lat)], axis=1).reshape(rows * cols, 4, 2)
+    src = shapely.to_wkt(
+        shapely.polygons(np.stack([xs, ys], axis=2)), rounding_precision=digits, trim=True
+    )
+    geo = shapely.to_wkt(shapely.polygons(lonlat), rounding_precision=7, trim=True)
+    return [
+        {"footprint": str(s_), "footprint_lonlat": str(g_)} for s_, g_ in zip(src, geo, strict=True)
+    ]
 
 
 def area_footprint_lonlat(

@@ -23,9 +23,8 @@ import signal
 import sys
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -56,6 +55,8 @@ class SceneJob:
         root: The dataset root.
         params: Options that change the scene's output (part of the cache key).
         cache: Resume-cache folder, or None.
+        resume: The cache held entries when the build started: look each scene up before
+            deriving it (else derive while its checksums are computed, and only store it).
         derive: ``derive(job, blobs) -> SceneResult`` from the source bytes by role; raises
             :class:`SceneError` for a scene that cannot be used.
     """
@@ -65,11 +66,24 @@ class SceneJob:
     root: str
     params: dict[str, Any]
     cache: str | None
+    resume: bool
     derive: Derive
 
     def name(self, role: str) -> str:
         """The file name (no folder) of one source, as skip reasons name it."""
         return Path(self.scene.files[role]).name
+
+
+_THREADS: ThreadPoolExecutor | None = None
+
+
+def threads() -> ThreadPoolExecutor:
+    """This process's helper threads: checksums, a second decode and image encoding overlap with
+    the main decode (hashlib, GDAL and Pillow release the GIL)."""
+    global _THREADS
+    if _THREADS is None:
+        _THREADS = ThreadPoolExecutor(max_workers=3, thread_name_prefix="agl-scene")
+    return _THREADS
 
 
 def run_job(job: SceneJob) -> SceneResult:
@@ -81,17 +95,23 @@ def run_job(job: SceneJob) -> SceneResult:
             blobs[role] = (Path(job.root) / rel).read_bytes()
         except OSError as exc:
             return skip(scene, SceneError(f"{Path(rel).name} cannot be read", f"{rel}: {exc}"))
-    sources = {f"{scene}/{role}": sha256_bytes(data) for role, data in blobs.items()}
+    digests = {role: threads().submit(sha256_bytes, data) for role, data in blobs.items()}
+
+    def key_of() -> tuple[dict[str, str], str]:
+        sources = {f"{scene}/{role}": digest.result() for role, digest in digests.items()}
+        return sources, cache_key(job.builder, job.params, job.scene.info, *sorted(sources.items()))
+
     cache = SceneCache(Path(job.cache) if job.cache else None)
-    key = cache_key(job.builder, job.params, job.scene.info, *sorted(sources.items()))
-    hit = cache.get(key, scene)
-    if hit is not None:
-        return hit
+    if job.resume:
+        _, key = key_of()
+        hit = cache.get(key, scene)
+        if hit is not None:
+            return hit
     try:
         result = job.derive(job, blobs)
-        result.sources = sources
     except SceneError as exc:
-        result = skip(scene, exc, sources)
+        result = skip(scene, exc)
+    result.sources, key = key_of()
     cache.put(key, result)
     return result
 
@@ -215,10 +235,15 @@ def _die_with(parent: int) -> None:
 
 
 def stream_results(fn: Callable[[J], R], jobs: Sequence[J], workers: int) -> Iterator[R]:
-    """``map(fn, jobs)`` in job order, in ``workers`` processes with at most ``2 * workers`` jobs
-    in flight, so that finished results never pile up in memory. Workers end with this process.
+    """``map(fn, jobs)`` in job order, on ``workers`` processes: this one and ``workers - 1``
+    helpers, with at most ``2 * workers`` jobs ahead, so that finished results never pile up in
+    memory. Helpers end with this process.
 
-    ``fn`` must be a module-level function (workers are started with ``spawn``).
+    This process takes every ``workers``-th job itself, and any job a helper has not started
+    when its turn comes (while helpers start up, or fall behind on a busy machine), so a build
+    with more workers is never held up waiting for idle helpers.
+
+    ``fn`` must be a module-level function (helpers are started with ``spawn``).
     """
     if workers <= 1 or len(jobs) <= 1:
         for job in jobs:
@@ -226,24 +251,27 @@ def stream_results(fn: Callable[[J], R], jobs: Sequence[J], workers: int) -> Ite
         return
     context = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(
-        max_workers=min(workers, len(jobs)),
+        max_workers=workers - 1,
         mp_context=context,
         initializer=_die_with,
         initargs=(os.getpid(),),
     )
-    pending: deque[Future[R]] = deque()
-    queue = iter(jobs)
+    ready = pool.submit(os.getpid)  # done once a helper runs: only then hand it jobs
+    futures: dict[int, Future[R]] = {}
+    ahead = 0
     try:
-        for job in queue:
-            pending.append(pool.submit(fn, job))
-            if len(pending) >= 2 * workers:
-                break
-        while pending:
-            result = pending.popleft().result()
-            for job in queue:
-                pending.append(pool.submit(fn, job))
-                break
-            yield result
+        for index, job in enumerate(jobs):
+            if ready.done():
+                ahead = max(ahead, index + 1)
+                while ahead < len(jobs) and ahead <= index + 2 * workers:
+                    if ahead % workers:
+                        futures[ahead] = pool.submit(fn, jobs[ahead])
+                    ahead += 1
+            future = futures.pop(index, None)
+            if future is None or future.cancel():
+                yield fn(job)
+            else:
+                yield future.result()
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 

@@ -311,6 +311,7 @@ class SceneBuilder:
         params = self.scene_params()
         scenes = {s.scene: s for s in found.scenes}
         ordered = sorted(found.scenes, key=lambda s: split_key(split_of[s.scene], s.scene))
+        resume = cache.folder is not None and any(cache.folder.glob("*.json"))
         jobs = [
             SceneJob(
                 builder=self.name,
@@ -318,6 +319,7 @@ class SceneBuilder:
                 root=str(found.root),
                 params=params,
                 cache=str(cache.folder) if cache.folder else None,
+                resume=resume,
                 derive=type(self).derive,
             )
             for s in ordered

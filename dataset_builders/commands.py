@@ -99,7 +99,7 @@ def add_subcommands(sub: Any, make_parser: Callable[..., argparse.ArgumentParser
         "export",
         "export a manifest as a Hugging Face DatasetDict (load_from_disk), optionally pushed",
         [
-            "agl-bench export masa-5x5-v1 --to ~/exports/masa",
+            "agl-bench export masa-5x5-v2 --to ~/exports/masa",
             "agl-bench export ~/.agl-bench/manifests/mmgag-5x5-v1 --to out --push-to-hub me/mmgag",
         ],
     )

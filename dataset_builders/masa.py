@@ -38,7 +38,7 @@ from agl_bench.dataset_builders._images import (
     r6,
 )
 from agl_bench.dataset_builders._options import option
-from agl_bench.dataset_builders._run import SceneJob
+from agl_bench.dataset_builders._run import SceneJob, threads
 from agl_bench.dataset_builders.base import Discovery, SceneBuilder, stable_split
 from agl_bench.errors import AglError, DatasetNotFoundError
 from agl_bench.manifest import ManifestWriter
@@ -178,9 +178,16 @@ def derive_scene(job: SceneJob, blobs: dict[str, bytes]) -> SceneResult:
 
     p = job.params
     g, cp = p["grid"], p["cell_px"]
+    pending_mask = (
+        threads().submit(read_mask, blobs["map"], job.name("map")) if "map" in blobs else None
+    )
     raster = read_raster(blobs["sat"], job.name("sat"))
     h, w = raster.shape
     fit = plan_fit(h, w, g, g, cp, p["size_policy"])
+    ext = IMAGE_FORMATS[p["image_format"]]
+    pending_image = threads().submit(
+        lambda: encode_image(fit.pil(raster.pil()), p["image_format"], p["quality"])
+    )
     nodata = fit.image(raster.nodata)
     nodata_fraction = float(nodata.mean())
     if nodata_fraction > p["max_nodata"]:
@@ -196,8 +203,8 @@ def derive_scene(job: SceneJob, blobs: dict[str, bytes]) -> SceneResult:
         )
     buildings = None
     encoding = None
-    if "map" in blobs:
-        mask, encoding = read_mask(blobs["map"], job.name("map"))
+    if pending_mask is not None:
+        mask, encoding = pending_mask.result()
         if mask.shape != (h, w):
             raise SceneError(
                 f"{job.name('map')} is {mask.shape[1]}x{mask.shape[0]} px but "
@@ -231,8 +238,7 @@ def derive_scene(job: SceneJob, blobs: dict[str, bytes]) -> SceneResult:
         "building_fraction": r6(buildings.mean()) if buildings is not None else None,
         "cells": cells,
     }
-    ext = IMAGE_FORMATS[p["image_format"]]
-    files = {f"image{ext}": encode_image(fit.pil(raster.pil()), p["image_format"], p["quality"])}
+    files = {f"image{ext}": pending_image.result()}
     return SceneResult(scene=job.scene.scene, files=files, record={"meta": meta}, warnings=warnings)
 
 
@@ -269,6 +275,9 @@ class MasaBuilder(SceneBuilder):
         "jpeg", help="how area images are stored", choices=tuple(IMAGE_FORMATS), scene=True
     )
     quality: int = option(95, help="JPEG quality", scene=True)
+    #: 2 since the stable splits (version 1 drew the paper split by a permutation of the scenes
+    #: found, which moved when one was skipped or restored).
+    version: int = option(2, help="manifest version", group="manifest")
 
     name: ClassVar[str] = "masa"
     summary: ClassVar[str] = "Massachusetts Buildings GeoTIFF scenes (needs --source)"
@@ -276,7 +285,7 @@ class MasaBuilder(SceneBuilder):
         "agl-bench download masa --to ~/data/masa",
         "agl-bench build masa --source ~/data/masa",
         "agl-bench build masa --source ~/data/masa --split-policy official --workers 4",
-        "agl-bench build masa --source ~/data/archive --grid 10 --cell-px 150 --version 2",
+        "agl-bench build masa --source ~/data/archive --grid 10 --cell-px 150 --version 3",
     )
     derive = staticmethod(derive_scene)
 

@@ -128,7 +128,9 @@ def test_workers_die_with_a_killed_parent(tmp_path: Path) -> None:
         sys.path[:0] = {sys.path!r}
         from agl_bench.dataset_builders._run import stream_results
         from test_builder_common import _record_and_sleep
-        list(stream_results(_record_and_sleep, [{str(tmp_path)!r}] * 4, workers=2))
+        quick = [("", 0.5)] * 60  # taken by this process alone until the helper is up
+        slow = [({str(tmp_path)!r}, 120.0)] * 4
+        list(stream_results(_record_and_sleep, quick + slow, workers=2))
         """
     )
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), *sys.path])}
@@ -137,7 +139,7 @@ def test_workers_die_with_a_killed_parent(tmp_path: Path) -> None:
     while len(list(tmp_path.glob("*.pid"))) < 2 and time.monotonic() < deadline:
         time.sleep(0.2)
     pids = [int(p.stem) for p in tmp_path.glob("*.pid")]
-    assert len(pids) == 2, "workers did not start"
+    assert len(pids) == 2, "the helper did not start"  # this process and its helper, both busy
     parent.send_signal(signal.SIGKILL)
     parent.wait()
     deadline = time.monotonic() + 20  # the watch polls every 0.5 s; PDEATHSIG is immediate
@@ -146,9 +148,11 @@ def test_workers_die_with_a_killed_parent(tmp_path: Path) -> None:
     assert not any(_alive(pid) for pid in pids)
 
 
-def _record_and_sleep(folder: str) -> None:
-    (Path(folder) / f"{os.getpid()}.pid").write_text("")
-    time.sleep(120)
+def _record_and_sleep(job: tuple[str, float]) -> None:
+    folder, seconds = job
+    if folder:
+        (Path(folder) / f"{os.getpid()}.pid").write_text("")
+    time.sleep(seconds)
 
 
 def test_scene_cache_round_trip_and_damage(tmp_path: Path) -> None:
