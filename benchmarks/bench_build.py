@@ -17,7 +17,12 @@ Printed per compression: the median wall time of each run over the rounds, and t
 rounds of the per-round ratio build / decode (the goal: <= 1.5 with the default workers, and
 ``--workers 2`` never slower than 1).
 
-Usage: ``python benchmarks/bench_build.py [--scenes 40] [--rounds 3] [--workers 1,2] [--json OUT]``
+With ``--baseline-pythonpath P`` the same builds also run with ``PYTHONPATH=P`` (another
+checkout of agl-bench, e.g. the previous release), interleaved too, so that before / after
+numbers come from one run.
+
+Usage: ``python benchmarks/bench_build.py [--scenes 40] [--rounds 3] [--workers 1,2]
+[--baseline-pythonpath P] [--json OUT]``
 """
 
 from __future__ import annotations
@@ -122,9 +127,12 @@ print(json.dumps({"seconds": seconds, "cpu_s": cpu, "self_mb": me.ru_maxrss / 10
 """
 
 
-def child(code: str, *argv: str) -> dict[str, float]:
+def child(code: str, *argv: str, pythonpath: str | None = None) -> dict[str, float]:
+    env = dict(os.environ)
+    if pythonpath is not None:
+        env["PYTHONPATH"] = pythonpath
     proc = subprocess.run(
-        [sys.executable, "-c", code, *argv], capture_output=True, text=True, check=False
+        [sys.executable, "-c", code, *argv], capture_output=True, text=True, check=False, env=env
     )
     if proc.returncode != 0:
         raise SystemExit(f"benchmark child failed:\n{proc.stderr}")
@@ -136,6 +144,7 @@ def main() -> int:
     parser.add_argument("--scenes", type=int, default=40)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--workers", default="1,2", help="worker counts to build with")
+    parser.add_argument("--baseline-pythonpath", help="also build with this PYTHONPATH")
     parser.add_argument("--dir", help="work folder (default: a temporary one, removed)")
     parser.add_argument("--json", help="write the numbers here")
     args = parser.parse_args()
@@ -143,6 +152,10 @@ def main() -> int:
     work = Path(args.dir) if args.dir else Path(tempfile.mkdtemp(prefix="agl-bench-build-"))
     runs = [(c, "decode", 0) for c in COMPRESSIONS]
     runs += [(c, f"build w{w}", w) for c in COMPRESSIONS for w in counts]
+    kinds = [f"build w{w}" for w in counts]
+    if args.baseline_pythonpath is not None:
+        runs += [(c, f"baseline w{w}", w) for c in COMPRESSIONS for w in counts]
+        kinds += [f"baseline w{w}" for w in counts]
     times: dict[tuple[str, str], list[dict[str, float]]] = {(c, k): [] for c, k, _ in runs}
     try:
         t0 = time.perf_counter()
@@ -162,7 +175,8 @@ def main() -> int:
                 else:
                     out = work / f"out-{compress}-{workers}"
                     shutil.rmtree(out, ignore_errors=True)
-                    result = child(BUILD, source, str(out), str(workers))
+                    path = args.baseline_pythonpath if kind.startswith("baseline") else None
+                    result = child(BUILD, source, str(out), str(workers), pythonpath=path)
                 times[(compress, kind)].append(result)
             print(f"round {r + 1}/{args.rounds} done (load average {os.getloadavg()[0]:.1f})")
         summary: dict[str, object] = {
@@ -177,26 +191,28 @@ def main() -> int:
                 f"(median of {len(decode)})"
             )
             row: dict[str, object] = {"decode_s": decode}
-            for w in counts:
-                builds = times[(compress, f"build w{w}")]
+            for kind in kinds:
+                builds = times[(compress, kind)]
                 walls = [t["seconds"] for t in builds]
                 ratios = [b / d for b, d in zip(walls, decode, strict=True)]
-                row[f"w{w}"] = {"seconds": walls, "ratios": ratios, "runs": builds}
+                row[kind] = {"seconds": walls, "ratios": ratios, "runs": builds}
                 print(
-                    f"  build --workers {w}: {statistics.median(walls):6.2f} s, "
+                    f"  {kind}: {statistics.median(walls):6.2f} s, "
                     f"{statistics.median(ratios):.2f} x decode wall (rounds: "
                     f"{', '.join(f'{x:.2f}' for x in ratios)}), peak RSS main "
                     f"{max(t['self_mb'] for t in builds):.0f} MB, largest worker "
                     f"{max(t['worker_mb'] for t in builds):.0f} MB"
                 )
-            if 1 in counts and 2 in counts:
-                w1 = [t["seconds"] for t in times[(compress, "build w1")]]
-                w2 = [t["seconds"] for t in times[(compress, "build w2")]]
+            for prefix in ("build", "baseline"):
+                if (compress, f"{prefix} w1") not in times or 2 not in counts:
+                    continue
+                w1 = [t["seconds"] for t in times[(compress, f"{prefix} w1")]]
+                w2 = [t["seconds"] for t in times[(compress, f"{prefix} w2")]]
                 speedup = [a / b for a, b in zip(w1, w2, strict=True)]
-                row["w1_over_w2"] = speedup
+                row[f"{prefix} w1/w2"] = speedup
                 print(
-                    f"  --workers 2 vs 1: {statistics.median(speedup):.2f} x faster (rounds: "
-                    f"{', '.join(f'{x:.2f}' for x in speedup)})"
+                    f"  {prefix} --workers 2 vs 1: {statistics.median(speedup):.2f} x faster "
+                    f"(rounds: {', '.join(f'{x:.2f}' for x in speedup)})"
                 )
             summary[compress] = row
         if args.json:

@@ -78,7 +78,7 @@ _THREADS: ThreadPoolExecutor | None = None
 
 
 def threads() -> ThreadPoolExecutor:
-    """This process's helper threads: checksums, a second decode and image encoding overlap with
+    """This process's thread pool: checksums, a second decode and image encoding overlap with
     the main decode (hashlib, GDAL and Pillow release the GIL)."""
     global _THREADS
     if _THREADS is None:
@@ -236,14 +236,14 @@ def _die_with(parent: int) -> None:
 
 def stream_results(fn: Callable[[J], R], jobs: Sequence[J], workers: int) -> Iterator[R]:
     """``map(fn, jobs)`` in job order, on ``workers`` processes: this one and ``workers - 1``
-    helpers, with at most ``2 * workers`` jobs ahead, so that finished results never pile up in
-    memory. Helpers end with this process.
+    pool workers, with at most ``2 * workers`` jobs ahead, so that finished results never pile up in
+    memory. Pool workers end with this process.
 
-    This process takes every ``workers``-th job itself, and any job a helper has not started
-    when its turn comes (while helpers start up, or fall behind on a busy machine), so a build
-    with more workers is never held up waiting for idle helpers.
+    This process takes every ``workers``-th job itself, and any job a pool worker has not started
+    when its turn comes (while they start up, or fall behind on a busy machine), so a build
+    with more workers is never held up waiting for idle pool workers.
 
-    ``fn`` must be a module-level function (helpers are started with ``spawn``).
+    ``fn`` must be a module-level function (pool workers are started with ``spawn``).
     """
     if workers <= 1 or len(jobs) <= 1:
         for job in jobs:
@@ -256,7 +256,7 @@ def stream_results(fn: Callable[[J], R], jobs: Sequence[J], workers: int) -> Ite
         initializer=_die_with,
         initargs=(os.getpid(),),
     )
-    ready = pool.submit(os.getpid)  # done once a helper runs: only then hand it jobs
+    ready = pool.submit(os.getpid)  # done once a pool worker runs: only then hand it jobs
     futures: dict[int, Future[R]] = {}
     ahead = 0
     try:

@@ -128,7 +128,7 @@ def test_workers_die_with_a_killed_parent(tmp_path: Path) -> None:
         sys.path[:0] = {sys.path!r}
         from agl_bench.dataset_builders._run import stream_results
         from test_builder_common import _record_and_sleep
-        quick = [("", 0.5)] * 60  # taken by this process alone until the helper is up
+        quick = [("", 0.5)] * 60  # taken by this process alone until the pool worker is up
         slow = [({str(tmp_path)!r}, 120.0)] * 4
         list(stream_results(_record_and_sleep, quick + slow, workers=2))
         """
@@ -139,7 +139,7 @@ def test_workers_die_with_a_killed_parent(tmp_path: Path) -> None:
     while len(list(tmp_path.glob("*.pid"))) < 2 and time.monotonic() < deadline:
         time.sleep(0.2)
     pids = [int(p.stem) for p in tmp_path.glob("*.pid")]
-    assert len(pids) == 2, "the helper did not start"  # this process and its helper, both busy
+    assert len(pids) == 2, "the pool worker did not start"  # this process and its worker, both busy
     parent.send_signal(signal.SIGKILL)
     parent.wait()
     deadline = time.monotonic() + 20  # the watch polls every 0.5 s; PDEATHSIG is immediate
