@@ -25,6 +25,7 @@ PLUGGED_COMMANDS = (
     "agl_bench.dataset_builders.commands",
     "agl_bench.encoders.commands",
     "agl_bench.agents.commands",
+    "agl_bench.distributed.commands",
 )
 
 
@@ -164,12 +165,19 @@ def _manifest_and_protocol(args: argparse.Namespace) -> tuple[Any, int, tuple[in
 
 def cmd_run(args: argparse.Namespace) -> int:
     from agl_bench.agents import make_agent
+    from agl_bench.distributed.commands import check_backend_args
     from agl_bench.results import write_results
     from agl_bench.runner import run_agent
     from agl_bench.tables import header_line, results_table, trials_line
 
+    check_backend_args(args)
     kwargs = {"checkpoint": args.checkpoint} if args.checkpoint else {}
-    agent = make_agent(args.agent, **kwargs)  # unknown names fail here, before any build
+    if args.backend == "ray":  # the agent is built on the workers
+        from agl_bench.distributed.commands import ray_runner
+
+        run_agent, agent = ray_runner(args), args.agent
+    else:
+        agent = make_agent(args.agent, **kwargs)  # unknown names fail here, before any build
     manifest, budget, distances = _manifest_and_protocol(args)
     if args.out and Path(args.out).is_dir():
         raise AglError(f"--out {args.out} is a folder; give a file name such as results.json")
@@ -438,11 +446,13 @@ def cmd_agents(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from agl_bench.agents import make_agent
+    from agl_bench.distributed.commands import check_backend_args
     from agl_bench.io import atomic_write_json
     from agl_bench.reference import normalized
     from agl_bench.runner import run_agent
     from agl_bench.tables import blind_of, f3, f4, table
 
+    check_backend_args(args)
     agent = make_agent(args.agent)
     manifest, _, _ = _manifest_and_protocol(args)
     distance = args.distance
@@ -450,6 +460,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     offsets = [int(x) for x in args.offsets.split(",")]
     rows, out = [], []
     exact = True
+    if args.backend == "ray" or args.out_dir:  # one results file (and Ray task) per budget
+        from agl_bench.distributed.commands import sweep_runner
+
+        run_agent = sweep_runner(args, manifest, [distance + off for off in offsets])
     for off in offsets:
         budget = distance + off
         doc = run_agent(
@@ -500,6 +514,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.out:
         atomic_write_json(args.out, {"agent": agent.name, "distance": distance, "sweep": out})
         print(f"wrote {args.out}")
+    if args.out_dir:
+        print(f"results of each budget and index.json in {args.out_dir}")
     return 0
 
 
@@ -577,6 +593,8 @@ def build_parser() -> argparse.ArgumentParser:
             "agl-bench run --agent random --grid 10 --budget 20 --trials 5",
             "agl-bench run --agent random --modality text --split val",
             "agl-bench run --agent random --track search   # synthetic-search-8x8-v1, B=14",
+            "agl-bench run --agent gomaa --backend ray     # sharded by area, same results file",
+            "agl-bench run --agent gomaa --backend ray --address 10.0.0.5:6379",
         ],
     )
     p.add_argument("--agent", required=True, help="agent name (see `agl-bench agents`)")
@@ -594,6 +612,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.add_argument(
         "--checkpoint", metavar="DIR", help="checkpoint of a learned agent (default: the shipped)"
+    )
+    from agl_bench.distributed.commands import add_backend_arguments
+
+    add_backend_arguments(
+        p,
+        "Ray actors, each building the agent once and running a shard of "
+        "the areas (default: the cluster's CPUs)",
     )
     p.set_defaults(func=cmd_run)
 
@@ -707,6 +732,7 @@ def build_parser() -> argparse.ArgumentParser:
         [
             "agl-bench sweep --agent random --distance 5",
             "agl-bench sweep --agent random --distance 6",
+            "agl-bench sweep --agent random --distance 5 --out-dir sweep5 --backend ray",
         ],
     )
     p.add_argument("--agent", required=True, help="agent name")
@@ -718,6 +744,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trials", type=int, default=None, help="trials (default 5 if stochastic)")
     p.add_argument("--seed", type=int, default=0, help="seed of trial 0")
     p.add_argument("--out", help="JSON file for the sweep")
+    p.add_argument(
+        "--out-dir",
+        default=None,
+        help="also write each budget's results file and an index.json here; a re-run keeps the "
+        "budgets already complete and valid",
+    )
+    add_backend_arguments(p)
     p.set_defaults(func=cmd_sweep)
     # Commands contributed by the leaderboard, dataset and encoder packages.
     for module in PLUGGED_COMMANDS:

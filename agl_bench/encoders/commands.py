@@ -41,9 +41,30 @@ def cmd_embed(args: argparse.Namespace) -> int:
             )
     for s in splits:
         manifest.check_split(s)
-    encoder = make_encoder(args.encoder, args.device, args.half, args.batch_size)
-    cache = EmbeddingCache(encoder, args.cache_dir, progress=not args.quiet)
+    from agl_bench.distributed.commands import check_backend_args
+
+    check_backend_args(args)
     t0 = time.perf_counter()
+    cache: Any
+    if args.backend == "ray":  # a Ray Data actor pool encodes; this process writes the files
+        from agl_bench.distributed.embed import RayEmbeddingCache
+
+        cache = RayEmbeddingCache(
+            args.encoder,
+            args.device,
+            args.half,
+            args.batch_size,
+            root=args.cache_dir,
+            progress=not args.quiet,
+            address=args.address,
+            workers=args.workers,
+        )
+        cache.prefetch(manifest, splits, modalities)
+        encoder = cache.encoder
+    else:
+        encoder = make_encoder(args.encoder, args.device, args.half, args.batch_size)
+        cache = EmbeddingCache(encoder, args.cache_dir, progress=not args.quiet)
+        t0 = time.perf_counter()
     for split in splits:
         for modality in modalities:
             SplitEmbeddings(cache, manifest, split, modality)
@@ -133,6 +154,9 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
             "agl-bench embed --manifest synthetic-5x5-v1 --split test --modality text",
             "agl-bench embed --manifest M --encoder 'openclip:ViT-B-16@openai'",
             "agl-bench embed --manifest M --encoder sat.encoder.json --device cuda --half",
+            "agl-bench embed --manifest M --backend ray          # a Ray Data actor pool",
+            "agl-bench embed --manifest M --encoder 'openclip:ViT-L-14@openai' --backend ray "
+            "--address 10.0.0.5:6379   # one GPU per actor",
         ],
     )
     p.add_argument("--manifest", metavar="PATH|ID", help="manifest (default: the synthetic world)")
@@ -149,6 +173,9 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
     p.add_argument("--cache-dir", default=None, help="cache folder (default: DATA_HOME/embeddings)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_device(p)
+    from agl_bench.distributed.commands import add_backend_arguments
+
+    add_backend_arguments(p, "Ray encoder actors (default: one per GPU, else one per CPU)")
     p.set_defaults(func=cmd_embed)
 
     p = make_parser(

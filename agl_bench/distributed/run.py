@@ -1,0 +1,361 @@
+"""``agl-bench run --backend ray``: one evaluation sharded by area over Ray actors.
+
+Each actor builds the agent once and evaluates the episodes of its areas with the ordinary
+evaluator (:func:`agl_bench.evaluate.evaluate`); the driver merges the records into the canonical
+order (trial, then the split's episode order) and scores them exactly as
+:func:`agl_bench.runner.run_agent` does. Every episode's random stream depends on ``(seed +
+trial, episode id)`` alone, so the results file is the local one, field for field, except the
+provenance's timing (``started``, ``duration_s``) and ``command``.
+
+An actor whose process dies (killed, out of memory, lost node) is restarted by Ray, builds the
+agent again and re-runs its shard from the start, so a lost worker changes no record.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from datetime import datetime, timezone
+from typing import Any
+
+from agl_bench.distributed.cluster import (
+    DEFAULT_RETRIES,
+    applied_env,
+    check_backend,
+    cluster_cpus,
+    connect,
+    wait_all,
+    worker_env,
+)
+from agl_bench.errors import AglError
+from agl_bench.manifest import Manifest
+
+#: An agent to run: a registry name, or a zero-argument factory (picklable) that builds one.
+AgentSource = str | Callable[[], Any]
+
+
+def shard_areas(area_ids: Sequence[str], shards: int) -> list[list[str]]:
+    """``area_ids`` cut into ``shards`` contiguous groups of near-equal size (none empty)."""
+    n = len(area_ids)
+    shards = max(1, min(shards, n))
+    base, extra = divmod(n, shards)
+    out, start = [], 0
+    for i in range(shards):
+        size = base + (1 if i < extra else 0)
+        out.append(list(area_ids[start : start + size]))
+        start += size
+    return out
+
+
+def _build(agent: AgentSource, agent_kwargs: dict[str, Any] | None) -> Any:
+    from agl_bench.agents import make_agent
+    from agl_bench.agents.base import as_agent
+
+    if isinstance(agent, str):
+        return make_agent(agent, **(agent_kwargs or {}))
+    built = agent()
+    return as_agent(built, str(getattr(built, "name", type(built).__name__)))
+
+
+def check_agent_name(agent: AgentSource) -> None:
+    """Fail on the driver, before any cluster work, for a name no registry knows."""
+    if not isinstance(agent, str):
+        return
+    from agl_bench.agents import AGENTS, load_plugins
+    from agl_bench.errors import unknown
+
+    load_plugins()
+    if agent not in AGENTS:
+        raise unknown("agent", agent, AGENTS.names())
+
+
+class ShardRunner:
+    """What one Ray actor does: build the agent once, then evaluate shards of areas."""
+
+    def __init__(
+        self,
+        agent: AgentSource,
+        agent_kwargs: dict[str, Any] | None,
+        manifest_path: str,
+        manifest_sha256: str,
+        env: dict[str, str],
+    ) -> None:
+        from agl_bench.manifest import load_manifest
+
+        self.env = env
+        with applied_env(env):
+            self.manifest = load_manifest(manifest_path)
+            if self.manifest.sha256 != manifest_sha256:
+                raise AglError(
+                    f"the manifest at {manifest_path} on a Ray worker has sha256 "
+                    f"{self.manifest.sha256[:12]}, the driver's {manifest_sha256[:12]}; give "
+                    f"every node the same manifest (a shared folder, or copy it)"
+                )
+            self.agent = _build(agent, agent_kwargs)
+            self.registry_name = agent if isinstance(agent, str) else None
+            self.agent_kwargs = agent_kwargs
+
+    def run(self, area_ids: list[str], options: dict[str, Any]) -> dict[str, Any]:
+        """Records of the episodes of ``area_ids`` (in the split's order), and the agent block."""
+        from agl_bench.agent_record import agent_block
+        from agl_bench.evaluate import evaluate, select_episodes
+
+        with applied_env(self.env):
+            keep = set(area_ids)
+            episodes, wanted = select_episodes(
+                self.manifest, options["split"], options["distances"]
+            )
+            mine = [e for e in episodes if e.area_id in keep]
+            run = evaluate(
+                self.agent,
+                self.manifest,
+                split=options["split"],
+                budget=options["budget"],
+                modality=options["modality"],
+                trials=options["trials"],
+                seed=options["seed"],
+                mode=options["mode"],
+                episodes=mine,
+                distances=wanted,
+            )
+            block = agent_block(self.agent, self.agent_kwargs, self.registry_name)
+        return {
+            "records": run.records,
+            "trials": run.trials,
+            "seeds": run.seeds,
+            "mode": run.mode,
+            "agent": block,
+        }
+
+
+def run_agent(
+    agent: AgentSource,
+    manifest: Manifest,
+    split: str = "test",
+    budget: int | None = None,
+    distances: Sequence[int] | None = None,
+    modality: str = "aerial",
+    trials: int | None = None,
+    seed: int = 0,
+    mode: str = "auto",
+    progress: bool = False,
+    agent_kwargs: dict[str, Any] | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    workers: int | None = None,
+    retries: int = DEFAULT_RETRIES,
+) -> dict[str, Any]:
+    """:func:`agl_bench.runner.run_agent` on the ``local`` or the ``ray`` backend.
+
+    Args:
+        agent: A registry name (built with ``agent_kwargs``), or a picklable zero-argument
+            factory; ``backend="local"`` also takes an agent instance.
+        backend: ``local`` (this process, :func:`agl_bench.runner.run_agent`) or ``ray``.
+        address: Ray cluster address (default: join the local cluster or start one).
+        workers: Ray actors (shards of areas; default: the cluster's CPUs).
+        retries: Restarts of an actor whose process died, and re-runs of its shard.
+
+    The other arguments are those of :func:`agl_bench.runner.run_agent`; with ``ray`` the
+    results equal the local ones except ``provenance.started`` / ``duration_s`` / ``command``.
+    """
+    check_backend(backend)
+    if backend == "local":
+        from agl_bench.runner import run_agent as local_run
+
+        built = agent if isinstance(agent, str) or not callable(agent) else _build(agent, None)
+        return dict(
+            local_run(
+                built,
+                manifest,
+                split=split,
+                budget=budget,
+                distances=distances,
+                modality=modality,
+                trials=trials,
+                seed=seed,
+                mode=mode,
+                progress=progress,
+                agent_kwargs=agent_kwargs,
+            )
+        )
+    return _run_ray(
+        agent,
+        manifest,
+        split,
+        budget,
+        distances,
+        modality,
+        trials,
+        seed,
+        mode,
+        progress,
+        agent_kwargs,
+        address,
+        workers,
+        retries,
+    )
+
+
+def _run_ray(
+    agent: AgentSource,
+    manifest: Manifest,
+    split: str,
+    budget: int | None,
+    distances: Sequence[int] | None,
+    modality: str,
+    trials: int | None,
+    seed: int,
+    mode: str,
+    progress: bool,
+    agent_kwargs: dict[str, Any] | None,
+    address: str | None,
+    workers: int | None,
+    retries: int,
+) -> dict[str, Any]:
+    from tqdm import tqdm
+
+    from agl_bench.evaluate import select_episodes
+    from agl_bench.protocol import check_budget, check_modality
+
+    check_agent_name(agent)
+    if budget is None:
+        budget = manifest.track.budget_for(manifest.grid)
+    check_budget(budget)
+    check_modality(modality)
+    episodes, wanted = select_episodes(manifest, split, distances)
+    if not episodes:
+        raise AglError(f"no episodes to run in split {split!r} of manifest {manifest.id}")
+    areas = list(dict.fromkeys(e.area_id for e in episodes))
+    ray = connect(address)
+    n = workers if workers is not None else cluster_cpus(ray)
+    if n < 1:
+        raise AglError(f"workers must be >= 1, got workers={n}")
+    shards = shard_areas(areas, n)
+    actor_cls = ray.remote(num_cpus=1, max_restarts=retries, max_task_retries=retries)(ShardRunner)
+    env = worker_env()
+    actors = [
+        actor_cls.remote(agent, agent_kwargs, str(manifest.path), manifest.sha256, env)
+        for _ in shards
+    ]
+    options = {
+        "split": split,
+        "budget": budget,
+        "distances": list(wanted),
+        "modality": modality,
+        "trials": trials,
+        "seed": seed,
+        "mode": mode,
+    }
+    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    t0 = time.perf_counter()
+    refs = [a.run.remote(s, options) for a, s in zip(actors, shards, strict=True)]
+    parts: list[dict[str, Any] | None] = [None] * len(refs)
+    name = agent if isinstance(agent, str) else getattr(agent, "__name__", "agent")
+    bar = tqdm(total=len(areas), unit="area", disable=not progress, desc=f"{name} (ray)")
+
+    def done(i: int, value: dict[str, Any]) -> None:
+        parts[i] = value
+        bar.update(len(shards[i]))
+
+    try:
+        wait_all(ray, refs, done)
+    finally:
+        bar.close()
+        for a in actors:
+            ray.kill(a)
+    duration = time.perf_counter() - t0
+    results = [p for p in parts if p is not None]
+    first = results[0]
+    for p in results[1:]:
+        if (p["agent"], p["trials"], p["seeds"], p["mode"]) != (
+            first["agent"],
+            first["trials"],
+            first["seeds"],
+            first["mode"],
+        ):
+            raise AglError(
+                "the Ray workers built different agents (another agent block, trials or "
+                "evaluator); install the same agl-bench and checkpoints on every node"
+            )
+    order = {e.episode_id: i for i, e in enumerate(episodes)}
+    records = sorted(
+        (r for p in results for r in p["records"]),
+        key=lambda r: (r["trial"], order[r["episode_id"]]),
+    )
+    expected = len(episodes) * int(first["trials"])
+    if len(records) != expected:
+        raise AglError(
+            f"the Ray shards returned {len(records)} records, expected {expected}; re-run"
+        )
+    return results_document(
+        manifest,
+        split,
+        budget,
+        wanted,
+        modality,
+        episodes,
+        records,
+        first,
+        started,
+        duration,
+    )
+
+
+def results_document(
+    manifest: Manifest,
+    split: str,
+    budget: int,
+    wanted: tuple[int, ...],
+    modality: str,
+    episodes: Sequence[Any],
+    records: list[dict[str, Any]],
+    run: dict[str, Any],
+    started: str,
+    duration: float,
+) -> dict[str, Any]:
+    """The results document of merged records, built as :func:`agl_bench.runner.run_agent`
+    builds it (the test-suite compares the two field by field)."""
+    from agl_bench.reference import reference_section
+    from agl_bench.results import RESULTS_SCHEMA_VERSION, provenance
+    from agl_bench.scoring import score
+
+    track = manifest.track
+    grid = manifest.grid
+    reference = reference_section(grid, budget, wanted, episodes, track=track)
+    if track.pooled:
+        metrics = score(
+            records,
+            wanted,
+            blind=reference["blind_sr"],
+            track=track,
+            blind_pooled=reference["blind_sr_pooled"],
+            blind_bins=reference["blind_sr_bins"],
+        )
+    else:
+        metrics = score(records, wanted, blind=reference["blind_sr"])
+    return {
+        "schema_version": RESULTS_SCHEMA_VERSION,
+        "agent": run["agent"],
+        "dataset": {
+            "name": manifest.dataset,
+            "version": manifest.version,
+            "manifest_id": manifest.id,
+            "manifest_sha256": manifest.sha256,
+            "split": split,
+        },
+        "protocol": {
+            "protocol_version": 1,
+            "track": track.ref(),
+            "grid": {"rows": grid.rows, "cols": grid.cols},
+            "budget": budget,
+            "distances": list(wanted),
+            "modality": modality,
+            "trials": run["trials"],
+            "seeds": run["seeds"],
+            "evaluator": run["mode"],
+        },
+        "metrics": metrics,
+        "reference": reference,
+        "episodes": records,
+        "provenance": provenance(started, duration, run["seeds"]),
+    }
