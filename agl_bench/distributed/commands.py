@@ -136,11 +136,13 @@ def sweep_runner(args: argparse.Namespace, manifest: Any, budgets: list[int]) ->
 
 
 def ray_runner(args: argparse.Namespace) -> Any:
-    """``agl-bench run --backend ray``: check the agent's name here, and return
+    """``agl-bench run --backend ray``: check the agent's name, join the cluster, and return
     :func:`agl_bench.distributed.run.run_agent` bound to the flags' cluster."""
     import functools
 
+    from agl_bench.distributed.cluster import connect
     from agl_bench.distributed.run import check_agent_name, run_agent
 
     check_agent_name(args.agent)
+    connect(args.address)  # an unreachable cluster fails here, before any manifest is built
     return functools.partial(run_agent, backend="ray", address=args.address, workers=args.workers)

@@ -1,0 +1,85 @@
+"""What needs no Ray: flags, address parsing, sharding, matrix files and cell checks."""
+
+from __future__ import annotations
+
+import json
+import socket
+import sys
+from pathlib import Path
+
+import pytest
+
+from agl_bench.cli import main
+from agl_bench.distributed.cluster import _host_port, probe, require_ray
+from agl_bench.distributed.matrix import load_matrix, run_matrix
+from agl_bench.distributed.run import shard_areas
+from agl_bench.errors import AglError, DependencyError
+
+
+def test_shards_are_contiguous_near_equal_and_cover_every_area() -> None:
+    ids = [f"a{i}" for i in range(7)]
+    shards = shard_areas(ids, 3)
+    assert [len(s) for s in shards] == [3, 2, 2]
+    assert [a for s in shards for a in s] == ids
+    assert shard_areas(ids[:2], 5) == [["a0"], ["a1"]]  # never an empty shard
+
+
+def test_addresses_parse_and_a_closed_port_is_named() -> None:
+    assert _host_port("10.0.0.5:6379") == ("10.0.0.5", 6379)
+    assert _host_port("ray://head:10001") == ("head", 10001)
+    assert _host_port("auto") is None
+    with pytest.raises(AglError, match="not HOST:PORT"):
+        _host_port("justahost")
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(AglError, match=f"cannot reach the Ray cluster at 127.0.0.1:{port}"):
+        probe(f"127.0.0.1:{port}")
+
+
+def test_ray_flags_need_the_ray_backend(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "--agent", "random", "--address", "10.0.0.5:6379"]) == 1
+    assert "add --backend ray" in capsys.readouterr().err
+
+
+def test_without_ray_the_message_holds_the_pip_command(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
+    with pytest.raises(DependencyError, match=r'pip install "agl-bench\[ray\]"'):
+        require_ray()
+
+
+def test_matrix_files_are_checked_naming_the_key(tmp_path: Path, manifest_path: Path) -> None:
+    bad = tmp_path / "m.json"
+    bad.write_text(json.dumps({"agents": ["random"], "budget": [10]}))
+    with pytest.raises(AglError, match="unknown keys \\['budget'\\]"):
+        load_matrix(bad)
+    bad.write_text(json.dumps({"agents": "random"}))
+    with pytest.raises(AglError, match="'agents' must be a non-empty list"):
+        load_matrix(bad)
+    bad.write_text(json.dumps({"agents": ["random"], "manifests": [str(manifest_path)]}))
+    bad.write_text(json.dumps({**json.loads(bad.read_text()), "tracks": ["search"]}))
+    with pytest.raises(AglError, match="paper-track episodes, but 'tracks' lists only"):
+        load_matrix(bad)
+
+
+def test_a_toml_matrix_runs_locally_and_keeps_valid_cells(
+    tmp_path: Path, manifest_path: Path
+) -> None:
+    spec = tmp_path / "m.toml"
+    spec.write_text(
+        f'agents = ["blind"]\nmanifests = ["{manifest_path}"]\nbudgets = [8, "default"]\n'
+        "distances = [4, 5]\n",
+        encoding="utf-8",
+    )
+    cells = load_matrix(spec)
+    assert [c.budget for c in cells] == [8, 10]
+    first = run_matrix(cells, tmp_path / "out")
+    assert [r.status for r in first] == ["ran", "ran"]
+    index = json.loads((tmp_path / "out" / "index.json").read_text())
+    assert [c["file"] for c in index["cells"]] == [f"{c.id}.json" for c in cells]
+    # A valid file of another cell copied over this one is not taken for it.
+    other = tmp_path / "out" / f"{cells[1].id}.json"
+    other.write_bytes((tmp_path / "out" / f"{cells[0].id}.json").read_bytes())
+    second = run_matrix(cells, tmp_path / "out")
+    assert [r.status for r in second] == ["kept", "ran"]
+    assert "protocol.budget is 8, not 10" in str(second[1].note)
