@@ -617,8 +617,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_backend_arguments(
         p,
-        "Ray actors, each building the agent once and running a shard of "
-        "the areas (default: the cluster's CPUs)",
+        "shards of areas, run by up to one Ray actor per CPU, each building the agent once "
+        "(default: the cluster's CPUs)",
     )
     p.set_defaults(func=cmd_run)
 

@@ -169,20 +169,30 @@ def applied_env(env: dict[str, str]) -> Iterator[None]:
 
 
 def get(ray: Any, refs: Any) -> Any:
-    """``ray.get`` that re-raises an :class:`AglError` raised inside a task as itself."""
+    """``ray.get`` that re-raises an :class:`AglError` raised inside a task as itself, and a
+    worker lost beyond its retries as an :class:`AglError` saying so."""
     try:
         return ray.get(refs)
-    except ray.exceptions.RayTaskError as exc:
+    except ray.exceptions.RayError as exc:
         raise unwrap(exc) from None
 
 
 def unwrap(exc: BaseException) -> BaseException:
-    cause = getattr(exc, "cause", None)
-    if isinstance(cause, AglError):
-        return cause
-    if isinstance(cause, BaseException) and cause is not exc:
-        return AglError(f"a Ray task failed: {type(cause).__name__}: {cause}")
-    return exc
+    """The :class:`AglError` behind a Ray error (its cause chain), or one describing it."""
+    seen: set[int] = set()
+    cause: BaseException | None = exc
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, AglError):
+            return cause
+        seen.add(id(cause))
+        cause = getattr(cause, "cause", None) or cause.__cause__
+    first = getattr(exc, "cause", None)
+    if isinstance(first, BaseException) and first is not exc:
+        return AglError(f"a Ray task failed: {type(first).__name__}: {first}")
+    return AglError(
+        f"the Ray cluster could not finish the job ({type(exc).__name__}: {exc}); a worker may "
+        f"have died more often than its retries allow"
+    )
 
 
 def wait_all(ray: Any, refs: list[Any], on_done: Callable[[int, Any], None]) -> None:

@@ -175,7 +175,7 @@ class RayEmbeddingCache(EmbeddingCache):
         root: Cache folder (default: ``$AGL_BENCH_HOME/embeddings``); the driver writes it.
         progress: Show Ray Data's progress bars.
         address: Ray cluster address (default: join the local cluster or start one).
-        workers: Encoder actors (default: one per GPU, else one per CPU).
+        workers: Encoder actors (default and most: one per GPU, else one per CPU).
         retries: Re-runs of the task that describes the encoder when its worker died; the
             pool's actors are restarted, and their batches re-run, by Ray Data's defaults.
     """
@@ -195,9 +195,10 @@ class RayEmbeddingCache(EmbeddingCache):
         self.ray = connect(address)
         gpus = cluster_gpus(self.ray)
         self.gpus_per_actor = 1 if gpus else 0
-        self.n_workers = workers if workers is not None else (gpus or cluster_cpus(self.ray))
+        slots = gpus or cluster_cpus(self.ray)  # actors hold theirs while they live
+        self.n_workers = min(workers, slots) if workers is not None else slots
         if self.n_workers < 1:
-            raise AglError(f"workers must be >= 1, got workers={self.n_workers}")
+            raise AglError(f"workers must be >= 1, got workers={workers}")
         self.options = {
             "spec": spec,
             "device": "cuda" if gpus else device,
@@ -239,7 +240,9 @@ class RayEmbeddingCache(EmbeddingCache):
             )  # Ray Data restarts a dead actor and re-runs its batch (its defaults)
             try:
                 rows = encoded.take_all()
-            except self.ray.exceptions.RayTaskError as exc:
+            except AglError:
+                raise
+            except Exception as exc:  # Ray Data wraps what a worker raised
                 raise unwrap(exc) from None
             self.passes += 1
             dim = int(self.encoder.dim)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Callable, Sequence
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -270,10 +271,11 @@ def _load(cell: Cell) -> Manifest:
 
 
 def run_cell(cell: Cell, env: dict[str, str] | None = None) -> dict[str, Any]:
-    """The results document of one cell (what ``agl-bench run`` writes for it)."""
+    """The results document of one cell (what ``agl-bench run`` writes for it); ``env``: the
+    driver's ``AGL_BENCH_*`` variables, for a Ray worker (None: this process's own)."""
     from agl_bench.runner import run_agent
 
-    with applied_env(env or {}):
+    with applied_env(env) if env is not None else nullcontext():
         return dict(
             run_agent(
                 cell.agent,

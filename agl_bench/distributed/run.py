@@ -27,7 +27,8 @@ from agl_bench.distributed.cluster import (
     wait_all,
     worker_env,
 )
-from agl_bench.errors import AglError
+from agl_bench.distributed.embed import torch_threads
+from agl_bench.errors import AglError, ProtocolError
 from agl_bench.manifest import Manifest
 
 #: An agent to run: a registry name, or a zero-argument factory (picklable) that builds one.
@@ -79,10 +80,13 @@ class ShardRunner:
         manifest_path: str,
         manifest_sha256: str,
         env: dict[str, str],
+        threads: int | None = None,
     ) -> None:
+        from agl_bench.distributed.embed import set_torch_threads
         from agl_bench.manifest import load_manifest
 
         self.env = env
+        set_torch_threads(threads)  # the driver's count: the local run's arithmetic
         with applied_env(env):
             self.manifest = load_manifest(manifest_path)
             if self.manifest.sha256 != manifest_sha256:
@@ -152,7 +156,8 @@ def run_agent(
             factory; ``backend="local"`` also takes an agent instance.
         backend: ``local`` (this process, :func:`agl_bench.runner.run_agent`) or ``ray``.
         address: Ray cluster address (default: join the local cluster or start one).
-        workers: Ray actors (shards of areas; default: the cluster's CPUs).
+        workers: Shards of areas (default: the cluster's CPUs), run by at most one actor per
+            CPU of the cluster.
         retries: Restarts of an actor whose process died, and re-runs of its shard.
 
     The other arguments are those of :func:`agl_bench.runner.run_agent`; with ``ray`` the
@@ -222,6 +227,10 @@ def _run_ray(
         budget = manifest.track.budget_for(manifest.grid)
     check_budget(budget)
     check_modality(modality)
+    if modality not in manifest.modalities:  # here, before any worker starts
+        raise ProtocolError(
+            f"manifest {manifest.id} has no {modality!r} goals; it has {list(manifest.modalities)}"
+        )
     episodes, wanted = select_episodes(manifest, split, distances)
     if not episodes:
         raise AglError(f"no episodes to run in split {split!r} of manifest {manifest.id}")
@@ -231,11 +240,14 @@ def _run_ray(
     if n < 1:
         raise AglError(f"workers must be >= 1, got workers={n}")
     shards = shard_areas(areas, n)
+    # Actors hold their CPU while they live: more than the cluster has would never start.
+    n_actors = min(len(shards), cluster_cpus(ray))
     actor_cls = ray.remote(num_cpus=1, max_restarts=retries, max_task_retries=retries)(ShardRunner)
     env = worker_env()
+    threads = torch_threads()
     actors = [
-        actor_cls.remote(agent, agent_kwargs, str(manifest.path), manifest.sha256, env)
-        for _ in shards
+        actor_cls.remote(agent, agent_kwargs, str(manifest.path), manifest.sha256, env, threads)
+        for _ in range(n_actors)
     ]
     options = {
         "split": split,
@@ -248,7 +260,7 @@ def _run_ray(
     }
     started = datetime.now(timezone.utc).isoformat(timespec="seconds")
     t0 = time.perf_counter()
-    refs = [a.run.remote(s, options) for a, s in zip(actors, shards, strict=True)]
+    refs = [actors[i % n_actors].run.remote(s, options) for i, s in enumerate(shards)]
     parts: list[dict[str, Any] | None] = [None] * len(refs)
     name = agent if isinstance(agent, str) else getattr(agent, "__name__", "agent")
     bar = tqdm(total=len(areas), unit="area", disable=not progress, desc=f"{name} (ray)")

@@ -83,3 +83,21 @@ def test_a_toml_matrix_runs_locally_and_keeps_valid_cells(
     second = run_matrix(cells, tmp_path / "out")
     assert [r.status for r in second] == ["kept", "ran"]
     assert "protocol.budget is 8, not 10" in str(second[1].note)
+
+
+def test_an_error_raised_in_a_worker_comes_back_as_itself() -> None:
+    from agl_bench.distributed.cluster import unwrap
+    from agl_bench.errors import ProtocolError
+
+    class TaskError(Exception):  # the shape of ray.exceptions.RayTaskError
+        def __init__(self, cause: BaseException) -> None:
+            super().__init__("task failed")
+            self.cause = cause
+
+    original = ProtocolError("manifest M has no 'ground' goals")
+    assert unwrap(TaskError(original)) is original
+    wrapped = RuntimeError("outer")
+    wrapped.__cause__ = TaskError(original)  # Ray Data wraps the task error once more
+    assert unwrap(wrapped) is original
+    other = unwrap(TaskError(KeyError("x")))
+    assert isinstance(other, AglError) and "KeyError" in str(other)

@@ -61,7 +61,8 @@ def test_a_worker_killed_mid_run_is_retried_and_changes_nothing(
     manifest = load_manifest(dist_manifest_path)
     marker = tmp_path / "killed"
     factory = functools.partial(KillOnceAgent, str(marker))
-    on_ray = run_agent(factory, manifest, trials=2, backend="ray", workers=2)
+    # 3 shards of one area on the cluster's 2 CPUs: one actor runs two shards in turn.
+    on_ray = run_agent(factory, manifest, trials=2, backend="ray", workers=3)
     assert marker.exists()  # a worker did die
     assert int(marker.read_text()) != __import__("os").getpid()  # and it was not this process
     local = run_agent(factory, manifest, trials=2)  # the marker is there: nothing dies here
