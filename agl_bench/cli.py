@@ -34,6 +34,7 @@ PLUGGED_COMMANDS = (
     "agl_bench.dataset_builders.commands",
     "agl_bench.encoders.commands",
     "agl_bench.agents.commands",
+    "agl_bench.distributed.commands",
 )
 
 
@@ -231,14 +232,21 @@ def _manifest_and_protocol(args: argparse.Namespace) -> tuple[Any, int, tuple[in
 
 def cmd_run(args: argparse.Namespace) -> int:
     from agl_bench.agents import make_agent
+    from agl_bench.distributed.commands import check_backend_args
     from agl_bench.results import write_results
     from agl_bench.runner import run_agent
     from agl_bench.tables import header_line, results_table, trials_line
 
     out = args.out or "results.json"
     refuse_overwrite(out, args.force)  # before the agent is built or anything evaluated
+    check_backend_args(args)
     kwargs = agent_kwargs(args)
-    agent = make_agent(args.agent, **kwargs)  # unknown names fail here, before any build
+    if args.backend == "ray":  # the agent is built on the workers
+        from agl_bench.distributed.commands import ray_runner
+
+        run_agent, agent = ray_runner(args), args.agent
+    else:
+        agent = make_agent(args.agent, **kwargs)  # unknown names fail here, before any build
     manifest, budget, distances = _manifest_and_protocol(args)
     _check_run_size(args, agent, manifest, budget, distances)
     if args.out and Path(args.out).is_dir():
@@ -595,11 +603,13 @@ def cmd_agents(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from agl_bench.agents import make_agent
     from agl_bench.compare import sweep_document
+    from agl_bench.distributed.commands import check_backend_args
     from agl_bench.io import atomic_write_json
     from agl_bench.reference import normalized
     from agl_bench.runner import run_agent
     from agl_bench.tables import blind_of, sweep_table
 
+    check_backend_args(args)
     try:  # before any build
         offsets = [int(x) for x in args.offsets.split(",")]
     except ValueError:
@@ -614,6 +624,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     manifest.grid.check_distance(distance)
     out: list[dict[str, Any]] = []
     doc: Any = {}
+    if args.backend == "ray" or args.out_dir:  # one results file (and Ray task) per budget
+        from agl_bench.distributed.commands import sweep_runner
+
+        if agent_kwargs(args):
+            raise AglError(
+                "--agent-args / --checkpoint are not passed to the cells of `sweep --backend ray` "
+                "or `--out-dir` yet; drop them, or run the sweep on the local backend without "
+                "--out-dir"
+            )
+        run_agent = sweep_runner(args, manifest, [distance + off for off in offsets])
     for off in offsets:
         budget = distance + off
         doc = run_agent(
@@ -648,6 +668,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.out:
         atomic_write_json(args.out, sweep)
         print(f"wrote {args.out} (agl-bench show / plot read it)")
+    if args.out_dir:
+        print(f"results of each budget and index.json in {args.out_dir}")
     return 0
 
 
@@ -761,6 +783,8 @@ def build_parser() -> argparse.ArgumentParser:
             "agl-bench run --agent random --track search   # synthetic-search-8x8-v1, B=14",
             "agl-bench run --agent random --force          # overwrite results.json",
             'agl-bench run --agent sb3 --agent-args \'{"path": "my_ppo.zip"}\'',
+            "agl-bench run --agent gomaa --backend ray     # sharded by area, same results file",
+            "agl-bench run --agent gomaa --backend ray --address 10.0.0.5:6379",
         ],
     )
     p.add_argument("--agent", required=True, help="agent name (see `agl-bench agents`)")
@@ -783,6 +807,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="checkpoint of a learned agent (default: the shipped); passed as checkpoint=DIR",
     )
     _add_agent_args(g)
+    from agl_bench.distributed.commands import add_backend_arguments
+
+    add_backend_arguments(
+        p,
+        "shards of areas, run by up to one Ray actor per CPU, each building the agent once "
+        "(default: the cluster's CPUs)",
+    )
     p.set_defaults(func=cmd_run)
 
     p = _parser(
@@ -932,6 +963,7 @@ def build_parser() -> argparse.ArgumentParser:
         [
             "agl-bench sweep --agent random --distance 5",
             "agl-bench sweep --agent random --distance 6",
+            "agl-bench sweep --agent random --distance 5 --out-dir sweep5 --backend ray",
         ],
     )
     p.add_argument("--agent", required=True, help="agent name")
@@ -945,6 +977,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_agent_args(p)
     p.add_argument("--out", help="JSON file for the sweep")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    p.add_argument(
+        "--out-dir",
+        default=None,
+        help="also write each budget's results file and an index.json here; a re-run keeps the "
+        "budgets already complete and valid",
+    )
+    add_backend_arguments(p)
     p.set_defaults(func=cmd_sweep)
     # Commands contributed by the leaderboard, dataset and encoder packages.
     for module in PLUGGED_COMMANDS:
