@@ -393,34 +393,17 @@ def plot(
     | os.PathLike[str],
     out: str | os.PathLike[str],
     reference: bool = True,
+    dpi: int = 300,
 ) -> Path:
-    """Plot SR per distance (or per bin of C on the search track) of one or more results, with
-    the exact random-walk and blind references unless ``reference=False``; as ``agl-bench
-    plot`` does. Returns the file written."""
-    from agl_bench.render import check_one_track, plot_sr
-    from agl_bench.tables import blind_of
-    from agl_bench.tracks import track_from
+    """Plot SR per distance (or per bin of C on the search track) of one or more results or
+    sweep files, with the exact random-walk and blind references unless ``reference=False``, as
+    ``agl-bench plot`` does (:func:`agl_bench.render.plot_results`: the format from the
+    extension, one panel per setting, privileged runs dashed). Returns the file written."""
+    from agl_bench.render import plot_results
 
     items = [results] if isinstance(results, Results | str | os.PathLike) else list(results)
     if not items:
         raise AglError("plot needs at least one results document")
-    docs = [_doc(item) for item in items]
-    check_one_track(docs)
-    ref: dict[str, float] | None = None
-    blind: dict[str, Any] | None = None
-    if reference:
-        blind = blind_of(docs[0])
-        if track_from(docs[0].get("protocol")).pooled:
-            ref = docs[0].get("reference", {}).get("random_walk_sr_bins")
-            blind = {**blind, "sr": blind.get("bins") or {}}
-        else:
-            ref = docs[0].get("reference", {}).get("random_walk_sr")
-    target = Path(out).expanduser()
-    plot_sr(
-        target,
-        docs,
-        ref,
-        blind["sr"] if blind else None,
-        blind_exact=bool(blind and blind["exact"]),
-    )
-    return target
+    runs = [item if isinstance(item, str | os.PathLike) else _doc(item) for item in items]
+    report = plot_results(runs, Path(out).expanduser(), dpi=dpi, reference=reference)
+    return Path(report.path)
