@@ -118,8 +118,18 @@ def submit_cli(
 
 
 def run_cli(capsys: pytest.CaptureFixture[str], world: World, out: Path) -> Ran:
-    """``agl-bench run --agent oracle --manifest <the world's> --out OUT --quiet``."""
-    args = ("--agent", "oracle", "--manifest", world.manifest_path, "--out", out, "--quiet")
+    """``agl-bench run --agent oracle --manifest <the world's> --out OUT --quiet --force``
+    (``--force``: the tests write over files on purpose)."""
+    args = (
+        "--agent",
+        "oracle",
+        "--manifest",
+        world.manifest_path,
+        "--out",
+        out,
+        "--quiet",
+        "--force",
+    )
     return cli(capsys, "run", *args)
 
 

@@ -251,7 +251,7 @@ def test_a_full_disk_gives_one_line_and_keeps_the_old_file(
         out.parent.mkdir()
         out.write_text('{"an": "earlier run"}', encoding="utf-8")
         args = ["run", "--agent", "oracle", "--manifest", world.manifest_path, "--out", out]
-        args.append("--quiet")
+        args += ["--quiet", "--force"]  # the earlier file is overwritten on purpose
     else:
         out = tmp_path / "b" / "board.html"
         out.parent.mkdir()
