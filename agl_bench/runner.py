@@ -66,11 +66,45 @@ def run_agent(
         progress=progress,
     )
     duration = time.perf_counter() - t0
+    return results_document(
+        manifest,
+        split,
+        budget,
+        wanted,
+        modality,
+        episodes,
+        run.records,
+        # name, privileged, stochastic, config, and what a re-run needs: origin, package, kwargs,
+        # checkpoint_sha256 (see agl_bench.agent_record).
+        agent_block(agent, agent_kwargs, registry_name),
+        {"trials": run.trials, "seeds": run.seeds, "mode": run.mode},
+        started,
+        duration,
+    )
+
+
+def results_document(
+    manifest: Manifest,
+    split: str,
+    budget: int,
+    wanted: Sequence[int],
+    modality: str,
+    episodes: Sequence[Any],
+    records: list[dict[str, Any]],
+    agent: dict[str, Any],
+    run: dict[str, Any],
+    started: str,
+    duration: float,
+) -> ResultsDoc:
+    """The results document of a run's records: references and metrics for the manifest's
+    track, the protocol (``run``: ``trials``, ``seeds``, ``mode``) and provenance. The local and
+    the Ray runners both build their documents here."""
+    track = manifest.track
     grid = manifest.grid
     reference = reference_section(grid, budget, wanted, episodes, track=track)
     if track.pooled:
         metrics = score(
-            run.records,
+            records,
             wanted,
             blind=reference["blind_sr"],
             track=track,
@@ -78,12 +112,10 @@ def run_agent(
             blind_bins=reference["blind_sr_bins"],
         )
     else:
-        metrics = score(run.records, wanted, blind=reference["blind_sr"])
+        metrics = score(records, wanted, blind=reference["blind_sr"])
     return {
         "schema_version": RESULTS_SCHEMA_VERSION,
-        # name, privileged, stochastic, config, and what a re-run needs: origin, package, kwargs,
-        # checkpoint_sha256 (see agl_bench.agent_record).
-        "agent": agent_block(agent, agent_kwargs, registry_name),
+        "agent": agent,
         "dataset": {
             "name": manifest.dataset,
             "version": manifest.version,
@@ -98,12 +130,12 @@ def run_agent(
             "budget": budget,
             "distances": list(wanted),
             "modality": modality,
-            "trials": run.trials,
-            "seeds": run.seeds,
-            "evaluator": run.mode,
+            "trials": run["trials"],
+            "seeds": run["seeds"],
+            "evaluator": run["mode"],
         },
         "metrics": metrics,
         "reference": reference,
-        "episodes": run.records,
-        "provenance": provenance(started, duration, run.seeds),
+        "episodes": records,
+        "provenance": provenance(started, duration, run["seeds"]),
     }

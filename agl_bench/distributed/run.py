@@ -304,75 +304,20 @@ def _run_ray(
         raise AglError(
             f"the Ray shards returned {len(records)} records, expected {expected}; re-run"
         )
-    return results_document(
-        manifest,
-        split,
-        budget,
-        wanted,
-        modality,
-        episodes,
-        records,
-        first,
-        started,
-        duration,
-    )
+    from agl_bench.runner import results_document
 
-
-def results_document(
-    manifest: Manifest,
-    split: str,
-    budget: int,
-    wanted: tuple[int, ...],
-    modality: str,
-    episodes: Sequence[Any],
-    records: list[dict[str, Any]],
-    run: dict[str, Any],
-    started: str,
-    duration: float,
-) -> dict[str, Any]:
-    """The results document of merged records, built as :func:`agl_bench.runner.run_agent`
-    builds it (the test-suite compares the two field by field)."""
-    from agl_bench.reference import reference_section
-    from agl_bench.results import RESULTS_SCHEMA_VERSION, provenance
-    from agl_bench.scoring import score
-
-    track = manifest.track
-    grid = manifest.grid
-    reference = reference_section(grid, budget, wanted, episodes, track=track)
-    if track.pooled:
-        metrics = score(
-            records,
+    return dict(
+        results_document(
+            manifest,
+            split,
+            budget,
             wanted,
-            blind=reference["blind_sr"],
-            track=track,
-            blind_pooled=reference["blind_sr_pooled"],
-            blind_bins=reference["blind_sr_bins"],
+            modality,
+            episodes,
+            records,
+            first["agent"],
+            first,
+            started,
+            duration,
         )
-    else:
-        metrics = score(records, wanted, blind=reference["blind_sr"])
-    return {
-        "schema_version": RESULTS_SCHEMA_VERSION,
-        "agent": run["agent"],
-        "dataset": {
-            "name": manifest.dataset,
-            "version": manifest.version,
-            "manifest_id": manifest.id,
-            "manifest_sha256": manifest.sha256,
-            "split": split,
-        },
-        "protocol": {
-            "protocol_version": 1,
-            "track": track.ref(),
-            "grid": {"rows": grid.rows, "cols": grid.cols},
-            "budget": budget,
-            "distances": list(wanted),
-            "modality": modality,
-            "trials": run["trials"],
-            "seeds": run["seeds"],
-            "evaluator": run["mode"],
-        },
-        "metrics": metrics,
-        "reference": reference,
-        "episodes": records,
-        "provenance": provenance(started, duration, run["seeds"]),
-    }
+    )
