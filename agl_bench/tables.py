@@ -124,6 +124,23 @@ def _norm(m: Mapping[str, Any], blind: float | None) -> float | None:
     return normalized(float(m["sr"]), blind)
 
 
+def metric_headers(blind: dict[str, Any]) -> list[str]:
+    """The columns of a results table, per distance C or per bin of C."""
+    return [
+        "C",
+        "n",
+        "SR",
+        "95% CI",
+        "SPL",
+        "steps|success",
+        "dist|failure",
+        "random exact (all pairs)",
+        "(these episodes)",
+        blind_label(blind),
+        "norm.",
+    ]
+
+
 def results_table(doc: Mapping[str, Any]) -> str:
     """Per-C table of a results document, with the exact random-walk SR and the blind reference
     (and the score normalized to it) beside it, and footnotes on the interval and the blind.
@@ -181,19 +198,7 @@ def results_table(doc: Mapping[str, Any]) -> str:
             f3(mean_norm),
         ]
     )
-    headers = [
-        "C",
-        "n",
-        "SR",
-        "95% CI",
-        "SPL",
-        "steps|success",
-        "dist|failure",
-        "random exact (all pairs)",
-        "(these episodes)",
-        blind_label(blind),
-        "norm.",
-    ]
+    headers = metric_headers(blind)
     ci = metrics.get("ci_method") or "Wilson score interval (older results file)"
     return f"{table(headers, rows)}\n95% CI: {ci}\n{blind_note(blind)}"
 
@@ -244,19 +249,7 @@ def pooled_table(doc: Mapping[str, Any]) -> str:
             f3(metrics.get("normalized")),
         ]
     )
-    headers = [
-        "C",
-        "n",
-        "SR",
-        "95% CI",
-        "SPL",
-        "steps|success",
-        "dist|failure",
-        "random exact (all pairs)",
-        "(these episodes)",
-        blind_label(blind),
-        "norm.",
-    ]
+    headers = metric_headers(blind)
     notes = [
         f"95% CI: {metrics.get('ci_method') or 'Wilson score interval (older results file)'}",
         "SR pooled: successes / episodes over every C (episodes: ordered pairs of distinct cells, "
