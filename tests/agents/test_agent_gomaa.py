@@ -307,7 +307,10 @@ def test_records_do_not_depend_on_chunks_or_on_dropping_ended_episodes(
     agent.drop_finished = False
     whole = evaluate(agent, tiny_manifest, split="test", trials=2, seed=3, batch_size=1 << 16)
     steps = sum(r["steps"] for r in whole.records)
-    assert sum(computed) > steps  # ended episodes were computed too
+    assert sum(computed) >= steps
+    longest = max(r["steps"] for r in whole.records)
+    if any(r["steps"] < longest for r in whole.records):  # some ended before others
+        assert sum(computed) > steps  # ended episodes were computed too
     agent.drop_finished = True
     for batch_size in (1 << 16, 16, 5):
         computed.clear()
