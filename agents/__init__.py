@@ -83,6 +83,27 @@ AGENTS.add(
     "ablation: GOMAA-Geo with the context masked to the goal and the current cell",
 )
 
+AGENTS.add(
+    "belief",
+    "agl_bench.agents.belief.agent:BeliefAgent",
+    "belief search: track prior x learned likelihood, plans P(reach) over the steps left",
+)
+AGENTS.add(
+    "belief-noprior",
+    "agl_bench.agents.belief.agent:NoPriorBeliefAgent",
+    "ablation: belief search with a uniform prior instead of the track's",
+)
+AGENTS.add(
+    "belief-nolikelihood",
+    "agl_bench.agents.belief.agent:NoLikelihoodBeliefAgent",
+    "ablation: belief search on the track prior alone (should equal the blind optimum)",
+)
+AGENTS.add(
+    "belief-greedy",
+    "agl_bench.agents.belief.agent:GreedyBeliefAgent",
+    "ablation: belief search walking to the posterior's mode (no planner)",
+)
+
 _plugins_loaded = False
 
 

@@ -29,7 +29,7 @@ def machine_cores() -> int:
 
 
 #: Default training length per agent (what the shipped checkpoints used).
-DEFAULT_STEPS = {"ppo": 344_064, "airloc": 250_000, "dit": 160}
+DEFAULT_STEPS = {"ppo": 344_064, "airloc": 250_000, "dit": 160, "belief": 3000}
 
 
 def _options(text: str | None) -> dict[str, Any]:

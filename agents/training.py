@@ -56,6 +56,9 @@ TRAINERS.add(
 TRAINERS.add("llm-geo", "agl_bench.agents.gomaa.train:train", "GOMAA-Geo's GASP stage alone")
 TRAINERS.add("gomaa-sparse", "agl_bench.agents.gomaa.train:train", "GOMAA-Geo, sparse reward")
 TRAINERS.add("gomaa-nohistory", "agl_bench.agents.gomaa.train:train", "GOMAA-Geo, no history")
+TRAINERS.add(
+    "belief", "agl_bench.agents.belief.train:train", "belief search: the offset likelihood"
+)
 
 
 @dataclass(frozen=True)

@@ -394,10 +394,61 @@ def cmd_render(args: argparse.Namespace) -> int:
     store = AreaStore(manifest)
     title = f"{doc['agent']['name']} on {manifest.id} (trial {args.trial})"
     cells = store.area(episode.area_id).cells
+    if args.posterior:
+        return _render_posterior(args, doc, manifest, record, episode, store, title)
+    if args.checkpoint:
+        raise AglError("--checkpoint goes with --posterior (it re-runs a belief agent)")
     save_episode_png(
         args.out, store.image(episode.area_id), manifest.grid, record, episode, title, cells
     )
     print(f"wrote {args.out}")
+    return 0
+
+
+def _render_posterior(
+    args: argparse.Namespace,
+    doc: dict[str, Any],
+    manifest: Any,
+    record: dict[str, Any],
+    episode: Any,
+    store: Any,
+    title: str,
+) -> int:
+    """``render --posterior``: re-run a belief agent's episode and draw its posterior."""
+    from agl_bench.agents import make_agent
+    from agl_bench.agents.belief.render import (
+        BELIEF_AGENTS,
+        posterior_frames,
+        save_posterior_png,
+    )
+
+    name = str(doc["agent"]["name"])
+    if name not in BELIEF_AGENTS:
+        raise AglError(
+            f"--posterior draws a belief agent's posterior, but {args.results} holds {name!r}; "
+            f"run one of {', '.join(BELIEF_AGENTS)} first"
+        )
+    kwargs: dict[str, Any] = {"checkpoint": args.checkpoint} if args.checkpoint else {}
+    agent = make_agent(name, **kwargs)
+    protocol = doc["protocol"]
+    rerun, frames = posterior_frames(
+        agent,
+        manifest,
+        doc["dataset"]["split"],
+        episode,
+        int(protocol["budget"]),
+        str(protocol.get("modality", "aerial")),
+    )
+    if list(rerun["path"]) != list(record["path"]):
+        raise AglError(
+            f"re-running {name} on {episode.episode_id} gave another path than {args.results} "
+            f"holds: the run used another checkpoint or encoder; pass --checkpoint DIR"
+        )
+    cells = store.area(episode.area_id).cells
+    save_posterior_png(
+        args.out, store.image(episode.area_id), manifest.grid, record, episode, frames, title, cells
+    )
+    print(f"wrote {args.out} ({len(frames)} steps of the posterior)")
     return 0
 
 
@@ -862,13 +913,24 @@ def build_parser() -> argparse.ArgumentParser:
         sub,
         "render",
         "draw one episode: the area, the path, the start and the goal",
-        ["agl-bench render results.json --episode test/syn5-0350/C6/0 --out path.png"],
+        [
+            "agl-bench render results.json --episode test/syn5-0350/C6/0 --out path.png",
+            "agl-bench render belief.json --episode test/syn8-0400/P0 --posterior --out post.png",
+        ],
     )
     p.add_argument("results", help="results file")
     p.add_argument("--episode", required=True, help="episode id (as in the results file)")
     p.add_argument("--trial", type=int, default=0, help="trial (default 0)")
     p.add_argument("--manifest", help="manifest the run used (default: from the results file)")
     p.add_argument("--out", required=True, help="PNG to write")
+    p.add_argument(
+        "--posterior",
+        action="store_true",
+        help="a belief agent's run: re-run the episode and draw its posterior at every step",
+    )
+    p.add_argument(
+        "--checkpoint", metavar="DIR", help="with --posterior: the checkpoint the run used"
+    )
     p.set_defaults(func=cmd_render)
 
     p = _parser(
