@@ -50,7 +50,7 @@ DEFAULT_BEAM = 16
 #: Agents whose checkpoints the family reads.
 CHECKPOINT_AGENT = "belief"
 #: Rows per block of the likelihood network (see :func:`likelihoods`).
-BLOCK = 64
+BLOCK = 128
 
 
 def likelihoods(model: Any, patches: np.ndarray, goals: np.ndarray) -> np.ndarray:

@@ -17,8 +17,9 @@ once (numpy, row-wise: an episode's plan never depends on the others in its batc
 * ``beam=W``: the ``W`` states of highest optimistic value are kept at each level: the mass
   collected so far plus an estimate of what the steps left can add, the dynamic programme over
   (cell, entering move) ``V_k(x, a) = max_b m(x_b) + V_{k-1}(x_b, b)`` over moves ``b`` that do
-  not step straight back (unless the cell is a dead end). It counts a cell each time it is stood
-  on, so it is optimistic, but it is not a proven bound: a beam search is not guaranteed optimal.
+  not step straight back (every cell of a grid has two neighbours, so one always exists). It
+  counts a cell each time it is stood on, so it is optimistic, but it is not a proven bound: a
+  beam search is not guaranteed optimal.
   ``docs/belief.md`` gives the measured gap to the exact search and to the blind optimum.
 
 Covered sets are bit masks (``uint64`` words, one bit per cell), so any grid works.
@@ -32,6 +33,7 @@ from agl_bench.protocol import Grid
 from agl_bench.reference import neighbours
 
 _PRIME = np.uint64(0x100000001B3)
+_INVALID = np.uint64(2**64 - 1)
 
 
 class PathPlanner:
@@ -52,24 +54,31 @@ class PathPlanner:
         cells = np.arange(n)
         self.word = (cells // 64).astype(np.int64)
         self.flag = np.left_shift(np.uint64(1), (cells % 64).astype(np.uint64))
+        safe = np.where(self.nbr >= 0, self.nbr, 0)
+        #: ``(x, b)`` -> the flat index of ``(x_b, b)`` in a ``(cells * 4)`` row.
+        self._entered = (safe * 4 + np.arange(4)).ravel()
 
     def bound(self, mass: np.ndarray, horizon: int) -> np.ndarray:
         """``(horizon + 1, n, cells, 4)``: ``V_k(x, a)``, the most mass ``k`` more moves from
         ``x`` collect when ``x`` was entered by move ``a`` and the walk does not step straight
-        back (unless it must: a dead end), counting a cell each time it is stood on."""
+        back, counting a cell each time it is stood on (float32: it only orders the beam)."""
         n, cells = mass.shape
-        out = np.zeros((horizon + 1, n, cells, 4))
+        out = np.zeros((horizon + 1, n, cells, 4), dtype=np.float32)
         safe = np.where(self.nbr >= 0, self.nbr, 0)
-        valid = self.nbr >= 0  # (cells, 4)
-        back = (np.arange(4) + 2) % 4
-        # allowed[a_in, a]: a move other than straight back
-        allowed = np.arange(4)[None, :] != back[:, None]
-        ok = valid[:, None, :] & allowed[None, :, :]  # (cells, a_in, a)
-        ok = np.where(ok.any(axis=2, keepdims=True), ok, valid[:, None, :])  # dead end: back
+        step = np.where(self.nbr[None] < 0, -np.inf, mass[:, safe]).astype(np.float32)
         for k in range(1, horizon + 1):
-            # gain[n, x, a]: step to x_a (entered by a), then k - 1 more
-            gain = mass[:, safe] + out[k - 1][:, safe, np.arange(4)[None, :]]
-            out[k] = np.where(ok[None], gain[:, :, None, :], -np.inf).max(axis=3)
+            # gain[n, x, b]: step to x_b (entering it by b), then k - 1 more moves
+            prev = np.take(out[k - 1].reshape(n, cells * 4), self._entered, axis=1)
+            gain = step + prev.reshape(n, cells, 4)
+            # the best move other than straight back (moves 0 up, 1 right, 2 down, 3 left: the
+            # way back from a cell entered by a is (a + 2) % 4). Every cell of a grid of at
+            # least 2 x 2 has two neighbours, so there is always one.
+            up, right, down, left = (gain[:, :, b] for b in range(4))
+            vertical, horizontal = np.maximum(up, down), np.maximum(right, left)
+            np.maximum(horizontal, up, out=out[k, :, :, 0])  # entered moving up: not down
+            np.maximum(vertical, right, out=out[k, :, :, 1])  # entered moving right: not left
+            np.maximum(horizontal, down, out=out[k, :, :, 2])
+            np.maximum(vertical, left, out=out[k, :, :, 3])
         return out
 
     def plan(
@@ -108,8 +117,13 @@ class PathPlanner:
             held = np.take_along_axis(masks, word, axis=2) & flag
             new = valid & (held == 0)
             cval = val[:, :, None] + np.where(new, mass[rows[:, :, None], safe], 0.0)
-            add = np.where(np.arange(self.words) == word[..., None], flag[..., None], np.uint64(0))
-            cmask = masks[:, :, None, :] | add  # (n, s, 4, words)
+            if self.words == 1:
+                cmask = masks[:, :, None, :] | flag[..., None]  # (n, s, 4, 1)
+            else:
+                add = np.where(
+                    np.arange(self.words) == word[..., None], flag[..., None], np.uint64(0)
+                )
+                cmask = masks[:, :, None, :] | add  # (n, s, 4, words)
             cfirst = np.broadcast_to(np.arange(4), (n, s, 4)) if level == 0 else first[:, :, None]
             # Flatten the children in (parent, action) order.
             k = s * 4
@@ -122,10 +136,10 @@ class PathPlanner:
             key = cpos.astype(np.uint64)
             for w in range(self.words):
                 key = key * _PRIME ^ cmask[:, :, w]
-            birth = np.broadcast_to(np.arange(k), (n, k))
+            key = np.where(cvalid, key, _INVALID)
             # Merge duplicates (same cell and covered set: the same value and future), keeping
-            # the first born.
-            by_key = np.lexsort((birth, ~cvalid, key), axis=-1)
+            # the first born (a stable sort by key; children that do not exist sort last).
+            by_key = np.argsort(key, axis=1, kind="stable")
             key_s = np.take_along_axis(key, by_key, axis=1)
             pos_s = np.take_along_axis(cpos, by_key, axis=1)
             mask_s = np.take_along_axis(cmask, by_key[:, :, None], axis=1)
@@ -134,15 +148,21 @@ class PathPlanner:
                 (key_s[:, 1:] == key_s[:, :-1])
                 & (pos_s[:, 1:] == pos_s[:, :-1])
                 & (mask_s[:, 1:] == mask_s[:, :-1]).all(axis=2)
+                & np.take_along_axis(cvalid, by_key, axis=1)[:, :-1]
             )
             dup = np.empty_like(dup_s)
             np.put_along_axis(dup, by_key, dup_s, axis=1)
             left = horizon - level - 1
             caction = np.broadcast_to(np.arange(4), (n, s, 4)).reshape(n, k)
-            prio = cval if tail is None else cval + tail[left][rows, cpos, caction]
+            if tail is None:
+                prio = cval
+            else:
+                where = (cpos * 4 + caction).reshape(n, k)
+                ahead = np.take_along_axis(tail[left].reshape(n, -1), where, axis=1)
+                prio = cval + ahead
             prio = np.where(cvalid & ~dup, prio, -np.inf)
             # The best first (ties: first born); at most ``beam`` of them.
-            order = np.lexsort((birth, -prio), axis=-1)
+            order = np.argsort(-prio, axis=1, kind="stable")
             width = int(np.isfinite(prio).sum(axis=1).max())
             if self.beam:
                 width = min(width, self.beam)
