@@ -3,12 +3,14 @@
 Every learned agent sees the same thing per step: the cached encoder vector of the patch under
 it, the vector of the goal description, a sinusoidal feature of its position and the fraction of
 the budget spent. Vectors come from the :class:`~agl_bench.cache.EmbeddingCache` (float16 on
-disk), so training, the batched evaluator and the gym loop all read bit-identical inputs:
+disk), so training, the batched evaluator and the gym loop read the same inputs:
 
 * batched evaluation: :meth:`Featuriser.batch` looks cells up in the cache of the split the
   episodes come from;
-* the gym loop: :meth:`Featuriser.single` encodes the observed pixels (or text) with the encoder
-  and rounds them to float16 exactly as the cache stores them;
+* the gym loop: :meth:`Featuriser.single` encodes the observed pixels with the encoder, in a
+  block of rows as the cache does (texts come from the cache by content), and rounds them to
+  float16 exactly as the cache stores them: the same numbers wherever the encoder's kernels
+  round a row the same way in both (checked for the default encoder on the search track);
 * training: :class:`~agl_bench.agents.training.EmbeddedWorld` holds a whole split's vectors.
 
 Nothing here imports torch.
@@ -23,6 +25,10 @@ import numpy as np
 
 from agl_bench.errors import AglError
 from agl_bench.protocol import Grid
+
+#: Rows of the block one gym-loop patch is encoded in (see :meth:`Featuriser._encode_one`): from
+#: 16 rows on, the default encoder's CPU convolutions give a row the cache's numbers.
+ENCODE_BLOCK = 16
 
 #: Frequencies of the position feature; frequency 1 alone already tells every cell apart.
 POSITION_FREQUENCIES = (1, 2)
@@ -135,9 +141,20 @@ class Featuriser:
             if modality == "text":
                 vec = self.cache.texts([str(item)])[0]
             else:
-                vec = as_cached(self.encoder.encode(np.asarray(item)[None], modality)[0])
+                vec = as_cached(self._encode_one(np.asarray(item), modality))
             self._memo[key] = np.asarray(vec, dtype=np.float32)
         return self._memo[key]
+
+    def _encode_one(self, pixels: np.ndarray, modality: str) -> np.ndarray:
+        """One patch's vector, computed in a block of :data:`ENCODE_BLOCK` rows (the others
+        zero), as the cache computes many at once. For a batch of one, CPU convolution kernels
+        take another algorithm and round differently: the default encoder's vectors then
+        differed from the cache's by one float16 step in about 0.2 % of their elements, enough
+        to change an arg-max planner's path between the gym loop and the batched evaluator
+        (measured on the search track: 85 of 500 belief episodes; none with the block)."""
+        block = np.zeros((ENCODE_BLOCK, *pixels.shape), dtype=pixels.dtype)
+        block[0] = pixels
+        return np.asarray(self.encoder.encode(block, modality)[0])
 
     def single(self, observation: dict[str, Any]) -> np.ndarray:
         """``(1, feature_dim)`` features of one gym observation (pixels or text)."""

@@ -438,6 +438,7 @@ def _render_posterior(
         episode,
         int(protocol["budget"]),
         str(protocol.get("modality", "aerial")),
+        [int(c) for c in protocol.get("distances") or ()],
     )
     if list(rerun["path"]) != list(record["path"]):
         raise AglError(

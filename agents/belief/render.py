@@ -1,7 +1,8 @@
 """A picture of a belief agent's posterior over one episode (``agl-bench render --posterior``).
 
-The episode is run again through the gym loop with ``record=True`` (the agents are
-deterministic, so the path is the one the results file holds, which is checked); each panel shows
+The episode is run again through the batched evaluator with ``record=True``, on the cached
+vectors the run used (the agents are deterministic and an episode's numbers do not depend on its
+batch, so the path is the one the results file holds, which is checked); each panel shows
 the posterior over the goal's cell before one move, over the area image, with the path so far, the
 agent's cell and the goal's.
 """
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -28,9 +30,11 @@ def posterior_frames(
     episode: Episode,
     budget: int,
     modality: str = "aerial",
+    distances: Sequence[int] | None = None,
 ) -> tuple[dict[str, Any], list[tuple[int, np.ndarray]]]:
     """Run ``episode`` once with a recording belief agent: ``(record, frames)``, one frame
-    ``(cell, posterior)`` per move."""
+    ``(cell, posterior)`` per move. ``distances``: the run's distance set (it shapes the track
+    prior; default the manifest's), so that the episode is the one of that run."""
     from agl_bench.evaluate import evaluate
 
     agent.record = True
@@ -39,9 +43,10 @@ def posterior_frames(
         manifest,
         split=split,
         budget=budget,
+        distances=tuple(distances) if distances else tuple(manifest.distances),
         modality=modality,
         trials=1,
-        mode="gym",
+        mode="batched",
         episodes=[episode],
     )
     return run.records[0], list(agent.frames[0])
@@ -77,7 +82,6 @@ def save_posterior_png(
     axes = np.atleast_1d(axes).reshape(rows, cols)
     visited = [int(c) for c in record["path"]]
     gy, gx = episode.goal
-    top = max(float(m.max()) for _, m in frames) or 1.0
     for k, ax in enumerate(axes.ravel()):
         ax.set_axis_off()
         if k >= len(frames):
@@ -86,7 +90,12 @@ def save_posterior_png(
         ax.imshow(crop, extent=(0, grid.cols, grid.rows, 0), alpha=0.55)
         heat = np.ma.masked_where(mass <= 0, mass).reshape(grid.rows, grid.cols)
         ax.imshow(
-            heat, extent=(0, grid.cols, grid.rows, 0), cmap="magma", alpha=0.75, vmin=0, vmax=top
+            heat,
+            extent=(0, grid.cols, grid.rows, 0),
+            cmap="magma",
+            alpha=0.75,
+            vmin=0,
+            vmax=float(mass.max()) or 1.0,
         )
         so_far = visited[: k + 1]
         ys = [c // grid.cols + 0.5 for c in so_far]
@@ -104,7 +113,8 @@ def save_posterior_png(
     outcome = "success" if record["success"] else "failure"
     fig.suptitle(
         f"{title}\n{episode.episode_id}: C={episode.distance}, {record['steps']} steps, {outcome}"
-        f" (colour: posterior; red box: goal; cyan: agent; green: start)",
+        f"\ncolour: posterior over the goal's cell (scaled per panel); red box: goal; cyan: the"
+        f" agent; green: start; gold: path so far",
         fontsize=8,
     )
     _save_figure(fig, path, fmt="png", dpi=100)

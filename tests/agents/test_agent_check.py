@@ -19,6 +19,10 @@ CHECKED = {
     "mask-gomaa": "tests/agents/test_agent_gomaa.py",
     "gomaa-sparse": "tests/agents/test_agent_gomaa.py",
     "gomaa-nohistory": "tests/agents/test_agent_gomaa.py",
+    "belief": "tests/agents/test_belief.py",
+    "belief-noprior": "tests/agents/test_belief.py",
+    "belief-nolikelihood": "tests/agents/test_belief.py",
+    "belief-greedy": "tests/agents/test_belief.py",
 }
 
 

@@ -221,9 +221,12 @@ def test_unknown_training_options_are_refused(tiny_manifest: Manifest, tmp_path:
         _train(tiny_manifest, tmp_path / "x", lern_rate=1.0)
 
 
-@pytest.mark.parametrize("name", ["belief", "belief-noprior", "belief-greedy"])
+@pytest.mark.parametrize(
+    "name", ["belief", "belief-noprior", "belief-greedy", "belief-nolikelihood"]
+)
 def test_the_agent_checker_passes(name: str, trained: Path, tiny_manifest: Manifest) -> None:
-    agent = make_agent(name, checkpoint=str(trained), encoder=TinyEncoder())
+    kwargs: dict[str, Any] = {} if name == "belief-nolikelihood" else {"checkpoint": str(trained)}
+    agent = make_agent(name, encoder=TinyEncoder(), **kwargs)
     report = check_agent(agent, tiny_manifest, budget=10, episodes=30, gym_episodes=8)
     assert report.ok, report.failures()
     assert {r.name: r.status for r in report.results}["no-leak"] == "pass"
@@ -303,3 +306,64 @@ def test_render_draws_the_posterior_of_a_run(
         out, store.image(episode.area_id), tiny_manifest.grid, record, episode, frames, "t"
     )
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+class _SmallBatchRounding(TinyEncoder):
+    """A tiny encoder whose numbers, like a CPU convolution's, depend on the batch size: a batch
+    of fewer than 16 rows rounds each vector a little differently."""
+
+    def encode_aerial(self, patches: np.ndarray) -> np.ndarray:
+        out = super().encode_aerial(patches)
+        return out + (1e-3 if len(patches) < 16 else 0.0)
+
+
+def test_gym_loop_encodes_a_patch_as_the_cache_does(tiny_manifest: Manifest) -> None:
+    from agl_bench.agents._features import Featuriser, as_cached
+    from agl_bench.areas import AreaStore
+
+    encoder = _SmallBatchRounding()
+    feats = Featuriser(encoder, tiny_manifest.grid, 10, "aerial")
+    area = next(iter(tiny_manifest.areas("test")))
+    cells = AreaStore(tiny_manifest).cells(area)
+    flat = cells.reshape(-1, *cells.shape[2:])
+    cached = as_cached(encoder.encode_aerial(flat))  # how the cache computes an area
+    obs = {"patch": flat[7], "goal": flat[3], "position": np.array([1, 2]), "step": 0}
+    row = feats.single(obs)[0]
+    d = encoder.dim
+    assert np.array_equal(row[:d], cached[7]) and np.array_equal(row[d : 2 * d], cached[3])
+
+
+def _cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    from agl_bench.cli import main
+
+    try:
+        code = main(list(argv))
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_render_posterior_from_the_command_line(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    assert _cli(capsys, "build", "--areas", "3,2,3", "--cell-px", "24", "--quiet")[0] == 0
+    results = tmp_path / "nolik.json"
+    code, _, err = _cli(
+        capsys, "run", "--agent", "belief-nolikelihood", "--out", str(results), "--quiet"
+    )
+    assert code == 0, err
+    doc = json.loads(results.read_text())
+    episode = doc["episodes"][0]["episode_id"]
+    png = tmp_path / "posterior.png"
+    code, out, err = _cli(
+        capsys, "render", str(results), "--episode", episode, "--posterior", "--out", str(png)
+    )
+    assert code == 0, err
+    assert png.read_bytes()[:4] == b"\x89PNG" and "steps of the posterior" in out
+    other = tmp_path / "random.json"
+    assert _cli(capsys, "run", "--agent", "random", "--out", str(other), "--quiet")[0] == 0
+    code, _, err = _cli(
+        capsys, "render", str(other), "--episode", episode, "--posterior", "--out", str(png)
+    )
+    assert code != 0 and "belief agent's posterior" in err

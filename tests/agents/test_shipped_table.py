@@ -1,4 +1,4 @@
-"""The shipped checkpoints still give the README's table.
+"""The shipped checkpoints still give the README's table (and the belief agents' paper-track rows).
 
 `python scripts/paper_tables.py` writes `docs/results/paper_tables.json`; the README's agents x C
 table is copied from it. Here the default world is built from scratch (as a user's first run does),
@@ -55,4 +55,24 @@ def test_shipped_checkpoints_reproduce_the_readme_table(_data_home: Path) -> Non
             problems.append(f"{name} mean: {mean:.4f}, the table says {stated['sr']:.4f}")
         checked += 1
     assert checked >= 6, f"only {checked} agents in the table"
+    # The belief agents' paper-track rows (docs/results/belief_tables.json), on the same world.
+    belief = ROOT / "docs" / "results" / "belief_tables.json"
+    if belief.is_file():
+        paper = json.loads(belief.read_text(encoding="utf-8"))["tracks"].get("paper")
+        assert paper is not None and paper["manifest_sha256"] == manifest.sha256, (
+            "docs/results/belief_tables.json was made on another world: re-run "
+            "`python scripts/belief_tables.py`"
+        )
+        for name in ("belief", "belief-noprior", "belief-nolikelihood", "belief-greedy"):
+            stated = paper["agents"][name]
+            run = evaluate(make_agent(name), manifest, split="test", budget=10, trials=1)
+            per_c = {}
+            for r in run.records:
+                per_c.setdefault(str(r["distance"]), []).append(bool(r["success"]))
+            got = {c: sum(v) / len(v) for c, v in per_c.items()}
+            for c, want in stated["per_distance"].items():
+                if abs(got[c] - want["sr"]) > MARGIN_PER_C:
+                    problems.append(f"{name} C={c}: {got[c]:.4f}, the table says {want['sr']:.4f}")
+            if abs(sum(got.values()) / len(got) - stated["sr"]) > MARGIN_MEAN:
+                problems.append(f"{name} mean: the table says {stated['sr']:.4f}")
     assert not problems, "; ".join(problems)
