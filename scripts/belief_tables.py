@@ -41,11 +41,25 @@ TRACKS = {
 }
 
 
-def run(agent: str, manifest: Any, budget: int, trials: int, **kw: Any) -> dict[str, Any]:
+def other_goal_agent() -> Any:
+    """The control: ``belief`` given another episode's goal (the next one of its chunk: mostly
+    another cell of the same area). If its score held up, the gain would not come from the goal."""
+    from agl_bench.agents.belief.agent import BeliefAgent
+
+    class OtherGoal(BeliefAgent):
+        def _begin(self, starts: Any, goals: Any) -> None:
+            import numpy as np
+
+            super()._begin(starts, None if goals is None else np.roll(goals, 1, axis=0))
+
+    return OtherGoal()
+
+
+def run(agent: Any, manifest: Any, budget: int, trials: int, **kw: Any) -> dict[str, Any]:
     from agl_bench.agents import make_agent
     from agl_bench.runner import run_agent
 
-    built = make_agent(agent)
+    built = make_agent(agent) if isinstance(agent, str) else agent
     n_trials = trials if built.stochastic else 1
     t0 = time.perf_counter()
     doc = run_agent(built, manifest, split="test", budget=budget, trials=n_trials, **kw)
@@ -145,6 +159,14 @@ def checks(tracks: dict[str, dict[str, Any]]) -> list[str]:
                 f"**{'above' if above else 'NOT above'}** (intervals "
                 f"{'apart' if b['sr_ci_low'] > g['sr_ci_high'] else 'overlap'})"
             )
+        ctl = res.get("control_other_goal")
+        if ctl is not None:
+            gone = ctl["normalized_ci_low"] <= 0.0
+            c_n = interval(ctl["normalized"], ctl["normalized_ci_low"], ctl["normalized_ci_high"])
+            lines.append(
+                f"- {name} track: control (another episode's goal): normalized {c_n}: the gain "
+                f"**{'vanishes' if gone else 'REMAINS: it does not come from the goal'}**"
+            )
         t = res.get("text")
         if t is not None:
             r_sr = t["sr"] / b["sr"]
@@ -186,18 +208,28 @@ def main(argv: list[str] | None = None) -> int:
         text = None
         if "text" in manifest.modalities:
             text = run("belief", manifest, budget, args.trials, modality="text")
+        control = run(other_goal_agent(), manifest, budget, 1)
         tracks[name] = {
             "manifest": mid,
             "manifest_sha256": manifest.sha256,
             "budget": budget,
             "agents": agents,
             "text": text,
+            "control_other_goal": control,
         }
         pooled = name == "search"
         md += [
             f"## The {name} track: `{mid}` (sha256 `{manifest.sha256[:12]}`), B = {budget}",
             "",
             track_table(agents, pooled),
+            "",
+        ]
+        md += [
+            "Control: `belief` given another episode's goal (the next episode of its chunk, "
+            "mostly another cell of the same area). If the gain comes from the goal, it vanishes "
+            "(see the checks below):",
+            "",
+            track_table({"belief": agents["belief"], "belief, another goal": control}, pooled),
             "",
         ]
         if text is not None:
