@@ -29,11 +29,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from agl_bench.errors import AglError
 from agl_bench.protocol import Grid
 from agl_bench.reference import neighbours
 
 _PRIME = np.uint64(0x100000001B3)
 _INVALID = np.uint64(2**64 - 1)
+#: Most states (over all episodes of a call) the exact search (``beam=0``) may hold at a level.
+MAX_EXACT_STATES = 4_000_000
 
 
 class PathPlanner:
@@ -166,6 +169,12 @@ class PathPlanner:
             width = int(np.isfinite(prio).sum(axis=1).max())
             if self.beam:
                 width = min(width, self.beam)
+            elif width * n > MAX_EXACT_STATES:
+                raise AglError(
+                    f"the exact planner (beam 0) would hold {width * n:,} states at move "
+                    f"{level + 1} of {horizon} on {self.grid.label()} (limit "
+                    f"{MAX_EXACT_STATES:,}); use a beam, e.g. --agent-args '{{\"beam\": 16}}'"
+                )
             sel = order[:, :width]
             alive = np.isfinite(np.take_along_axis(prio, sel, axis=1))
             pos = np.take_along_axis(cpos, sel, axis=1)

@@ -78,6 +78,23 @@ def test_exact_planner_finds_the_best_path(horizon: int) -> None:
         assert got == pytest.approx(best, abs=1e-12)
 
 
+def test_exact_planner_on_a_grid_of_more_than_64_cells() -> None:
+    """Covered sets take two uint64 words on 9 x 9."""
+    grid = Grid(9, 9)
+    rng = np.random.default_rng(4)
+    mass = rng.random((5, grid.n_cells)) ** 3
+    starts = np.array([0, 40, 63, 64, 80])  # on both sides of bit 64
+    mass[np.arange(5), starts] = 0.0
+    planner = PathPlanner(grid, beam=0)
+    assert planner.words == 2
+    actions, values = planner.plan(mass, starts, 4)
+    for k in range(5):
+        best = _brute_force(grid, mass[k], int(starts[k]), 4)
+        assert values[k] == pytest.approx(best, abs=1e-12)
+        got = _value_of_first_move(grid, mass[k], int(starts[k]), int(actions[k]), 4)
+        assert got == pytest.approx(best, abs=1e-12)
+
+
 def test_beam_planner_never_beats_the_exact_one_and_rows_are_independent() -> None:
     grid = Grid(5, 5)
     rng = np.random.default_rng(0)
@@ -96,6 +113,15 @@ def test_beam_planner_never_beats_the_exact_one_and_rows_are_independent() -> No
         assert (a1[0], v1[0]) == (a8[k], v8[k])
     ra, rv = beam.plan(mass[::-1], starts[::-1], 6)
     assert (ra[::-1] == a8).all() and (rv[::-1] == v8).all()
+
+
+def test_exact_planner_refuses_a_search_too_large_for_memory() -> None:
+    from agl_bench.errors import AglError
+
+    grid = Grid(8, 8)
+    mass = np.random.default_rng(0).random((64, 64))
+    with pytest.raises(AglError, match="use a beam"):
+        PathPlanner(grid, beam=0).plan(mass, np.arange(64), 14)
 
 
 def test_planner_moves_are_valid_even_without_mass() -> None:
