@@ -166,7 +166,7 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
     p = make_parser(
         sub,
         "train",
-        "train a learned baseline (ppo, airloc, dit) on the train split; select on val",
+        "train a learned agent (ppo, airloc, dit, gomaa, belief) on the train split; select on val",
         [
             "agl-bench train --agent ppo                      # default world, default steps",
             "agl-bench train --agent airloc --steps 100000 --seed 0 --out ckpt/airloc",
@@ -174,6 +174,8 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
             "agl-bench train --agent gomaa                    # GASP, then the planner",
             "agl-bench train --agent gomaa --stage gasp --out ckpt/gomaa",
             "agl-bench train --agent gomaa --device cuda      # same commands on a GPU",
+            "agl-bench train --agent belief --manifest synthetic-search-8x8-v1 --options "
+            "'{\"beam\": 8}'",
             "agl-bench run --agent ppo --checkpoint ckpt/ppo  # evaluate what was trained",
             "agl-bench train --agent ppo --out ckpt/ppo       # again: resumes from ckpt/ppo/last",
             "agl-bench train --agent ppo --threads 1          # one torch thread",
@@ -183,7 +185,8 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
     p.add_argument(
         "--agent",
         required=True,
-        help="ppo, airloc, dit, gomaa, gomaa-goalblind, llm-geo, gomaa-sparse or gomaa-nohistory",
+        help="ppo, airloc, dit, gomaa, gomaa-goalblind, llm-geo, gomaa-sparse, gomaa-nohistory "
+        "or belief",
     )
     p.add_argument(
         "--manifest", metavar="PATH|ID", help="manifest (default: the synthetic world, 5x5)"
@@ -192,7 +195,7 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
         "--steps",
         type=int,
         default=None,
-        help="environment steps (ppo, airloc) or gradient steps (dit); default: "
+        help="environment steps (ppo, airloc) or gradient steps (dit, belief); default: "
         + ", ".join(f"{k} {v}" for k, v in DEFAULT_STEPS.items()),
     )
     p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
