@@ -31,6 +31,7 @@ DEFAULTS: dict[str, Any] = {
     "beam": DEFAULT_BEAM,
     "temperatures": [0.25, 0.5, 0.75, 1.0],
     "selection_temperature": 0.5,
+    "goal_noise": 0.0,
 }
 #: Default training length (gradient steps; what the shipped checkpoints used).
 DEFAULT_STEPS = 3000
@@ -91,6 +92,9 @@ def train(job: TrainJob) -> dict[str, Any]:
         optim.load_state_dict(saved["optimizer"])
     every = job.eval_every or max(1, job.steps // 6)
     batch = int(opts["batch"])
+    noise = float(opts["goal_noise"])
+    if not 0.0 <= noise <= 10.0:
+        raise TrainingError(f"goal_noise must be in [0, 10], got {noise}")
     cells_t, goals_t = torch.from_numpy(cells), torch.from_numpy(goals)
     net.train()
     while step < job.steps:
@@ -99,7 +103,12 @@ def train(job: TrainJob) -> dict[str, Any]:
         g = rng.integers(n_cells - 1, size=batch)
         g = g + (g >= x)  # a cell other than x, uniformly
         a_t, x_t, g_t = (torch.from_numpy(v) for v in (area, x, g))
-        log_q = net(cells_t[a_t, x_t], goals_t[a_t, g_t])
+        goal = goals_t[a_t, g_t]
+        if noise > 0:  # robustness to other goal modalities, without seeing any
+            goal = torch.nn.functional.normalize(
+                goal + noise * torch.randn_like(goal) / goal.shape[1] ** 0.5, dim=1
+            )
+        log_q = net(cells_t[a_t, x_t], goal)
         loss = torch.nn.functional.nll_loss(log_q, off[x_t, g_t])
         optim.zero_grad()
         loss.backward()

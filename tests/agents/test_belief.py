@@ -245,6 +245,13 @@ def test_training_writes_a_checkpoint_with_the_temperature_chosen_on_val(trained
 def test_unknown_training_options_are_refused(tiny_manifest: Manifest, tmp_path: Path) -> None:
     with pytest.raises(TrainingError, match="unknown belief option"):
         _train(tiny_manifest, tmp_path / "x", lern_rate=1.0)
+    with pytest.raises(TrainingError, match="goal_noise"):
+        _train(tiny_manifest, tmp_path / "y", goal_noise=-1.0)
+
+
+def test_goal_noise_trains(tiny_manifest: Manifest, tmp_path: Path) -> None:
+    record = _train(tiny_manifest, tmp_path / "noisy", steps=10, goal_noise=0.5)
+    assert record["options"]["goal_noise"] == 0.5
 
 
 @pytest.mark.parametrize(
