@@ -118,10 +118,14 @@ class BeliefAgent(Agent):
                 self.load(folder if folder is not None else shipped_checkpoint(CHECKPOINT_AGENT))
         elif checkpoint is not None or model is not None:
             raise CheckpointError(f"{self.name} uses no model: it takes no checkpoint")
-        if beam is not None and (isinstance(beam, bool) or not 0 <= int(beam) <= 4096):
+        whole = isinstance(beam, int | np.integer) and not isinstance(beam, bool)
+        if beam is not None and not (whole and 0 <= int(beam) <= 4096):
             raise CheckpointError(f"beam must be a whole number 0..4096 (0: exact), got {beam!r}")
-        if temperature is not None and not 0.0 <= float(temperature) <= 100.0:
-            raise CheckpointError(f"temperature must be in [0, 100], got {temperature!r}")
+        number = isinstance(temperature, int | float | np.floating) and not isinstance(
+            temperature, bool
+        )
+        if temperature is not None and not (number and 0.0 <= float(temperature) <= 100.0):
+            raise CheckpointError(f"temperature must be a number in [0, 100], got {temperature!r}")
         self._beam = beam
         self._temperature = temperature
         self._encoder = encoder

@@ -208,6 +208,15 @@ def test_prior_only_belief_takes_no_checkpoint() -> None:
         make_agent("belief-nolikelihood", checkpoint="somewhere")
 
 
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"beam": -1}, {"beam": 2.5}, {"beam": True}, {"temperature": "hot"}, {"temperature": -1}],
+)
+def test_bad_settings_are_refused_with_a_message(kwargs: dict[str, Any]) -> None:
+    with pytest.raises(CheckpointError, match=r"beam must|temperature must"):
+        make_agent("belief-nolikelihood", **kwargs)
+
+
 # -- training and the learned agents ---------------------------------------------------------------
 def _train(manifest: Manifest, out: Path, steps: int = 30, **options: Any) -> dict[str, Any]:
     job = TrainJob(
