@@ -409,3 +409,55 @@ def test_render_posterior_from_the_command_line(
         capsys, "render", str(other), "--episode", episode, "--posterior", "--out", str(png)
     )
     assert code != 0 and "belief agent's posterior" in err
+
+
+def test_the_tables_script_judges_the_goals_from_the_numbers() -> None:
+    """scripts/belief_tables.py's checks say met or missed from the numbers they are given."""
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[2]
+    spec = importlib.util.spec_from_file_location(
+        "belief_tables", root / "scripts/belief_tables.py"
+    )
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    def m(sr: float, lo: float, hi: float, n: float, nlo: float, nhi: float) -> dict[str, Any]:
+        return {
+            "sr": sr,
+            "sr_ci_low": lo,
+            "sr_ci_high": hi,
+            "normalized": n,
+            "normalized_ci_low": nlo,
+            "normalized_ci_high": nhi,
+            "reference": {"blind_sr_pooled": 0.2222, "blind_sr_mean": 0.7967},
+        }
+
+    good = {
+        "search": {
+            "agents": {
+                "belief-nolikelihood": m(0.22, 0.20, 0.24, 0.0, -0.02, 0.02),
+                "belief": m(0.34, 0.32, 0.36, 0.15, 0.13, 0.18),
+                "gomaa": m(0.22, 0.21, 0.24, 0.002, -0.02, 0.02),
+            },
+            "text": m(0.30, 0.28, 0.32, 0.10, 0.08, 0.12),
+            "control_other_goal": m(0.21, 0.19, 0.23, -0.01, -0.03, 0.01),
+        }
+    }
+    lines = "\n".join(mod.checks(good))
+    assert "within its interval" in lines and "**met**" in lines and "vanishes" in lines
+    bad = {
+        "search": {
+            "agents": {
+                "belief-nolikelihood": m(0.15, 0.13, 0.17, -0.1, -0.12, -0.08),
+                "belief": m(0.23, 0.21, 0.25, 0.01, -0.01, 0.03),
+                "gomaa": m(0.22, 0.21, 0.24, 0.002, -0.02, 0.02),
+            },
+            "text": m(0.10, 0.08, 0.12, -0.1, -0.12, -0.08),
+            "control_other_goal": m(0.30, 0.28, 0.32, 0.1, 0.08, 0.12),
+        }
+    }
+    lines = "\n".join(mod.checks(bad))
+    assert "OUTSIDE" in lines and "OVERLAP" in lines and "REMAINS" in lines
+    assert "**met**" not in lines
