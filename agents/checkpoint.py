@@ -372,6 +372,11 @@ class LearnedAgent(Agent):
     """
 
     stochastic: ClassVar[bool] = True
+    #: Shipped checkpoint folder name (default: the agent's name).
+    shipped: ClassVar[str | None] = None
+    #: The agent a usable checkpoint was trained as (default: the agent's name); ablations that
+    #: run another agent's checkpoint set it.
+    checkpoint_agent: ClassVar[str | None] = None
 
     def __init__(
         self,
@@ -391,7 +396,8 @@ class LearnedAgent(Agent):
             self.model = model
             self.model.eval()
         else:
-            self.load(Path(checkpoint) if checkpoint is not None else shipped_checkpoint(self.name))
+            folder = shipped_checkpoint(self.shipped or self.name)
+            self.load(Path(checkpoint) if checkpoint is not None else folder)
         self._encoder = encoder
         self.featuriser: Any = None
 
@@ -399,17 +405,19 @@ class LearnedAgent(Agent):
         """Load the checkpoint in ``folder`` (weights and config), checking it is this agent's."""
         self.where = str(folder)
         self.ckpt_config, state = load_weights(folder)
-        if self.ckpt_config.agent != self.name:
+        expected = self.checkpoint_agent or self.name
+        retrain = f"retrain it with `agl-bench train --agent {expected}`"
+        if self.ckpt_config.agent != expected:
             raise CheckpointError(
-                f"checkpoint {folder} is for agent {self.ckpt_config.agent!r}, not "
-                f"{self.name!r}; run it with --agent {self.ckpt_config.agent}"
+                f"checkpoint {folder} is for agent {self.ckpt_config.agent!r}, not a {expected} "
+                f"agent; run it with --agent {self.ckpt_config.agent}"
             )
         try:
             self.model = self.build(self.ckpt_config)
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise CheckpointError(
-                f"{folder}/config.json does not describe a {self.name} network "
-                f"({type(exc).__name__}: {exc}); retrain it with `agl-bench train`"
+                f"{folder}/config.json does not describe a {expected} network "
+                f"({type(exc).__name__}: {exc}); {retrain}"
             ) from None
         try:
             missing, unexpected = self.model.load_state_dict(state, strict=False)
@@ -421,8 +429,8 @@ class LearnedAgent(Agent):
             ) from None
         if missing or unexpected:
             raise CheckpointError(
-                f"{folder} does not fit the {self.name} network (missing {list(missing)[:3]}, "
-                f"unexpected {list(unexpected)[:3]}); retrain it with `agl-bench train`"
+                f"{folder} does not fit the {expected} network (missing {list(missing)[:3]}, "
+                f"unexpected {list(unexpected)[:3]}); {retrain}"
             )
         self.model.eval()
 
@@ -440,7 +448,7 @@ class LearnedAgent(Agent):
         """With no checkpoint given, switch to the one shipped for the run's track."""
         track = getattr(spec, "track", "paper")
         if self.default_checkpoint and track != self.loaded_track:
-            folder_name = str(getattr(self, "shipped", self.name))
+            folder_name = str(self.shipped or self.name)
             self.load(shipped_for_track(self.name, folder_name, track))
             self.loaded_track = track
             self.featuriser = None

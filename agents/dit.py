@@ -44,6 +44,7 @@ from agl_bench.agents.training import (
     VectorWorld,
     base_config,
     make_encoder_for,
+    restore,
     val_sr,
 )
 
@@ -197,9 +198,7 @@ def train(job: TrainJob) -> dict[str, Any]:
     optim = torch.optim.AdamW(
         net.parameters(), lr=float(opts["learning_rate"]), weight_decay=float(opts["weight_decay"])
     )
-    if saved:
-        net.load_state_dict(saved["model"])
-        optim.load_state_dict(saved["optimizer"])
+    restore(saved, net, optim)
     every = job.eval_every or max(1, job.steps // 10)
     scale = float(opts["return_scale"])
     b = job.budget

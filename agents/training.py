@@ -482,6 +482,14 @@ class Selector:
         return config.train
 
 
+def restore(saved: dict[str, Any] | None, net: Any, optim: Any) -> None:
+    """Load a resumed run's weights and optimiser state (what :meth:`Selector.resume` returned,
+    saved as ``{"model": ..., "optimizer": ...}``); nothing for a fresh run."""
+    if saved:
+        net.load_state_dict(saved["model"])
+        optim.load_state_dict(saved["optimizer"])
+
+
 def base_config(job: TrainJob, encoder: Any, model: dict[str, Any]) -> CheckpointConfig:
     grid = job.manifest.grid
     return CheckpointConfig(

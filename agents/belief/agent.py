@@ -25,7 +25,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from agl_bench.agents.base import Agent, TaskSpec
+from agl_bench.agents.base import TaskSpec
 from agl_bench.agents.belief.model import (
     Posterior,
     likelihood_network,
@@ -33,16 +33,7 @@ from agl_bench.agents.belief.model import (
     uniform_prior,
 )
 from agl_bench.agents.belief.planner import PathPlanner
-from agl_bench.agents.checkpoint import (
-    SHIPPED,
-    CheckpointConfig,
-    check_encoder,
-    check_local_encoder,
-    check_task,
-    load_weights,
-    shipped_checkpoint,
-    shipped_for_track,
-)
+from agl_bench.agents.checkpoint import CheckpointConfig, LearnedAgent
 from agl_bench.errors import CheckpointError
 
 #: States the planner keeps per episode and level when the checkpoint names none.
@@ -76,7 +67,7 @@ def likelihoods(model: Any, patches: np.ndarray, goals: np.ndarray) -> np.ndarra
     return torch.cat(out).numpy()[:m].astype(np.float64)
 
 
-class BeliefAgent(Agent):
+class BeliefAgent(LearnedAgent):
     """Belief search: track prior x learned offset likelihood, best-path planner."""
 
     name = "belief"
@@ -84,6 +75,8 @@ class BeliefAgent(Agent):
     privileged = False
     stochastic = False
     modalities = ("aerial", "ground", "text")
+    shipped = CHECKPOINT_AGENT
+    checkpoint_agent = CHECKPOINT_AGENT
     uses_prior: ClassVar[bool] = True
     uses_likelihood: ClassVar[bool] = True
     greedy: ClassVar[bool] = False
@@ -100,24 +93,6 @@ class BeliefAgent(Agent):
         temperature: float | None = None,
         record: bool = False,
     ) -> None:
-        self.default_checkpoint = checkpoint is None and model is None
-        self.loaded_track = "paper"
-        self.model: Any = None
-        self.ckpt_config: CheckpointConfig | None = None
-        #: The checkpoint folder (``(in memory)`` while training); None for the prior-only agent,
-        #: which loads nothing (so results record no checkpoint for it).
-        self.where: str | None = None
-        if self.uses_likelihood:
-            if model is not None:
-                if config is None:
-                    raise CheckpointError("an in-memory model needs its CheckpointConfig")
-                self.where, self.ckpt_config, self.model = "(in memory)", config, model
-                self.model.eval()
-            else:
-                folder = Path(checkpoint) if checkpoint is not None else None
-                self.load(folder if folder is not None else shipped_checkpoint(CHECKPOINT_AGENT))
-        elif checkpoint is not None or model is not None:
-            raise CheckpointError(f"{self.name} uses no model: it takes no checkpoint")
         whole = isinstance(beam, int | np.integer) and not isinstance(beam, bool)
         if beam is not None and not (whole and 0 <= int(beam) <= 4096):
             raise CheckpointError(f"beam must be a whole number 0..4096 (0: exact), got {beam!r}")
@@ -126,53 +101,33 @@ class BeliefAgent(Agent):
         )
         if temperature is not None and not (number and 0.0 <= float(temperature) <= 100.0):
             raise CheckpointError(f"temperature must be a number in [0, 100], got {temperature!r}")
+        if self.uses_likelihood:
+            super().__init__(checkpoint, model, config, encoder)
+        elif checkpoint is not None or model is not None:
+            raise CheckpointError(f"{self.name} uses no model: it takes no checkpoint")
+        else:
+            # Loads nothing: no ``where``, so results record no checkpoint for it.
+            self.default_checkpoint = False
+            self._encoder = encoder
+            self.featuriser = None
         self._beam = beam
         self._temperature = temperature
-        self._encoder = encoder
-        self.featuriser: Any = None
         self.record = bool(record)
         #: With ``record``: per episode of the last batch, the ``(cell, posterior)`` of each step.
         self.frames: list[list[tuple[int, np.ndarray]]] = []
 
-    # -- checkpoint --------------------------------------------------------------------------------
-    def load(self, folder: Path) -> None:
-        """Load the likelihood network of the checkpoint in ``folder``."""
-        self.where = str(folder)
-        config, state = load_weights(folder)
-        if config.agent != CHECKPOINT_AGENT:
-            raise CheckpointError(
-                f"checkpoint {folder} is for agent {config.agent!r}, not a belief agent; run it "
-                f"with --agent {config.agent}"
-            )
-        try:
-            model = likelihood_network(config.embed_dim, config.model)
-        except (KeyError, TypeError, ValueError, IndexError) as exc:
-            raise CheckpointError(
-                f"{folder}/config.json does not describe a belief network ({type(exc).__name__}: "
-                f"{exc}); retrain it with `agl-bench train --agent belief`"
-            ) from None
-        try:
-            missing, unexpected = model.load_state_dict(state, strict=False)
-        except RuntimeError as exc:
-            first = str(exc).strip().splitlines()[-1].strip()[:160]
-            raise CheckpointError(
-                f"{folder}/model.safetensors does not fit the network its config.json describes "
-                f"({first}); retrain it with `agl-bench train --agent belief`"
-            ) from None
-        if missing or unexpected:
-            raise CheckpointError(
-                f"{folder} does not fit the belief network (missing {list(missing)[:3]}, "
-                f"unexpected {list(unexpected)[:3]}); retrain it with `agl-bench train --agent "
-                f"belief`"
-            )
-        self.ckpt_config, self.model = config, model.eval()
+    @classmethod
+    def build(cls, config: CheckpointConfig) -> Any:
+        return likelihood_network(config.embed_dim, config.model)
+
+    def _model_settings(self) -> dict[str, Any]:
+        return dict(self.ckpt_config.model) if self.uses_likelihood else {}
 
     @property
     def beam(self) -> int:
         if self._beam is not None:
             return int(self._beam)
-        model = self.ckpt_config.model if self.ckpt_config is not None else {}
-        return int(model.get("beam", DEFAULT_BEAM))
+        return int(self._model_settings().get("beam", DEFAULT_BEAM))
 
     @property
     def temperature(self) -> float:
@@ -180,17 +135,7 @@ class BeliefAgent(Agent):
             return 0.0
         if self._temperature is not None:
             return float(self._temperature)
-        assert self.ckpt_config is not None
-        return float(self.ckpt_config.model.get("temperature", 1.0))
-
-    def checkpoint_label(self) -> str:
-        if self.where is None or self.where == "(in memory)":
-            return str(self.where or "(none)")
-        path = Path(self.where).resolve()
-        try:
-            return path.relative_to(SHIPPED).as_posix()
-        except ValueError:
-            return path.name
+        return float(self._model_settings().get("temperature", 1.0))
 
     def config(self) -> dict[str, Any]:
         doc: dict[str, Any] = {
@@ -200,47 +145,17 @@ class BeliefAgent(Agent):
             "beam": self.beam,
             "temperature": self.temperature,
         }
-        c = self.ckpt_config
-        if c is not None:
-            doc.update(
-                checkpoint=self.checkpoint_label(),
-                encoder=c.encoder,
-                encoder_id=c.encoder_id,
-                trained_on=c.manifest_id,
-                trained_manifest_sha256=c.manifest_sha256,
-                train_steps=c.train.get("steps"),
-                selected_step=c.train.get("selected_step"),
-                model=c.model,
-            )
+        if self.uses_likelihood:
+            doc.update(super().config())
         return doc
 
     # -- setup ----------------------------------------------------------------------------------
     def setup(self, spec: TaskSpec) -> None:
-        from agl_bench.agents._features import Featuriser
-
-        self.spec = spec
-        track = str(getattr(spec, "track", "paper") or "paper")
         if self.uses_likelihood:
-            if self.default_checkpoint and track != self.loaded_track:
-                self.load(shipped_for_track(self.name, CHECKPOINT_AGENT, track))
-                self.loaded_track = track
-                self.featuriser = None
-            assert self.ckpt_config is not None
-            check_task(self.ckpt_config, spec, str(self.where))
-            if self._encoder is None:
-                from agl_bench.encoders.base import make_encoder
-
-                check_local_encoder(self.ckpt_config, str(self.where))
-                self._encoder = make_encoder(self.ckpt_config.encoder, device="cpu")
-            check_encoder(self.ckpt_config, self._encoder, str(self.where))
-            if (
-                self.featuriser is None
-                or self.featuriser.modality != spec.modality
-                or self.featuriser.grid != spec.grid
-            ):
-                self.featuriser = Featuriser(self._encoder, spec.grid, spec.budget, spec.modality)
-        grid = spec.grid
-        self.grid = grid
+            super().setup(spec)  # the track's checkpoint, its grid and encoder, the featuriser
+        self.spec = spec
+        grid = self.grid = spec.grid
+        track = str(getattr(spec, "track", "paper") or "paper")
         distances = tuple(getattr(spec, "distances", ()) or ())
         self.prior = track_prior(grid, track, distances) if self.uses_prior else uniform_prior(grid)
         self.planner = PathPlanner(grid, beam=self.beam)

@@ -20,7 +20,14 @@ import numpy as np
 from agl_bench.agents.belief.agent import DEFAULT_BEAM, BeliefAgent
 from agl_bench.agents.belief.model import likelihood_network, offset_table
 from agl_bench.agents.checkpoint import load_weights, save_weights
-from agl_bench.agents.training import Selector, TrainJob, base_config, make_encoder_for, val_sr
+from agl_bench.agents.training import (
+    Selector,
+    TrainJob,
+    base_config,
+    make_encoder_for,
+    restore,
+    val_sr,
+)
 from agl_bench.errors import TrainingError
 
 DEFAULTS: dict[str, Any] = {
@@ -87,9 +94,7 @@ def train(job: TrainJob) -> dict[str, Any]:
     optim = torch.optim.AdamW(
         net.parameters(), lr=float(opts["learning_rate"]), weight_decay=float(opts["weight_decay"])
     )
-    if saved:
-        net.load_state_dict(saved["model"])
-        optim.load_state_dict(saved["optimizer"])
+    restore(saved, net, optim)
     every = job.eval_every or max(1, job.steps // 6)
     batch = int(opts["batch"])
     noise = float(opts["goal_noise"])

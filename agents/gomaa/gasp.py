@@ -372,7 +372,7 @@ def pretrain(job: Any, encoder: Any, settings: dict[str, Any], device: str) -> d
     import torch
 
     from agl_bench.agents.gomaa.agent import gomaa_network, make_family_agent
-    from agl_bench.agents.training import Selector, VectorWorld, base_config
+    from agl_bench.agents.training import Selector, VectorWorld, base_config, restore
 
     opts = {**PRETRAIN_DEFAULTS, **job.options}
     model_cfg = {"stage": "gasp", "gasp": settings, "planner": None}
@@ -385,9 +385,7 @@ def pretrain(job: Any, encoder: Any, settings: dict[str, Any], device: str) -> d
     step = int(saved["step"]) if saved else 0
     params = [p for p in net.parameters() if p.requires_grad]
     optim = torch.optim.Adam(params, lr=float(opts["gasp_lr"]))
-    if saved:
-        net.load_state_dict(saved["model"])
-        optim.load_state_dict(saved["optimizer"])
+    restore(saved, net, optim)
     torch.manual_seed(job.seed + step)
     rng = np.random.default_rng([job.seed, step, 11])
     train = VectorWorld.from_split(encoder, job.manifest, "train", job.budget, 1, rng)
