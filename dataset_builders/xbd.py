@@ -466,7 +466,8 @@ class XbdBuilder(SceneBuilder):
                     raise unknown("disaster", name, known)
             pairs = [p for p in pairs if p.info["disaster"] in self.disasters]
             skipped = [s for s in skipped if s.scene.split("_")[0] in self.disasters]
-        if any(Path(rel).suffix.lower() != ".png" for p in pairs for rel in p.files.values()):
+        images = (p.files[role] for p in pairs for role in ("pre", "post") if role in p.files)
+        if any(Path(rel).suffix.lower() != ".png" for rel in images):  # labels are .json
             require("rasterio", GEO_INSTALL, "reading xBD GeoTIFF images")
         return Discovery(source, pairs, skipped)
 

@@ -166,3 +166,16 @@ def test_real_pair_and_unpaired_image(tmp_path: Path) -> None:
     assert area.cell_px == (300, 300) and area.meta["fit"]["resized_px"] == [1500, 1500]
     assert area.meta["labels"] is None  # the sample pair ships without labels
     assert [s["scene"] for s in m.doc["builder"]["skipped"]] == ["santa-rosa-wildfire_00000007"]
+
+
+def test_png_pairs_do_not_ask_for_rasterio(xbd_data: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Only the images decide: the pairs' .json labels are not GeoTIFFs."""
+    import agl_bench.dataset_builders.xbd as xbd
+
+    asked: list[str] = []
+    monkeypatch.setattr(xbd, "require", lambda name, *a, **k: asked.append(name))
+    found = XbdBuilder(source=str(xbd_data)).discover(xbd_data)
+    assert found.scenes and all(
+        Path(p.files[r]).suffix == ".png" for p in found.scenes for r in ("pre", "post")
+    )
+    assert "rasterio" not in asked
