@@ -278,10 +278,7 @@ def load_manifest(path: str | os.PathLike[str]) -> Manifest:
 
 
 def _read_doc(p: Path) -> dict[str, Any]:
-    try:
-        doc = read_json(p / MANIFEST_FILE, "manifest", ManifestError)
-    except RecursionError:
-        doc = None
+    doc = read_json(p / MANIFEST_FILE, "manifest", ManifestError)  # too deep to parse: a message
     if not isinstance(doc, dict) or json_depth(doc) > MAX_JSON_DEPTH:
         raise ManifestError(
             f"{p / MANIFEST_FILE} must hold one JSON object nested at most {MAX_JSON_DEPTH} "

@@ -137,9 +137,11 @@ def test_deeply_nested_manifest_json(m: Path, capsys: Any) -> None:
     (m / MANIFEST_FILE).write_text(
         text.rstrip()[:-1] + ', "x": ' + "[" * 100_000 + "]" * 100_000 + "}"
     )
-    with pytest.raises(ManifestError, match="nested"):
+    # the message itself, not the test's folder name (it holds "nested" too)
+    deep = r"manifest\.json (nests .* too deeply|must hold .* nested at most)"
+    with pytest.raises(ManifestError, match=deep):
         load_manifest(m)
-    with pytest.raises(ManifestError, match="nested"):
+    with pytest.raises(ManifestError, match=deep):
         verify_manifest(m)
     assert main(["verify", str(m)]) == 1
     assert "Traceback" not in capsys.readouterr().err
