@@ -97,8 +97,8 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
         info = self.manifest.check_split(split)
         if budget is None:
             budget = self.manifest.track.budget_for(self.manifest.grid)
-        check_budget(budget)
-        check_range("budget", budget, 1, MAX_BUDGET)
+        check_budget(budget)  # a whole number (numpy's too) >= 1
+        check_range("budget", int(budget), 1, MAX_BUDGET)
         check_modality(modality)
         if modality not in self.manifest.modalities:
             raise ProtocolError(

@@ -86,6 +86,12 @@ def test_a_negative_window_never_shows_another_cell(env: AGLEnv) -> None:
     assert np.array_equal(obs["goal"], env.store.cells(area, "goal")[0, 0])
 
 
+def test_a_numpy_budget_is_a_budget(manifest_path: Path) -> None:
+    import numpy as np
+
+    assert AGLEnv(str(manifest_path), split="test", budget=np.int64(10)).budget == 10
+
+
 @pytest.mark.parametrize("budget", [0, -3, 10**6, 2.5])
 def test_bounded_env_budget(manifest_path: Path, budget: Any) -> None:
     with pytest.raises(AglError, match="budget"):
