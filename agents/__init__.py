@@ -130,11 +130,11 @@ def make_agent(name: str, /, **kwargs: Any) -> Any:
     ``reset``) runs with the defaults of :func:`~agl_bench.agents.base.as_agent`: its
     entry-point name, not privileged, stochastic.
     """
-    from agl_bench.agents.base import as_agent
+    from agl_bench.agents.base import as_agent, is_factory
 
     load_plugins()
     target = AGENTS.get(name)
-    if isinstance(target, type) or (callable(target) and not hasattr(target, "act")):
+    if is_factory(target):
         try:
             obj = target(**kwargs)
         except TypeError as exc:

@@ -333,6 +333,12 @@ class Agent:
         return {}
 
 
+def is_factory(obj: object) -> bool:
+    """True for something that builds an agent when called (a class, or a callable without
+    ``act``), False for an agent object itself (even one that defines ``__call__``)."""
+    return isinstance(obj, type) or (callable(obj) and not hasattr(obj, "act"))
+
+
 def supports_batch(agent: object) -> bool:
     """True when the agent implements both batched methods."""
     return callable(getattr(agent, "act_batch", None)) and callable(

@@ -249,8 +249,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         agent = make_agent(args.agent, **kwargs)  # unknown names fail here, before any build
     manifest, budget, distances = _manifest_and_protocol(args)
     _check_run_size(args, agent, manifest, budget, distances)
-    if args.out and Path(args.out).is_dir():
-        raise AglError(f"--out {args.out} is a folder; give a file name such as results.json")
     doc = run_agent(
         agent,
         manifest,

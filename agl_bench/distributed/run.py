@@ -169,9 +169,10 @@ def run_agent(
     """
     check_backend(backend)
     if backend == "local":
+        from agl_bench.agents.base import is_factory
         from agl_bench.runner import run_agent as local_run
 
-        built = agent if isinstance(agent, str) or not callable(agent) else _build(agent, None)
+        built = _build(agent, None) if is_factory(agent) else agent  # names: built by local_run
         return dict(
             local_run(
                 built,
@@ -188,40 +189,6 @@ def run_agent(
                 registry_name=registry_name,
             )
         )
-    return _run_ray(
-        agent,
-        manifest,
-        split,
-        budget,
-        distances,
-        modality,
-        trials,
-        seed,
-        mode,
-        progress,
-        agent_kwargs,
-        address,
-        workers,
-        retries,
-    )
-
-
-def _run_ray(
-    agent: AgentSource,
-    manifest: Manifest,
-    split: str,
-    budget: int | None,
-    distances: Sequence[int] | None,
-    modality: str,
-    trials: int | None,
-    seed: int,
-    mode: str,
-    progress: bool,
-    agent_kwargs: dict[str, Any] | None,
-    address: str | None,
-    workers: int | None,
-    retries: int,
-) -> dict[str, Any]:
     from tqdm import tqdm
 
     from agl_bench.evaluate import select_episodes

@@ -14,6 +14,7 @@ from agl_bench.distributed.cluster import _host_port, probe, require_ray
 from agl_bench.distributed.matrix import load_matrix, run_matrix
 from agl_bench.distributed.run import shard_areas
 from agl_bench.errors import AglError, DependencyError
+from agl_bench.manifest import Manifest
 
 
 def test_shards_are_contiguous_near_equal_and_cover_every_area() -> None:
@@ -101,3 +102,18 @@ def test_an_error_raised_in_a_worker_comes_back_as_itself() -> None:
     assert unwrap(wrapped) is original
     other = unwrap(TaskError(KeyError("x")))
     assert isinstance(other, AglError) and "KeyError" in str(other)
+
+
+def test_the_local_backend_runs_an_agent_object_that_is_callable(manifest: Manifest) -> None:
+    """An agent instance with ``__call__`` is an agent, not a factory to call."""
+    from agl_bench.agents.random_agent import RandomAgent
+    from agl_bench.distributed.run import run_agent
+
+    class CallableRandom(RandomAgent):
+        def __call__(self, *args: object) -> None:
+            raise AssertionError("the agent was called as a factory")
+
+    doc = run_agent(CallableRandom(), manifest, trials=1)
+    assert doc["agent"]["name"] == "random" and doc["episodes"]
+    factory = run_agent(RandomAgent, manifest, trials=1)  # a class is a factory
+    assert factory["episodes"] == doc["episodes"]
