@@ -24,6 +24,21 @@ DEFAULT_RETRIES = 3
 T = TypeVar("T")
 
 
+def load_checked_manifest(path: str, sha256: str, whose: str = "the driver's") -> Any:
+    """The manifest at ``path`` on this node, refused unless it is the one the run was planned
+    on (``sha256``; ``whose``: who planned it, for the message)."""
+    from agl_bench.manifest import load_manifest
+
+    manifest = load_manifest(path)
+    if manifest.sha256 != sha256:
+        raise AglError(
+            f"the manifest at {path} on this node has sha256 {manifest.sha256[:12]}, {whose} "
+            f"{sha256[:12]}; give every node the same manifest (a shared folder, or a copy at "
+            f"the same path)"
+        )
+    return manifest
+
+
 def check_backend(backend: str) -> str:
     if backend not in BACKENDS:
         raise AglError(f"backend must be 'local' or 'ray', got backend={backend!r}")

@@ -123,17 +123,11 @@ class UnitEncoder:
 
     def _store(self, unit: Unit) -> Any:
         from agl_bench.areas import AreaStore
-        from agl_bench.manifest import load_manifest
+        from agl_bench.distributed.cluster import load_checked_manifest
 
         path = unit["manifest_path"]
         if path not in self.stores:
-            manifest = load_manifest(path)
-            if manifest.sha256 != unit["manifest_sha256"]:
-                raise AglError(
-                    f"the manifest at {path} on a Ray worker has sha256 {manifest.sha256[:12]}, "
-                    f"the driver's {unit['manifest_sha256'][:12]}; give every node the same "
-                    f"manifest (a shared folder, or a copy at the same path)"
-                )
+            manifest = load_checked_manifest(path, unit["manifest_sha256"])
             self.stores[path] = AreaStore(manifest, cache_size=4)
         return self.stores[path]
 

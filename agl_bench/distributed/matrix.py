@@ -259,14 +259,11 @@ def sweep_cells(
 
 # -- running a cell --------------------------------------------------------------------------------
 def _load(cell: Cell) -> Manifest:
-    from agl_bench.manifest import load_manifest
+    from agl_bench.distributed.cluster import load_checked_manifest
 
-    manifest = load_manifest(cell.manifest_path)
-    if manifest.sha256 != cell.manifest_sha256:
-        raise AglError(
-            f"the manifest at {cell.manifest_path} has sha256 {manifest.sha256[:12]}, the "
-            f"matrix's {cell.manifest_sha256[:12]}; give every node the same manifest"
-        )
+    manifest: Manifest = load_checked_manifest(
+        cell.manifest_path, cell.manifest_sha256, "the matrix's"
+    )
     return manifest
 
 

@@ -82,19 +82,13 @@ class ShardRunner:
         env: dict[str, str],
         threads: int | None = None,
     ) -> None:
+        from agl_bench.distributed.cluster import load_checked_manifest
         from agl_bench.distributed.embed import set_torch_threads
-        from agl_bench.manifest import load_manifest
 
         self.env = env
         set_torch_threads(threads)  # the driver's count: the local run's arithmetic
         with applied_env(env):
-            self.manifest = load_manifest(manifest_path)
-            if self.manifest.sha256 != manifest_sha256:
-                raise AglError(
-                    f"the manifest at {manifest_path} on a Ray worker has sha256 "
-                    f"{self.manifest.sha256[:12]}, the driver's {manifest_sha256[:12]}; give "
-                    f"every node the same manifest (a shared folder, or copy it)"
-                )
+            self.manifest = load_checked_manifest(manifest_path, manifest_sha256)
             self.agent = _build(agent, agent_kwargs)
             self.registry_name = agent if isinstance(agent, str) else None
             self.agent_kwargs = agent_kwargs
