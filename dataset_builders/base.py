@@ -39,6 +39,7 @@ from typing import Any, ClassVar, Protocol, runtime_checkable
 from agl_bench import __version__
 from agl_bench.dataset_builders._common import Scene, SceneResult, Skip
 from agl_bench.dataset_builders._options import (
+    _options,
     add_option_arguments,
     option,
     options_from_args,
@@ -256,6 +257,12 @@ class SceneBuilder:
             raise AglError(f"--cell-px must be >= 8, got cell_px={self.cell_px}")
         if self.workers < 1:
             raise AglError(f"--workers must be >= 1, got workers={self.workers}")
+        for f in _options(type(self)):  # every option declared with choices, in one place
+            choices = f.metadata["choices"]
+            value = getattr(self, f.name)
+            if choices and value not in choices:
+                flag = f.name.replace("_", "-")
+                raise AglError(f"--{flag} must be one of {tuple(choices)}, got {f.name}={value!r}")
 
     # -- file knowledge (per dataset) --------------------------------------------------------------
     def prepare(self) -> Path:

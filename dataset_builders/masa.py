@@ -353,15 +353,7 @@ class MasaBuilder(SceneBuilder):
         }
 
     def check(self) -> None:
-        super().check()
-        if self.size_policy not in SIZE_POLICIES:
-            raise AglError(
-                f"--size-policy must be one of {SIZE_POLICIES}, got {self.size_policy!r}"
-            )
-        if self.split_policy not in SPLIT_POLICIES:
-            raise AglError(
-                f"--split-policy must be one of {SPLIT_POLICIES}, got {self.split_policy!r}"
-            )
+        super().check()  # also the options with choices
         if not 0.0 <= self.max_nodata <= 1.0:
             raise AglError(f"--max-nodata must be in 0..1, got max_nodata={self.max_nodata}")
         check_image_args(self.image_format, self.quality)

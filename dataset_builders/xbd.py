@@ -52,7 +52,7 @@ from agl_bench.dataset_builders._images import (
 from agl_bench.dataset_builders._options import option
 from agl_bench.dataset_builders._run import SceneJob
 from agl_bench.dataset_builders.base import Discovery, SceneBuilder
-from agl_bench.errors import AglError, DatasetNotFoundError, unknown
+from agl_bench.errors import DatasetNotFoundError, unknown
 from agl_bench.manifest import ManifestWriter
 from agl_bench.specs import Area
 
@@ -444,13 +444,7 @@ class XbdBuilder(SceneBuilder):
         }
 
     def check(self) -> None:
-        super().check()
-        if self.observe not in OBSERVE:
-            raise AglError(f"--observe must be post or pre, got observe={self.observe!r}")
-        if self.size_policy not in SIZE_POLICIES:
-            raise AglError(
-                f"--size-policy must be one of {SIZE_POLICIES}, got {self.size_policy!r}"
-            )
+        super().check()  # also the options with choices
         check_image_args(self.image_format, self.quality)
 
     def prepare(self) -> Path:

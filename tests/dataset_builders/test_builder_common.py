@@ -192,3 +192,24 @@ def test_build_lock_removes_a_killed_builds_leftovers(tmp_path: Path) -> None:
 def test_missing_dependency_names_the_pip_command() -> None:
     with pytest.raises(DependencyError, match=r'pip install "agl-bench\[geo\]"'):
         require("surely_not_installed_mod", 'pip install "agl-bench[geo]"', "building Masa")
+
+
+@pytest.mark.parametrize(
+    ("builder", "kwargs", "flag"),
+    [
+        ("xbd", {"observe": "mid"}, "--observe"),
+        ("masa", {"split_policy": "x"}, "--split-policy"),
+        ("masa", {"size_policy": "stretch"}, "--size-policy"),
+    ],
+)
+def test_an_option_outside_its_choices_is_refused_by_name(
+    builder: str, kwargs: dict[str, str], flag: str
+) -> None:
+    """Options declared with choices are checked once, by the skeleton, for every builder."""
+    from agl_bench.dataset_builders.masa import MasaBuilder
+    from agl_bench.dataset_builders.xbd import XbdBuilder
+    from agl_bench.errors import AglError
+
+    cls = {"xbd": XbdBuilder, "masa": MasaBuilder}[builder]
+    with pytest.raises(AglError, match=f"{flag} must be one of"):
+        cls(source=".", **kwargs).check()  # type: ignore[arg-type]
