@@ -117,6 +117,20 @@ def submit_cli(
     return cli(capsys, "submit", results, "--leaderboard", board, "--manifest", manifest, *extra)
 
 
+def refused_submit(
+    capsys: pytest.CaptureFixture[str],
+    world: World,
+    results: Path,
+    board: Path,
+    match: str,
+    *extra: str,
+) -> str:
+    """The verdict of a ``submit`` that must refuse with one line matching ``match`` and leave
+    ``board`` byte for byte as it was (:func:`submit_cli`, :func:`refused`, :func:`kept`)."""
+    before = board.read_bytes()
+    return kept(refused(submit_cli(capsys, world, results, board, *extra), match), board, before)
+
+
 def run_cli(capsys: pytest.CaptureFixture[str], world: World, out: Path) -> Ran:
     """``agl-bench run --agent oracle --manifest <the world's> --out OUT --quiet --force``
     (``--force``: the tests write over files on purpose)."""

@@ -10,7 +10,17 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from adv_board_helpers import Doc, World, cli, kept, make_world, refused, submit_cli, write_json
+from adv_board_helpers import (
+    Doc,
+    World,
+    cli,
+    kept,
+    make_world,
+    refused,
+    refused_submit,
+    submit_cli,
+    write_json,
+)
 
 DEEP = 100_000  # past any recursion limit: the JSON parser itself gives up
 
@@ -52,9 +62,7 @@ def test_deeply_nested_results_are_refused_with_a_message(
     results = tmp_path / "deep.json"
     results.write_text(_nested_text(world.doc("random"), place, depth, opener), encoding="utf-8")
     board = world.board(tmp_path / "b")
-    before = board.read_bytes()
-    ran = submit_cli(capsys, world, results, board)
-    verdict = kept(refused(ran, r"deep\.json.*nest"), board, before)
+    verdict = refused_submit(capsys, world, results, board, r"deep\.json.*nest")
     assert verdict == "clean", verdict
 
 
@@ -98,9 +106,7 @@ def test_numbers_out_of_range_are_refused(
     results = tmp_path / "big.json"
     results.write_text(json.dumps(doc).replace('"__NUM__"', number), encoding="utf-8")
     board = world.board(tmp_path / "b")
-    before = board.read_bytes()
-    ran = submit_cli(capsys, world, results, board)
-    verdict = kept(refused(ran, rf"big\.json.*{number[-3:]}.*finite"), board, before)
+    verdict = refused_submit(capsys, world, results, board, rf"big\.json.*{number[-3:]}.*finite")
     assert verdict == "clean", verdict
 
 
@@ -175,7 +181,5 @@ def test_a_results_file_past_the_size_limit_is_refused_before_it_is_parsed(
     results = tmp_path / "padded.json"
     results.write_text(json.dumps(world.doc("random")) + " " * (2 * MIB), encoding="utf-8")
     board = world.board(tmp_path / "b")
-    before = board.read_bytes()
-    ran = submit_cli(capsys, world, results, board)
-    verdict = kept(refused(ran, r"padded\.json is larger than 1 MiB"), board, before)
+    verdict = refused_submit(capsys, world, results, board, r"padded\.json is larger than 1 MiB")
     assert verdict == "clean", verdict

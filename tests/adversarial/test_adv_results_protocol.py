@@ -9,9 +9,8 @@ import pytest
 from adv_board_helpers import (
     World,
     accepted,
-    kept,
     make_world,
-    refused,
+    refused_submit,
     submit_cli,
     write_json,
 )
@@ -35,10 +34,8 @@ def test_a_run_at_another_budget_is_refused(
         assert doc["metrics"]["sr"] > 0.95  # what the entry would have claimed
     results = write_json(tmp_path / "budget.json", doc)
     board = world.board(tmp_path / "b")
-    before = board.read_bytes()
-    ran = submit_cli(capsys, world, results, board)
     match = rf"budget\.json: protocol\.budget={budget}.*paper track v1.*B=10"
-    verdict = kept(refused(ran, match), board, before)
+    verdict = refused_submit(capsys, world, results, board, match)
     assert verdict == "clean", verdict
 
 
@@ -60,10 +57,8 @@ def test_a_modality_the_agent_does_not_take_is_refused(
     doc["protocol"]["modality"] = "text"
     results = write_json(tmp_path / "relabelled.json", doc)
     board = world.board(tmp_path / "b")
-    before = board.read_bytes()
-    ran = submit_cli(capsys, world, results, board)
     match = r"relabelled\.json: protocol\.modality='text'.*'airloc'.*aerial"
-    verdict = kept(refused(ran, match), board, before)
+    verdict = refused_submit(capsys, world, results, board, match)
     assert verdict == "clean", verdict
 
 
@@ -74,9 +69,9 @@ def test_a_modality_the_manifest_lacks_is_refused(
     doc["protocol"]["modality"] = "ground"
     results = write_json(tmp_path / "ground.json", doc)
     board = world.board(tmp_path / "b")
-    before = board.read_bytes()
-    ran = submit_cli(capsys, world, results, board)
-    verdict = kept(refused(ran, r"ground\.json: protocol\.modality='ground'"), board, before)
+    verdict = refused_submit(
+        capsys, world, results, board, r"ground\.json: protocol\.modality='ground'"
+    )
     assert verdict == "clean", verdict
 
 
