@@ -423,7 +423,7 @@ def sweep_rows(doc: Mapping[str, Any]) -> list[list[Any]]:
 def sweep_table(doc: Mapping[str, Any]) -> str:
     """The table of one budget sweep (``agl-bench sweep``): one row per budget B at fixed C."""
     exact = all(e.get("blind_exact", True) for e in doc["sweep"])
-    blind_header = "blind (exact)" if exact else "blind (lower bound)"
+    blind_header = blind_label({"exact": exact})
     headers = ["B", "n", "SR", "95% CI", "random walk (exact)", blind_header, "norm."]
     return (
         f"{table(headers, sweep_rows(doc))}\n"
@@ -449,7 +449,7 @@ def sweep_comparison_table(docs: Sequence[Mapping[str, Any]], names: Sequence[st
         rows.append(row + [_cell(by_b[b]["metrics"]) if b in by_b else "-" for b in budgets])
     rows.append(["random walk (exact)", ""] + [f4(refs[b].get("random_walk_sr")) for b in budgets])
     exact = all(r.get("blind_exact", True) for r in refs.values())
-    label = "blind (exact)" if exact else "blind (lower bound)"
+    label = blind_label({"exact": exact})
     rows.append([label, ""] + [f4(refs[b].get("blind_sr")) for b in budgets])
     headers = ["agent", "file", *[f"B={b}" for b in budgets]]
     return (

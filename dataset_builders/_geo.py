@@ -217,9 +217,6 @@ def read_raster(data: bytes, name: str) -> Raster:
     return Raster(out, nodata, crs, transform, dtype, count, indexes, rescale, rule)
 
 
-MAP_ENCODINGS = ("0/1", "0/255")
-
-
 def read_mask(data: bytes, name: str) -> tuple[np.ndarray, str]:
     """A building map (GeoTIFF or PNG): ``(H, W)`` bool and its encoding, ``0/1`` (band 1's
     largest value is 1: building = 1) or ``0/255`` (building = above 127)."""
