@@ -15,35 +15,41 @@ from typing import Any
 import numpy as np
 from scipy.special import ndtri
 
+from agl_bench.worlds import _portable as P
 from agl_bench.worlds import _render as R
 
 _SIDES = ("north", "east", "south", "west")
 
 
-def bspline_matrix(
+def bspline_taps(
     n_px: int, px_per_cell: int, extent_cells: float, scale_cells: float, offset: float
-) -> np.ndarray:
-    """Dense (n_px, n_nodes) cubic B-spline interpolation matrix for a 1-D lattice.
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Cubic B-spline interpolation of a 1-D lattice: per pixel, four node indices and weights.
 
     The number of lattice nodes only depends on ``extent_cells / scale_cells`` so noise drawn
     on the lattice is the same field at every resolution.
+
+    Returns:
+        ``(index, weight, n_nodes)``: (n_px, 4) int64 node indices, (n_px, 4) float64 weights.
     """
     t = (np.arange(n_px, dtype=np.float64) + 0.5) / (px_per_cell * scale_cells) + offset
     i = np.floor(t).astype(np.int64)
     f = t - i
+    f2 = f * f
+    f3 = f2 * f
+    g = 1 - f
+    weights = (g * g * g / 6, (3 * f3 - 6 * f2 + 4) / 6, (-3 * f3 + 3 * f2 + 3 * f + 1) / 6, f3 / 6)
     n_nodes = math.floor(extent_cells / scale_cells + offset) + 3
-    weights = (
-        (1 - f) ** 3 / 6,
-        (3 * f**3 - 6 * f**2 + 4) / 6,
-        (-3 * f**3 + 3 * f**2 + 3 * f + 1) / 6,
-        f**3 / 6,
-    )
-    m = np.zeros((n_px, n_nodes), dtype=np.float32)
-    rows = np.arange(n_px)
-    for k, w in enumerate(weights):
-        # Flush tiny weights to zero: float32 denormals make the matrix products very slow.
-        m[rows, np.clip(i - 1 + k, 0, n_nodes - 1)] = np.where(w < 1e-9, 0.0, w)
-    return m
+    index = np.stack([np.clip(i - 1 + k, 0, n_nodes - 1) for k in range(4)], axis=1)
+    return index, np.stack(weights, axis=1), n_nodes
+
+
+def _interpolate_rows(lattice: np.ndarray, index: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Rows of ``lattice`` (axis 0) interpolated at the pixels: four multiply-adds, in order."""
+    out = lattice[index[:, 0]] * weight[:, 0:1]
+    for k in range(1, 4):
+        out = out + lattice[index[:, k]] * weight[:, k : k + 1]
+    return out
 
 
 def smooth_noise(
@@ -51,8 +57,9 @@ def smooth_noise(
 ) -> np.ndarray:
     """Fractal smooth noise (sum of B-spline-interpolated random lattices), ~unit variance.
 
-    All octaves are evaluated with a single pair of matrix products: the interpolation
-    matrices of the octaves are concatenated and their lattices placed on a block diagonal.
+    Each octave's lattice is interpolated separably (rows, then columns) by explicit
+    multiply-adds in float64, in a fixed order: no matrix product, whose summation order would
+    depend on the BLAS kernel of the CPU (see :mod:`agl_bench.worlds._portable`).
 
     Args:
         rng: Random generator (consumed deterministically, independent of ``cell_px``).
@@ -65,33 +72,31 @@ def smooth_noise(
         (grid*cell_px, grid*cell_px) float32 array.
     """
     n = grid * cell_px
-    mys, mxs, blocks = [], [], []
     total = 0.0
+    out = np.zeros((n, n), np.float64)
     for o in range(octaves):
-        scale, amp = scale_cells / 2**o, 0.5**o
+        scale, amp = scale_cells / 2**o, 1.0 / 2**o
         offy, offx = rng.uniform(1.0, 2.0, size=2)
-        mys.append(bspline_matrix(n, cell_px, grid, scale, offy))
-        mxs.append(bspline_matrix(n, cell_px, grid, scale, offx))
-        blocks.append(amp * rng.standard_normal((mys[-1].shape[1], mxs[-1].shape[1])))
-        total += amp**2
-    my, mx = np.concatenate(mys, axis=1), np.concatenate(mxs, axis=1)
-    lattice = np.zeros((my.shape[1], mx.shape[1]), np.float32)
-    r0 = c0 = 0
-    for blk in blocks:
-        lattice[r0 : r0 + blk.shape[0], c0 : c0 + blk.shape[1]] = blk
-        r0, c0 = r0 + blk.shape[0], c0 + blk.shape[1]
+        iy, wy, ny = bspline_taps(n, cell_px, grid, scale, float(offy))
+        ix, wx, nx = bspline_taps(n, cell_px, grid, scale, float(offx))
+        lattice = amp * rng.standard_normal((ny, nx))
+        rows = _interpolate_rows(lattice, iy, wy)  # (n, nx)
+        out = out + _interpolate_rows(rows.T, ix, wx).T
+        total += amp * amp
     # A 1-D cubic B-spline of unit-variance white noise has a variance of about 0.48 (0.23 in 2-D).
-    lattice *= np.float32(1.0 / math.sqrt(0.23 * total))
-    return (my @ lattice) @ np.ascontiguousarray(mx.T)
+    return (out * (1.0 / math.sqrt(0.23 * total))).astype(np.float32)
 
 
 def smooth_noise_1d(
     rng: np.random.Generator, grid: int, cell_px: int, scale_cells: float
 ) -> np.ndarray:
     """1-D version of :func:`smooth_noise` with one octave, shape (grid*cell_px,)."""
-    m = bspline_matrix(grid * cell_px, cell_px, grid, scale_cells, float(rng.uniform(1.0, 2.0)))
-    lattice = rng.standard_normal(size=(m.shape[1],)).astype(np.float32)
-    return (m @ lattice) * np.float32(1.0 / math.sqrt(0.48))
+    index, weight, n_nodes = bspline_taps(
+        grid * cell_px, cell_px, grid, scale_cells, float(rng.uniform(1.0, 2.0))
+    )
+    lattice = rng.standard_normal(size=(n_nodes,)).astype(np.float32)[:, None]
+    out = _interpolate_rows(lattice, index, weight)[:, 0]
+    return (out * (1.0 / math.sqrt(0.48))).astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -113,16 +118,17 @@ class Curve:
         coordinates). With ``exact=False`` the slope correction is skipped (fine for
         low-amplitude curves).
         """
-        c, s = math.cos(self.angle), math.sin(self.angle)
+        s, c = P.sincos(self.angle)
         dx, dy = x - self.x0, y - self.y0
         u = dx * c + dy * s
         v = dy * c - dx * s
         slope: Any = 1.0
         for a, k, p in zip(self.amps, self.freqs, self.phases, strict=True):
             arg = (dx * (c * k) + p) + dy * (s * k)
-            v = v - a * np.sin(arg) + a * math.sin(p)
+            sin_arg, cos_arg = P.sincos(arg)
+            v = v - a * sin_arg + a * P.sin(p)
             if exact:
-                slope = slope + (a * k * np.cos(arg)) ** 2
+                slope = slope + (a * k * cos_arg) ** 2
         return u, (v / np.sqrt(slope) if exact else v)
 
     def points(self, g: int, step: float = 0.01) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -130,12 +136,13 @@ class Curve:
         u = np.arange(-1.5 * g, 1.5 * g, step)
         f, fp = np.zeros_like(u), np.zeros_like(u)
         for a, k, p in zip(self.amps, self.freqs, self.phases, strict=True):
-            f += a * (np.sin(k * u + p) - math.sin(p))
-            fp += a * k * np.cos(k * u + p)
-        c, s = math.cos(self.angle), math.sin(self.angle)
+            sin_ku, cos_ku = P.sincos(k * u + p)
+            f += a * (sin_ku - P.sin(p))
+            fp += a * k * cos_ku
+        s, c = P.sincos(self.angle)
         x, y = self.x0 + u * c - f * s, self.y0 + u * s + f * c
         keep = (x >= 0) & (x < g) & (y >= 0) & (y < g)
-        return x[keep], y[keep], self.angle + np.arctan(fp[keep])
+        return x[keep], y[keep], self.angle + P.atan(fp[keep])
 
 
 @dataclass(frozen=True)
@@ -232,11 +239,11 @@ def _lakes(
             ra, rb = (float(v) for v in rng.uniform(0.22, 0.5, size=2))
             ang = float(rng.uniform(0, math.pi))
             rr = max(ra, rb)
-            ok = math.hypot(lx - tx, ly - ty) > radius * 1.1 + rr
+            ok = P.hypot(lx - tx, ly - ty) > radius * 1.1 + rr
             ok &= inward(side, lx, ly, g) > depth + rr + 0.3
             ok &= river is None or abs(float(river.offset(lx, ly)[1])) > rr + 0.3
             ok &= all(abs(float(r.offset(lx, ly)[1])) > rr + 0.15 for r in roads)
-            ok &= all(math.hypot(lx - o[0], ly - o[1]) > rr + 0.6 for o in lakes)
+            ok &= all(P.hypot(lx - o[0], ly - o[1]) > rr + 0.6 for o in lakes)
             if ok:
                 lakes.append((lx, ly, ra, rb, ang))
                 break
@@ -304,7 +311,8 @@ def sample_geometry(rng: np.random.Generator, g: int) -> Geometry:
 
     def beside_town(angle: float) -> tuple[float, float]:
         d = float(rng.choice([-1.0, 1.0]) * rng.uniform(0.25, 1.0))
-        return tx - d * math.sin(angle), ty + d * math.cos(angle)
+        sin_a, cos_a = P.sincos(angle)
+        return tx - d * sin_a, ty + d * cos_a
 
     parts = (season, water_mode, (tx, ty), radius, side, depth)
     return _waters_and_roads(rng, g, parts, beside_town, 2 + int(g >= 8), (0.5, g - 0.5))
@@ -377,13 +385,14 @@ def curve_band(
     empty = np.zeros(0, np.int64)
     if x.size < 2:
         return empty, empty, empty.astype(float), empty.astype(float)
-    across_cols = abs(math.cos(curve.angle)) >= abs(math.sin(curve.angle))
+    sin_c, cos_c = P.sincos(curve.angle)
+    across_cols = abs(cos_c) >= abs(sin_c)
     a, b = (x, y) if across_cols else (y, x)
-    order = np.argsort(a)
+    order = np.argsort(a, kind="stable")
     a, b = a[order], b[order]
     centres = (np.arange(n) + 0.5) / cell_px
     idx_a = np.flatnonzero((centres >= a[0]) & (centres <= a[-1]))
-    b_mid = np.interp(centres[idx_a], a, b)
+    b_mid = P.interp(centres[idx_a], a, b)
     reach = math.ceil(half_w * cell_px * 2.6) + 1
     idx_b = np.floor(b_mid * cell_px).astype(np.int64)[:, None] + np.arange(-reach, reach + 1)
     idx_a2 = np.broadcast_to(idx_a[:, None], idx_b.shape)
@@ -421,7 +430,8 @@ def rasterise(
     lake_noise = smooth_noise(rng, g, cell_px, 0.3, 1)
 
     r2 = (X - tx) ** 2 + (Y - ty) ** 2
-    density = np.exp(0.3 * town_noise - np.power(r2 * (1 / geo.town_radius**2), 0.6))
+    falloff = P.pow(r2 * (1 / (geo.town_radius * geo.town_radius)), 0.6)
+    density = P.exp(0.3 * town_noise - falloff).astype(np.float32)
     np.minimum(density, 1.0, out=density)
     depth = np.zeros((n, n), np.float32)
 
@@ -446,7 +456,7 @@ def rasterise(
     river = np.zeros((n, n), bool)
     if geo.river is not None:
         u_r, off_r = geo.river.offset(X, Y)
-        half = (geo.river.width / 2) * (1 + 0.15 * np.sin(0.9 * u_r))
+        half = (geo.river.width / 2) * (1 + 0.15 * P.sin(0.9 * u_r))
         if shore is not None:  # widen into an estuary near the sea
             half *= 1 + 2.5 * np.clip(1 - shore, 0, 1) ** 2
         dist = np.abs(off_r) / half
@@ -459,8 +469,9 @@ def rasterise(
         ys = slice(max(0, int((ly - e) * cell_px)), min(n, int((ly + e) * cell_px) + 1))
         xs = slice(max(0, int((lx - e) * cell_px)), min(n, int((lx + e) * cell_px) + 1))
         dx, dy = X[:, xs] - lx, Y[ys] - ly
-        a = dx * math.cos(ang) + dy * math.sin(ang)
-        b = dy * math.cos(ang) - dx * math.sin(ang)
+        sin_l, cos_l = P.sincos(ang)
+        a = dx * cos_l + dy * sin_l
+        b = dy * cos_l - dx * sin_l
         rho = np.sqrt((a / ra) ** 2 + (b / rb) ** 2) + 0.2 * lake_noise[ys, xs]
         lake[ys, xs] |= rho < 1
         depth[ys, xs] = np.maximum(depth[ys, xs], np.clip(1 - rho, 0, 1))
@@ -473,7 +484,7 @@ def rasterise(
     for rd in geo.roads:
         rr, cc, u, off = curve_band(rd, half_w, g, cell_px)
         road[rr, cc] = True
-        dash = (np.abs(off) < 0.5 / cell_px) & (np.sin(u * (2 * math.pi / 0.07)) > 0)
+        dash = (np.abs(off) < 0.5 / cell_px) & (P.sin(u * (2 * P.PI / 0.07)) > 0)
         centre_line[rr[dash], cc[dash]] = True
     road &= ~sea
     bridge = road & water
@@ -482,7 +493,7 @@ def rasterise(
     coverage = float(rng.uniform(0.15, 0.35))
     forest = (forest_noise - 2.5 * np.maximum(density - 0.12, 0)) > float(ndtri(1 - coverage))
     f_ang = geo.roads[int(rng.integers(len(geo.roads)))].angle + float(rng.normal(0, 0.1))
-    fc, fs = math.cos(f_ang), math.sin(f_ang)
+    fs, fc = P.sincos(f_ang)
     ext = 0.75 * g + 1.0
     n_strips = int(2 * ext / 0.3) + 2
     widths = rng.uniform(0.3, 0.75, n_strips)
@@ -540,7 +551,7 @@ def rasterise(
         label[mask] = cls
 
     # Street grid and building plots, aligned with the first main road.
-    ca, sa = math.cos(geo.street_angle), math.sin(geo.street_angle)
+    sa, ca = P.sincos(geo.street_angle)
     ut = (X - tx) * ca + (Y - ty) * sa
     vt = (Y - ty) * ca - (X - tx) * sa
     sp = geo.street_spacing
@@ -554,7 +565,7 @@ def rasterise(
     ps = sp / 2
     # Enough plots to reach every pixel from the town centre (world v2's town may lie outside
     # the area; for world v1's, inside it, the first term is always the larger).
-    reach = max(math.hypot(cx - tx, cy - ty) for cx in (0.0, g) for cy in (0.0, g))
+    reach = max(P.hypot(cx - tx, cy - ty) for cx in (0.0, g) for cy in (0.0, g))
     m_half = max(int(g * 1.5 / ps) + 2, int(reach / ps) + 2)
     side = 2 * m_half + 1
     ia = np.floor(ut * (1 / ps)).astype(np.int32) + m_half
@@ -576,7 +587,7 @@ def rasterise(
         ],
         axis=0,
     )
-    ribbon = 0.3 * np.exp(-((road_dist / 0.1) ** 2)) * np.minimum(1, 3 * d_plot[live])
+    ribbon = 0.3 * P.exp(-((road_dist / 0.1) ** 2)) * np.minimum(1, 3 * d_plot[live])
     prob = np.zeros(side * side)
     prob[live] = np.minimum(0.95 * (d_plot[live] / 0.6) ** 2, 0.95) + ribbon
     blocked = np.isin(label[qy, qx], (R.WATER, R.SEA, R.BEACH, R.FOREST))
@@ -609,7 +620,7 @@ def rasterise(
     material = np.where(farm, (crop + R.M_CROP).astype(np.uint8), to_mat[label])
     period = max(2.2 / cell_px, 0.04)
     row_amp = np.array([0.0, 0.07, 0.06, 0.11, 0.05, 0.08, 0.06, 0.09], np.float32)
-    rows = np.sin(np.where(row_dir[fid], fu, fv) * (2 * math.pi / period))
+    rows = P.sin(np.where(row_dir[fid], fu, fv) * (2 * P.PI / period)).astype(np.float32)
     shade = np.where(farm, field_shade[fid] + row_amp[crop] * rows, np.float32(0))
     hw = max(0.012, 0.8 / cell_px)
     border = farm & ((fu < hw) | (fv < hw))

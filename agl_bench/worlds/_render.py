@@ -11,7 +11,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import ndimage
+
+from agl_bench.worlds import _portable as P
 
 # Land-use classes (values of ``Layers.label``).
 GRASS, FIELD, FOREST, URBAN, WATER, SEA, BEACH, ROAD = range(8)
@@ -187,12 +188,12 @@ def render(
     shade = layers.shade + 0.12 * (grain - 0.5)
 
     # Tree canopies: blobs of about 2-3 % of a cell, brighter crowns with dark gaps.
-    canopy = ndimage.gaussian_filter(grain, sigma=max(0.7, 0.018 * cell_px), truncate=2.5)
+    canopy = P.gaussian_filter(grain, sigma=max(0.7, 0.018 * cell_px), truncate=2.5)
     canopy -= 0.5
     canopy *= np.float32(1.0 / (canopy[::4, ::4].std() + 1e-6))
     forest = label == FOREST
     tree_like = forest | (mat == M_HEDGE)
-    shade += np.where(tree_like, 0.22 * np.tanh(1.5 * canopy), np.float32(0))
+    shade += np.where(tree_like, 0.22 * P.tanh(1.5 * canopy).astype(np.float32), np.float32(0))
 
     # Shadows cast toward the south-east by trees and buildings.
     sh = max(1, round(0.02 * cell_px))
@@ -203,8 +204,8 @@ def render(
     # Water: darker with depth, faint ripples, surf along the shore.
     sea = label == SEA
     wet = sea | (label == WATER)
-    c = (np.arange(n, dtype=np.float32) + 0.5) * np.float32(2 * math.pi / max(2.5, 0.05 * cell_px))
-    ripple = np.sin(c[None, :] * 0.8 + c[:, None] * 0.6 + canopy)
+    c = (np.arange(n, dtype=np.float32) + 0.5) * np.float32(2 * P.PI / max(2.5, 0.05 * cell_px))
+    ripple = P.sin(c[None, :] * 0.8 + c[:, None] * 0.6 + canopy).astype(np.float32)
     shade += np.where(wet, 0.035 * ripple - 0.32 * layers.water_depth, np.float32(0))
     shade += np.float32(0.45) * (sea & (layers.water_depth < 0.04))
 
@@ -248,7 +249,7 @@ def landmark_frame(
     y0, y1 = max(0, int((lm.y - r) * cell_px)), min(n, math.ceil((lm.y + r) * cell_px))
     lx = ((np.arange(x0, x1, dtype=np.float32) + 0.5) / cell_px - lm.x)[None, :]
     ly = ((np.arange(y0, y1, dtype=np.float32) + 0.5) / cell_px - lm.y)[:, None]
-    c, s = math.cos(lm.angle), math.sin(lm.angle)
+    s, c = P.sincos(lm.angle)
     a = lx * c + ly * s
     b = ly * c - lx * s
     return (slice(y0, y1), slice(x0, x1)), a, b
@@ -256,8 +257,8 @@ def landmark_frame(
 
 def pond_mask(lm: Landmark, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Boolean footprint of a pond landmark in its local frame."""
-    theta = np.arctan2(b, a)
-    return np.hypot(a, b * 1.3) < lm.size * (1.0 + 0.12 * np.sin(3 * theta + lm.size * 40))
+    theta = P.atan2(b, a)
+    return P.hypot(a, b * 1.3) < lm.size * (1.0 + 0.12 * P.sin(3 * theta + lm.size * 40))
 
 
 def _box(a: np.ndarray, b: np.ndarray, ha: float, hb: float) -> np.ndarray:
@@ -280,7 +281,7 @@ def _draw_landmark(img: np.ndarray, lm: Landmark, cell_px: int, pal: np.ndarray)
     if win.size == 0:
         return
     line = max(0.006, 0.55 / cell_px)  # thinnest visible line, in cell units
-    rho = np.hypot(a, b)
+    rho = P.hypot(a, b)
     k = lm.kind
     if k == "pond":
         mask = pond_mask(lm, a, b)
@@ -299,7 +300,7 @@ def _draw_landmark(img: np.ndarray, lm: Landmark, cell_px: int, pal: np.ndarray)
         _paint(win, _box(a + 0.105, b, 0.025, 0.025), (0.62, 0.60, 0.56))
     elif k == "sports pitch":
         field = _box(a, b, 0.16, 0.10)
-        stripes = np.sin(a * (math.pi / 0.02)) > 0
+        stripes = P.sin(a * (P.PI / 0.02)) > 0
         _paint(win, field, (0.30, 0.60, 0.26))
         _paint(win, field & stripes, (0.35, 0.67, 0.30))
         white = (field & ~_box(a, b, 0.16 - line, 0.10 - line)) | (field & (np.abs(a) < line / 2))
@@ -307,7 +308,7 @@ def _draw_landmark(img: np.ndarray, lm: Landmark, cell_px: int, pal: np.ndarray)
         _paint(win, white, (0.95, 0.95, 0.92))
     elif k == "quarry":
         r = lm.size
-        pit = rho < r * (1 + 0.08 * np.sin(5 * np.arctan2(b, a)))
+        pit = rho < r * (1 + 0.08 * P.sin(5 * P.atan2(b, a)))
         terraces = 0.72 + 0.28 * ((rho / r * 4.0) % 1.0)
         _paint(win, pit, np.float32(0.72) * np.array((0.86, 0.80, 0.70), np.float32))
         win[pit] *= terraces[pit][:, None]
@@ -327,19 +328,19 @@ def _draw_landmark(img: np.ndarray, lm: Landmark, cell_px: int, pal: np.ndarray)
         sp = 0.04
         da, db = (a + 1) % sp - sp / 2, (b + 1) % sp - sp / 2
         _paint(win, area, (0.58, 0.62, 0.36))
-        _paint(win, area & (np.hypot(da, db) < 0.013), (0.18, 0.36, 0.14))
+        _paint(win, area & (P.hypot(da, db) < 0.013), (0.18, 0.36, 0.14))
     elif k == "car park":
         area = _box(a, b, 0.12, 0.085)
         _paint(win, area, (0.30, 0.30, 0.31))
         stalls = area & (((a + 1) / 0.025) % 1.0 < 0.22) & (np.abs(np.abs(b) - 0.045) < 0.03)
         _paint(win, stalls, (0.90, 0.90, 0.86))
         cars = area & (((a + 1) / 0.025) % 1.0 > 0.4) & (np.abs(np.abs(b) - 0.045) < 0.022)
-        cars &= np.sin(a * 211.0 + b * 37.0) > 0.2
+        cars &= P.sin(a * 211.0 + b * 37.0) > 0.2
         _paint(win, cars, (0.70, 0.18, 0.16))
     elif k == "silos":
         for off in (-0.075, 0.0, 0.075):
-            d = np.hypot(a - off, b)
-            _paint(win, np.hypot(a - off - 0.012, b - 0.012) < 0.036, (0.2, 0.2, 0.2), 0.4)
+            d = P.hypot(a - off, b)
+            _paint(win, P.hypot(a - off - 0.012, b - 0.012) < 0.036, (0.2, 0.2, 0.2), 0.4)
             _paint(win, d < 0.035, (0.82, 0.83, 0.84))
             _paint(win, d < 0.012, (0.62, 0.63, 0.64))
     elif k == "farmstead":
@@ -363,7 +364,7 @@ def _draw_landmark(img: np.ndarray, lm: Landmark, cell_px: int, pal: np.ndarray)
         _paint(win, deck & (((a + 1) / 0.012) % 1.0 < 0.25), (0.40, 0.30, 0.20))
         _paint(win, (a > lm.size - 0.05) & (a < lm.size) & (np.abs(b) < 0.05), (0.52, 0.40, 0.27))
     elif k == "clearing":
-        clear = rho < lm.size * (1 + 0.1 * np.sin(4 * np.arctan2(b, a) + 1.0))
+        clear = rho < lm.size * (1 + 0.1 * P.sin(4 * P.atan2(b, a) + 1.0))
         _paint(win, clear, pal[M_GRASS] * 1.2)
         _paint(win, _box(a - 0.03, b, 0.03, 0.02), (0.50, 0.30, 0.22))
     elif k == "market square":
@@ -430,7 +431,7 @@ def place_landmarks(
             x, y = cx + t0 * sdx, cy + t0 * sdy
             if int(x) != col or int(y) != row or sample(x, y, label) == WATER:
                 continue
-            out.append(Landmark(kind, x, y, math.atan2(sdy, sdx), float(rng.uniform(0.22, 0.3))))
+            out.append(Landmark(kind, x, y, P.atan2(sdy, sdx), float(rng.uniform(0.22, 0.3))))
             used.add(k)
 
     counts: dict[str, int] = {}
@@ -470,7 +471,7 @@ def place_landmarks(
 
     # Every town gets a church in one of the cells closest to its centre.
     by_distance = sorted(
-        range(g * g), key=lambda k: math.hypot(k % g + 0.5 - tx, k // g + 0.5 - ty)
+        range(g * g), key=lambda k: P.hypot(k % g + 0.5 - tx, k // g + 0.5 - ty)
     )
     for k in [k for k in by_distance if k not in used][:4]:
         if attempt(k, "church"):

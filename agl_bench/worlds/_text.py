@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from agl_bench.worlds import _portable as P
+
 _COMPASS: tuple[str, ...] = (
     "east",
     "north-east",
@@ -22,7 +24,7 @@ _COMPASS: tuple[str, ...] = (
 
 def compass(dx: float, dy: float) -> str:
     """8-way compass name of a displacement (``dx`` east, ``dy`` south)."""
-    sector = round(math.degrees(math.atan2(-dy, dx)) / 45.0) % 8
+    sector = round(math.degrees(P.atan2(-dy, dx)) / 45.0) % 8
     return _COMPASS[sector]
 
 

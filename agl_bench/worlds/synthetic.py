@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from agl_bench.worlds import _layout as L
+from agl_bench.worlds import _portable as P
 from agl_bench.worlds import _render as R
 from agl_bench.worlds._text import compass, describe_cell, line_direction, sector
 
@@ -67,7 +68,6 @@ class _CellStats:
 
     def __init__(self, g: int, cell_px: int) -> None:
         self.g, self.cell_px = g, cell_px
-        self.loc = (np.arange(cell_px) + 0.5) / cell_px
         idx = (np.arange(g * cell_px) // cell_px).astype(np.int32)
         self.cid = idx[:, None] * g + idx[None, :]
 
@@ -94,11 +94,13 @@ class _CellStats:
         """Per-cell mean position (fractions of the cell, x east / y south) of ``mask``."""
         g, c = self.g, self.cell_px
         m = mask.reshape(g, c, g, c)
-        along_x = m.sum(axis=1, dtype=np.float64)
-        along_y = m.sum(axis=3, dtype=np.float64)
+        along_x = m.sum(axis=1, dtype=np.int64)
+        along_y = m.sum(axis=3, dtype=np.int64)
         cnt = np.maximum(along_x.sum(axis=2), 1)
-        fx = (along_x @ self.loc) / cnt
-        fy = (along_y * self.loc[:, None]).sum(axis=1) / cnt
+        # Integer moments (sum of count * (2i + 1)), exact in any order: no float product.
+        odd = 2 * np.arange(c, dtype=np.int64) + 1
+        fx = (along_x * odd).sum(axis=2) / (2.0 * c * cnt)
+        fy = (along_y * odd[:, None]).sum(axis=1) / (2.0 * c * cnt)
         return fx.ravel(), fy.ravel()
 
 
@@ -112,15 +114,14 @@ def _curve_cells(curve: L.Curve, sea: np.ndarray, g: int, cell_px: int) -> list[
     ]
     k = (y[dry].astype(np.int64)) * g + x[dry].astype(np.int64)
     cnt = np.bincount(k, minlength=g * g)
-    mean = 0.5 * np.arctan2(
-        np.bincount(k, np.sin(2 * ang[dry]), g * g), np.bincount(k, np.cos(2 * ang[dry]), g * g)
-    )
+    sin2, cos2 = P.sincos(2 * ang[dry])
+    mean = 0.5 * np.asarray(P.atan2(np.bincount(k, sin2, g * g), np.bincount(k, cos2, g * g)))
     return [float(mean[i]) if cnt[i] * 0.01 >= 0.3 else None for i in range(g * g)]
 
 
 def _position(fx: float, fy: float) -> str:
     dx, dy = fx - 0.5, fy - 0.5
-    return compass(dx, dy) if math.hypot(dx, dy) > 0.08 else "centre"
+    return compass(dx, dy) if P.hypot(dx, dy) > 0.08 else "centre"
 
 
 def _cell_semantics(
@@ -174,7 +175,7 @@ def _cell_semantics(
         sea_side = None
         if frac[k, R.SEA] > 0.02:
             fx, fy = centroid(R.SEA, k)
-            far = math.hypot(fx - 0.5, fy - 0.5) > 0.05 and frac[k, R.SEA] < 0.97
+            far = P.hypot(fx - 0.5, fy - 0.5) > 0.05 and frac[k, R.SEA] < 0.97
             sea_side = compass(fx - 0.5, fy - 0.5) if far else geo.coast_side
         dx, dy = tx - (col + 0.5), ty - (row + 0.5)
         here = int(tx) == col and int(ty) == row
@@ -189,7 +190,7 @@ def _cell_semantics(
                 "secondary_position": None if sec is None else _position(*centroid(sec, k)),
                 "building_fraction": _r3(roof[k]),
                 "town_density": _r3(dens[k]),
-                "distance_to_town_centre": _r3(math.hypot(dx, dy)),
+                "distance_to_town_centre": _r3(P.hypot(dx, dy)),
                 "direction_to_town_centre": "here" if here else compass(dx, dy),
                 "crops": [
                     R.CROP_NAMES[i]
