@@ -48,9 +48,13 @@ def pick_device(device: str | None) -> Any:
     return dev
 
 
-def compute_dtype(device: Any, half: bool) -> Any:
+def compute_dtype(device: Any, half: bool, exact: bool = False) -> Any:
+    """float16 with ``half``; else float64 with ``exact`` (vectors that round to the same float16
+    on every CPU, thread count and batch: docs/protocol.md, "Reproducibility"), else float32."""
     torch = torch_module()
-    return torch.float16 if half else torch.float32
+    if half:
+        return torch.float16
+    return torch.float64 if exact else torch.float32
 
 
 def images_to_tensor(
@@ -69,12 +73,14 @@ def images_to_tensor(
     if not arr.flags.writeable:  # read-only cells and memory maps: torch wants writable memory
         arr = arr.copy()
     x = torch.from_numpy(arr).to(device)
-    x = x.permute(0, 3, 1, 2).float().div_(255.0)
+    # float64 throughout for a float64 model: resizing sums products, which SIMD kernels may fuse.
+    work = torch.float64 if dtype == torch.float64 else torch.float32
+    x = x.permute(0, 3, 1, 2).to(work).div_(255.0)
     if tuple(x.shape[-2:]) != tuple(size):
         x = F.interpolate(x, size=tuple(size), mode="bicubic", align_corners=False, antialias=True)
         x = x.clamp_(0.0, 1.0)
-    m = torch.tensor(mean, device=device).view(1, 3, 1, 1)
-    s = torch.tensor(std, device=device).view(1, 3, 1, 1)
+    m = torch.tensor(mean, device=device, dtype=work).view(1, 3, 1, 1)
+    s = torch.tensor(std, device=device, dtype=work).view(1, 3, 1, 1)
     return ((x - m) / s).to(dtype)
 
 
@@ -86,7 +92,9 @@ def batched(fn: Callable[[Any], Any], items: Any, n: int, batch_size: int, dim: 
     out = []
     with torch.inference_mode():
         for start in range(0, n, batch_size):
-            z = fn(items[start : start + batch_size]).float()
+            z = fn(items[start : start + batch_size])
+            if z.dtype != torch.float64:  # float64 stays so until the rows are unit vectors
+                z = z.float()
             z = torch.nn.functional.normalize(z, dim=-1)
             out.append(z.cpu().numpy())
     return np.concatenate(out).astype(np.float32, copy=False)
