@@ -2,9 +2,9 @@
 
 Manifests are kept under ``$AGL_BENCH_HOME/manifests`` (default ``~/.agl-bench/manifests``).
 ``--manifest`` accepts a folder, a ``manifest.json``, or a manifest id such as
-``synthetic-5x5-v1``. With no ``--manifest``, commands use the embedded synthetic world for the
+``synthetic-5x5-v2``. With no ``--manifest``, commands use the embedded synthetic world for the
 grid (and track) asked for, and build it on first use; so do the default ids
-(``synthetic-5x5-v1``, ``synthetic-10x10-v1``, ``synthetic-search-8x8-v1``, any square grid).
+(``synthetic-5x5-v2``, ``synthetic-10x10-v2``, ``synthetic-search-8x8-v2``, any square grid).
 """
 
 from __future__ import annotations
@@ -33,7 +33,9 @@ DATASETS.add("xbd", "agl_bench.dataset_builders.xbd:XbdBuilder", "xBD pre/post-d
 DATASETS.add("mmgag", "agl_bench.dataset_builders.mmgag:MmgagBuilder", "MM-GAG ground/text/aerial")
 
 DEFAULT_DATASET = "synthetic"
-SYNTHETIC_VERSION = 1
+#: Version of the default synthetic manifests. 2: the world's bytes are the same on every CPU
+#: (``agl_bench.worlds._portable``); version 1's depended on the SIMD kernels of the machine.
+SYNTHETIC_VERSION = 2
 
 
 def data_home() -> Path:
@@ -129,7 +131,7 @@ def resolve_manifest(
         if candidate.exists():
             return load_manifest(candidate)
         # The default synthetic manifests (any square grid, any track) are built on first use,
-        # by id: synthetic-5x5-v1 (paper), synthetic-search-8x8-v1 (search).
+        # by id: synthetic-5x5-v2 (paper), synthetic-search-8x8-v2 (search).
         others = "|".join(re.escape(t) for t in sorted(TRACKS) if t != PAPER.name)
         match = re.fullmatch(
             rf"{DEFAULT_DATASET}-(?:(?P<track>{others})-)?(?P<n>\d+)x(?P=n)-v{SYNTHETIC_VERSION}",
@@ -142,11 +144,25 @@ def resolve_manifest(
             manifest = load_manifest(path)
             warn_if_stale(manifest)
             return manifest
+    raise no_manifest(spec)
+
+
+def no_manifest(spec: str) -> ManifestError:
+    """The error for a ``--manifest`` that names nothing: what is built, and what to do."""
     root = manifests_dir()
     built = sorted(p.parent.name for p in root.glob("*/manifest.json")) if root.exists() else []
-    raise ManifestError(
+    hint = "build one with `agl-bench build`"
+    old = re.fullmatch(rf"({DEFAULT_DATASET}-(?:[a-z]+-)?(\d+)x\2)-v1", spec)
+    if old and SYNTHETIC_VERSION > 1:
+        hint = (
+            f"{spec} was the default world of agl-bench releases before manifest version "
+            f"{SYNTHETIC_VERSION}, whose bytes depended on the CPU that built it; this release "
+            f"builds {old.group(1)}-v{SYNTHETIC_VERSION} (the same world up to a few pixels, the same "
+            f"bytes on every CPU): use that id"
+        )
+    return ManifestError(
         f"no manifest at {spec!r}: not a folder, and no manifest of that id in {root} "
-        f"(built: {', '.join(built) or 'none yet'}); build one with `agl-bench build`"
+        f"(built: {', '.join(built) or 'none yet'}); {hint}"
     )
 
 
@@ -161,9 +177,4 @@ def locate_manifest(spec: str) -> Path:
         candidate = manifests_dir() / spec
         if candidate.exists():
             return candidate
-    root = manifests_dir()
-    built = sorted(p.parent.name for p in root.glob("*/manifest.json")) if root.exists() else []
-    raise ManifestError(
-        f"no manifest at {spec!r}: not a folder, and no manifest of that id in {root} "
-        f"(built: {', '.join(built) or 'none yet'}); build one with `agl-bench build`"
-    )
+    raise no_manifest(spec)

@@ -79,10 +79,13 @@ class DatasetBuilder(Protocol):
     def build(self, root: str | os.PathLike[str], progress: bool = True) -> tuple[Path, bool]: ...
 
 
-def add_common_arguments(parser: argparse.ArgumentParser) -> None:
-    """Flags every builder shares: ``--out``, ``--version``, ``--protocol-seed``, ``--quiet``."""
+def add_common_arguments(parser: argparse.ArgumentParser, version: int = 1) -> None:
+    """Flags every builder shares: ``--out``, ``--version`` (default ``version``),
+    ``--protocol-seed``, ``--quiet``."""
     parser.add_argument("--out", help="folder that will hold the manifest (default: the data home)")
-    parser.add_argument("--version", type=int, default=1, help="manifest version (default 1)")
+    parser.add_argument(
+        "--version", type=int, default=version, help=f"manifest version (default {version})"
+    )
     parser.add_argument("--protocol-seed", type=int, default=0, help="episode seed (default 0)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 

@@ -8,9 +8,9 @@ Tracks (``docs/protocol.md``, "Tracks"):
 
 * ``paper`` (default): world v1; 300 / 50 / 50 areas for train / val / test on 5 x 5
   (100 / 50 / 50 on 10 x 10); K = 5 episodes per area and C; on 5 x 5 the distance set is 4..8,
-  on 10 x 10 it is 12..16. Id ``synthetic-5x5-v1``.
+  on 10 x 10 it is 12..16. Id ``synthetic-5x5-v2``.
 * ``search``: world v2, 8 x 8; 400 / 100 / 500 areas; K = 5 episodes per area, ordered pairs of
-  distinct cells uniform; the distance set is every C (1..14). Id ``synthetic-search-8x8-v1``.
+  distinct cells uniform; the distance set is every C (1..14). Id ``synthetic-search-8x8-v2``.
 
 Cells of 64 px, protocol seed 0.
 """
@@ -33,6 +33,7 @@ from tqdm import tqdm
 from agl_bench import __version__
 from agl_bench.dataset_builders._run import already_built, build_lock
 from agl_bench.dataset_builders.base import GOMAA_GEO_BIBTEX, add_common_arguments
+from agl_bench.datasets import SYNTHETIC_VERSION
 from agl_bench.episodes import DEFAULT_K, DEFAULT_PROTOCOL_SEED, draw_track_episodes, stream
 from agl_bench.errors import AglError, unknown
 from agl_bench.manifest import ManifestWriter
@@ -100,7 +101,7 @@ class SyntheticBuilder:
     world_seed: int = 0
     protocol_seed: int = DEFAULT_PROTOCOL_SEED
     k: int = DEFAULT_K
-    version: int = 1
+    version: int = SYNTHETIC_VERSION
     workers: int = field(default_factory=lambda: min(4, os.cpu_count() or 1))
     track: str = PAPER.name
     world: str = ""  # "": the track's world
@@ -116,7 +117,7 @@ class SyntheticBuilder:
     examples: ClassVar[tuple[str, ...]] = (
         "agl-bench build synthetic",
         "agl-bench build synthetic --grid 10",
-        "agl-bench build synthetic --track search          # synthetic-search-8x8-v1",
+        "agl-bench build synthetic --track search          # synthetic-search-8x8-v2",
         "agl-bench build synthetic --areas 20,5,5 --out /tmp/manifests --version 2",
     )
 
@@ -148,7 +149,7 @@ class SyntheticBuilder:
         parser.add_argument(
             "--workers", type=int, default=None, help="processes (default: cores, at most 4)"
         )
-        add_common_arguments(parser)
+        add_common_arguments(parser, version=SYNTHETIC_VERSION)
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> SyntheticBuilder:

@@ -24,7 +24,7 @@ from agl_bench.leaderboard.schema import LEADERBOARD_SCHEMA_VERSION
 from agl_bench.leaderboard.submit import manifest_record
 from agl_bench.manifest import Manifest
 
-DEFAULT_MANIFESTS = ("synthetic-5x5-v1", "synthetic-10x10-v1", "synthetic-search-8x8-v1")
+DEFAULT_MANIFESTS = ("synthetic-5x5-v2", "synthetic-10x10-v2", "synthetic-search-8x8-v2")
 TITLE = "agl-bench leaderboard"
 
 

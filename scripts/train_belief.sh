@@ -1,14 +1,14 @@
 #!/usr/bin/env bash
 # Train the belief agent's likelihood for both tracks into the shipped checkpoint folders:
-# agents/checkpoints/belief (paper track, synthetic-5x5-v1) and agents/checkpoints/search/belief
-# (search track, synthetic-search-8x8-v1, planner beam 8). 3,000 gradient steps each, seed 0,
+# agents/checkpoints/belief (paper track, synthetic-5x5-v2) and agents/checkpoints/search/belief
+# (search track, synthetic-search-8x8-v2, planner beam 8). 3,000 gradient steps each, seed 0,
 # weights selected on val, then the temperature on val. About 6 minutes on 2 CPU cores.
 # Usage: bash scripts/train_belief.sh
 set -euo pipefail
 t() { echo "== $(date -u +%H:%M:%S) $*"; /usr/bin/env time -f "   %e s wall, %M KB peak" "$@"; }
-t agl-bench train --agent belief --manifest synthetic-5x5-v1 --steps 3000 --seed 0 \
+t agl-bench train --agent belief --manifest synthetic-5x5-v2 --steps 3000 --seed 0 \
     --out agents/checkpoints/belief --no-resume --quiet
-t agl-bench train --agent belief --manifest synthetic-search-8x8-v1 --steps 3000 --seed 0 \
+t agl-bench train --agent belief --manifest synthetic-search-8x8-v2 --steps 3000 --seed 0 \
     --out agents/checkpoints/search/belief --no-resume --quiet --options '{"beam": 8}'
 # Shipped folders keep the val history (last/progress.json), not the resumable optimiser state.
 find agents/checkpoints/belief agents/checkpoints/search/belief -name state.pt -delete

@@ -269,7 +269,7 @@ def test_a_paper_manifest_is_written_exactly_as_before_tracks(tmp_path: Path) ->
     builder = SyntheticBuilder(grid=5, n_train=2, n_val=1, n_test=2, cell_px=16, workers=1)
     path, _ = builder.build(tmp_path, progress=False)
     doc = json.loads((path / "manifest.json").read_text())
-    assert doc["id"] == "synthetic-5x5-v1" == path.name
+    assert doc["id"] == "synthetic-5x5-v2" == path.name
     assert doc["protocol"] == {"version": 1, "seed": 0, "k": 5, "distances": [4, 5, 6, 7, 8]}
     assert doc["builder"]["params"] == {
         "grid": 5,
@@ -301,7 +301,7 @@ def test_a_paper_manifest_is_written_exactly_as_before_tracks(tmp_path: Path) ->
 
 def test_a_search_manifest_records_its_track(search_manifest: Manifest) -> None:
     m = search_manifest
-    assert m.id == "synthetic-search-8x8-v1" == manifest_id("synthetic", Grid(8, 8), 1, "search")
+    assert m.id == "synthetic-search-8x8-v2" == manifest_id("synthetic", Grid(8, 8), 1, "search")
     assert m.track is SEARCH and m.doc["protocol"]["track"] == {"name": "search", "version": 1}
     assert m.distances == SEARCH.distances and m.grid == Grid(8, 8)
     params = m.doc["builder"]["params"]
@@ -344,8 +344,8 @@ def test_the_default_search_id_builds_on_first_use(
         )
 
     monkeypatch.setattr(datasets, "default_builder", tiny)
-    m = datasets.resolve_manifest("synthetic-search-8x8-v1", quiet=True)
-    assert m.id == "synthetic-search-8x8-v1" and m.track is SEARCH
+    m = datasets.resolve_manifest("synthetic-search-8x8-v2", quiet=True)
+    assert m.id == "synthetic-search-8x8-v2" and m.track is SEARCH
     assert datasets.resolve_manifest(None, quiet=True, track=SEARCH).path == m.path
     code = main(
         [

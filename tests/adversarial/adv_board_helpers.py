@@ -28,7 +28,7 @@ from agl_bench.manifest import Manifest, load_manifest
 from agl_bench.runner import run_agent
 
 #: A tiny paper-track manifest (5 x 5, B = 10, four test areas); version 7 keeps its id apart from
-#: the shipped synthetic-5x5-v1 and the other test manifests.
+#: the shipped synthetic-5x5-v2 and the other test manifests.
 TINY: dict[str, Any] = {
     "grid": 5,
     "n_train": 1,

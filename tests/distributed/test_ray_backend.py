@@ -167,7 +167,7 @@ def test_an_unreachable_address_fails_at_once_naming_it(tmp_path: Path, _data_ho
     # A fresh process: in this one Ray is already initialised (and would be used as it is).
     command = [sys.executable, "-m", "agl_bench.cli", "run", "--agent", "random"]
     command += ["--backend", "ray", "--address", "127.0.0.1:1", "--quiet"]
-    command += ["--out", str(tmp_path / "r.json"), "--manifest", "synthetic-5x5-v1"]
+    command += ["--out", str(tmp_path / "r.json"), "--manifest", "synthetic-5x5-v2"]
     proc = subprocess.run(  # --manifest is not built yet: the address fails first
         command,
         capture_output=True,

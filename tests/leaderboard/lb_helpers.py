@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-#: Version 3 keeps the tiny test manifest's id apart from the shipped synthetic-5x5-v1.
+#: Version 3 keeps the tiny test manifest's id apart from the shipped synthetic-5x5-v2.
 TINY: dict[str, Any] = {
     "grid": 5,
     "n_train": 1,
