@@ -353,7 +353,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         print(f"{args.results}: {report.summary()}")
         return 0
     print(f"agl-bench reproduce: {args.results}: {report.summary()}", file=sys.stderr)
-    return 1
+    return 3 if report.consistent else 1
 
 
 def _load_run(path: str, manifest_spec: str | None) -> tuple[dict[str, Any], Any]:
@@ -884,7 +884,9 @@ def build_parser() -> argparse.ArgumentParser:
         sub,
         "reproduce",
         "re-run the agent of a results file under its recorded protocol and compare every "
-        "per-episode record (exit 0 only when all are identical)",
+        "per-episode record (exit 0 when all are identical; 3 when they differ but the "
+        "re-run's SR lies inside the file's 95%% interval, as learned agents' records may on "
+        "another machine; 1 otherwise)",
         [
             "agl-bench reproduce results.json",
             "agl-bench reproduce results.json --manifest ~/manifests/synthetic-5x5-v2",

@@ -14,6 +14,12 @@ modality, trials, seeds and evaluator. :func:`reproduce`
 
 The comparison is exact (JSON values, so ``true`` is not ``1``). It proves that this code and
 this agent produce these records; it needs a deterministic evaluator, not a particular one.
+
+When records differ, the report also says how many episode outcomes and paths agree, whether the
+re-run's mean SR lies inside the results file's 95 % interval (then the verdict is "consistent,
+not identical", exit status 3 of ``agl-bench reproduce``), and where the two runs' floats came
+from different kernels, thread counts or torch versions (``provenance.numerics``): what honest
+runs of a learned agent do on another machine (docs/protocol.md, "Reproducibility").
 """
 
 from __future__ import annotations
@@ -91,6 +97,18 @@ class ReproduceReport:
         difference: The first difference in ``(trial, episode_id)`` order; None when identical.
         notes: Things worth knowing that do not decide the outcome (e.g. another agl-bench).
         rerun: The re-run's results document.
+        n_same_outcome: Records (in both) whose success is the same.
+        n_same_path: Records (in both) whose path is the same.
+        stated_sr: The results file's mean SR (``metrics.sr``).
+        rerun_sr: The re-run's.
+        stated_interval: The results file's 95 % interval of the mean SR (``sr_ci_low``,
+            ``sr_ci_high``), or None.
+        numerics: What the floats depended on, where the run and the re-run differ:
+            ``{key: (the run's, the re-run's)}`` from ``provenance.numerics``.
+        same_episodes: Both sides hold the same ``(trial, episode_id)`` records, once each.
+        float_agent: The agent is a learned one (it loads a checkpoint): its records may depend
+            on kernels and thread counts; an agent that does not is expected to give identical
+            records on every machine, so a difference is never "consistent" for it.
     """
 
     agent: str
@@ -100,20 +118,59 @@ class ReproduceReport:
     difference: Difference | None
     notes: tuple[str, ...] = ()
     rerun: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+    n_same_outcome: int = 0
+    n_same_path: int = 0
+    stated_sr: float | None = None
+    rerun_sr: float | None = None
+    stated_interval: tuple[float, float] | None = None
+    numerics: dict[str, tuple[Any, Any]] = field(default_factory=dict)
+    same_episodes: bool = False
+    float_agent: bool = False
 
     @property
     def ok(self) -> bool:
         """True when every record of the re-run is identical to the results file's."""
         return self.difference is None
 
+    @property
+    def consistent(self) -> bool:
+        """Not identical, but the same episodes with the re-run's mean SR inside the results
+        file's interval: what honest runs of a learned agent give on another machine, thread
+        count or kernel level (docs/protocol.md, "Reproducibility")."""
+        if self.ok or not self.same_episodes or not self.float_agent or not self.numerics:
+            return False
+        if self.stated_interval is None or self.rerun_sr is None:
+            return False
+        low, high = self.stated_interval
+        return low <= self.rerun_sr <= high
+
     def summary(self) -> str:
         if self.ok:
             return f"reproduced: {self.n_records} records identical"
         total = max(self.n_records, self.n_rerun)
+        where = (
+            "; the floats here differ from the run's in "
+            + ", ".join(f"{k} ({a} there, {b} here)" for k, a, b in self._numerics_rows())
+            if self.numerics
+            else ""
+        )
+        if self.consistent:
+            assert self.stated_interval is not None and self.rerun_sr is not None
+            low, high = self.stated_interval
+            return (
+                f"consistent, not identical: SR {self.rerun_sr:.4f} here, "
+                f"{self.stated_sr:.4f} stated, inside its 95% interval [{low:.4f}, {high:.4f}]; "
+                f"{self.n_same_outcome} of {total} episode outcomes and {self.n_same_path} paths "
+                f"identical{where}; first difference: {self.difference}"
+            )
         return (
-            f"not reproduced: {self.n_differing} of {total} records differ; first difference: "
+            f"not reproduced: {self.n_differing} of {total} records differ "
+            f"({self.n_same_outcome} outcomes identical){where}; first difference: "
             f"{self.difference}"
         )
+
+    def _numerics_rows(self) -> list[tuple[str, Any, Any]]:
+        return [(k, a, b) for k, (a, b) in sorted(self.numerics.items())]
 
 
 # -- the checks before the re-run -----------------------------------------------------------------
@@ -320,6 +377,55 @@ def _record_difference(
     return None
 
 
+def agreement(stated: Sequence[Any], rerun: Sequence[Any]) -> tuple[int, int, bool]:
+    """``(same success, same path, same episodes)``: records of both sides, matched by
+    ``(trial, episode_id)``, that agree on the outcome and on the whole path, and whether both
+    sides hold the same records once each."""
+    mine, twice = _keyed(stated, "the results file's")
+    theirs, again = _keyed(json.loads(canonical_json(list(rerun))), "the re-run's")
+    both = set(mine) & set(theirs)
+    outcome = sum(mine[k].get("success") == theirs[k].get("success") for k in both)
+    path = sum(
+        canonical_json(mine[k].get("path")) == canonical_json(theirs[k].get("path")) for k in both
+    )
+    same = set(mine) == set(theirs) and twice is None and again is None
+    return outcome, path, same and len(stated) == len(rerun)
+
+
+def _flatten(block: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(block, dict):
+        return {}
+    out: dict[str, Any] = {}
+    for k, v in block.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def numerics_differences(stated: Any, here: Any) -> dict[str, tuple[Any, Any]]:
+    """The keys of two ``provenance.numerics`` blocks whose values differ (nested keys dotted);
+    empty when the results file records none (written before agl-bench recorded them)."""
+    if not isinstance(stated, dict):
+        return {}
+    a, b = _flatten(stated), _flatten(here)
+    return {k: (a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)}
+
+
+def _sr_and_interval(doc: dict[str, Any]) -> tuple[float | None, tuple[float, float] | None]:
+    metrics = doc.get("metrics")
+    if not isinstance(metrics, dict):
+        return None, None
+    sr, low, high = metrics.get("sr"), metrics.get("sr_ci_low"), metrics.get("sr_ci_high")
+    number = (int, float)
+    if not isinstance(sr, number) or isinstance(sr, bool):
+        return None, None
+    if isinstance(low, number) and isinstance(high, number) and low <= high:
+        return float(sr), (float(low), float(high))
+    return float(sr), None
+
+
 def compare_records(stated: Sequence[Any], rerun: Sequence[Any]) -> tuple[Difference | None, int]:
     """``(first difference, records that differ)``, in ``(trial, episode_id)`` order."""
     mine, twice = _keyed(stated, "the results file's")
@@ -381,6 +487,9 @@ def reproduce(
     check_checkpoint(agent_doc, agent, where)
     rerun = run_agent(agent, m, progress=progress, agent_kwargs=kwargs, **settings)
     difference, n_differing = compare_records(records, rerun["episodes"])
+    same_outcome, same_path, same_episodes = agreement(records, rerun["episodes"])
+    stated_sr, interval = _sr_and_interval(doc)
+    rerun_sr, _ = _sr_and_interval(dict(rerun))
     notes: list[str] = []
     prov = doc.get("provenance") if isinstance(doc.get("provenance"), dict) else {}
     stated_version = (prov or {}).get("agl_bench_version")
@@ -394,4 +503,14 @@ def reproduce(
         difference=difference,
         notes=tuple(notes),
         rerun=dict(rerun),
+        n_same_outcome=same_outcome,
+        n_same_path=same_path,
+        stated_sr=stated_sr,
+        rerun_sr=rerun_sr,
+        stated_interval=interval,
+        same_episodes=same_episodes,
+        float_agent=loaded_checkpoint(agent)[0],
+        numerics=numerics_differences(
+            (prov or {}).get("numerics"), (rerun.get("provenance") or {}).get("numerics")
+        ),
     )

@@ -17,11 +17,14 @@ Top-level keys (``ResultsDoc``):
 * ``episodes``: one record per episode and trial (``episode_id``, ``distance``, ``success``,
   ``steps``, ``path``, ``trial``, ...).
 * ``provenance``: package version, git commit when known, python / numpy / gymnasium / torch
-  versions, platform, command, seeds, start time, duration.
+  versions, platform, ``numerics`` (processor, numpy SIMD level, torch threads and kernel level,
+  kernel-overriding variables: what a learned agent's floats depend on), command, seeds, start
+  time, duration.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
@@ -101,6 +104,58 @@ def git_commit() -> str | None:
     return commit if out.returncode == 0 and len(commit) == 40 else None
 
 
+#: Environment variables that change which kernels compute a float (recorded when set).
+KERNEL_VARIABLES = (
+    "NPY_DISABLE_CPU_FEATURES",
+    "NPY_ENABLE_CPU_FEATURES",
+    "ATEN_CPU_CAPABILITY",
+    "ONEDNN_MAX_CPU_ISA",
+    "OPENBLAS_CORETYPE",
+    "OMP_NUM_THREADS",
+)
+
+
+def _cpu_model() -> str | None:
+    """The processor's model name (Linux ``/proc/cpuinfo``; else ``platform.processor()``)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as handle:
+            for line in handle:
+                if line.lower().startswith(("model name", "hardware", "cpu model")):
+                    return line.split(":", 1)[1].strip()[:200] or None
+    except OSError:
+        pass
+    return platform.processor()[:200] or None
+
+
+def numerics() -> dict[str, Any]:
+    """What a learned agent's floats depend on besides its inputs (docs/protocol.md,
+    "Reproducibility"): the processor, numpy's SIMD level, torch's version, thread count and
+    kernel level (only when torch is already imported: a numpy agent's run stays light), and
+    the variables that override them."""
+    out: dict[str, Any] = {"machine": platform.machine(), "cpu": _cpu_model(), "numpy_simd": None}
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as features
+
+        on = [
+            k for k in ("X86_V2", "X86_V3", "X86_V4", "ASIMD", "ASIMDHP", "SVE") if features.get(k)
+        ]
+        out["numpy_simd"] = on[-1] if on else "baseline"
+    except ImportError:  # pragma: no cover - another numpy layout
+        pass
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        with contextlib.suppress(AttributeError, RuntimeError):  # a torch without these
+            out["torch"] = {
+                "version": str(torch.__version__),
+                "threads": int(torch.get_num_threads()),
+                "cpu_capability": str(torch.backends.cpu.get_cpu_capability()),
+            }
+    env = {k: os.environ[k] for k in KERNEL_VARIABLES if k in os.environ}
+    if env:
+        out["environment"] = env
+    return out
+
+
 def provenance(started: str, duration_s: float, seeds: list[int]) -> dict[str, Any]:
     return {
         "agl_bench_version": __version__,
@@ -110,6 +165,7 @@ def provenance(started: str, duration_s: float, seeds: list[int]) -> dict[str, A
         "gymnasium": _version("gymnasium"),
         "torch": _version("torch"),
         "platform": platform.platform(),
+        "numerics": numerics(),
         "command": _command(),
         "seeds": seeds,
         "started": started,

@@ -262,3 +262,56 @@ def test_a_plugin_run_reproduces_and_names_its_distribution(
     assert refused.returncode == 1
     assert "agl-repro-plugin 0.3.1 is installed here" in refused.stderr
     assert "pip install 'agl-repro-plugin==0.4.0'" in refused.stderr
+
+
+# -- another machine: floats that differ ---------------------------------------------------------
+def _other_numerics(doc: Doc) -> Doc:
+    """As if the run had been made elsewhere: another thread count and kernel level, and one
+    record that took another path there."""
+    numerics = doc["provenance"]["numerics"]
+    numerics["torch"] = {"version": "0.0-elsewhere", "threads": 97, "cpu_capability": "AVX512"}
+    numerics["numpy_simd"] = "X86_V4"
+    rec = doc["episodes"][3]
+    rec["path"] = [*rec["path"], rec["path"][-1]]
+    return doc
+
+
+def test_results_record_what_their_floats_depend_on(genuine: Doc) -> None:
+    numerics = genuine["provenance"]["numerics"]
+    assert numerics["machine"] and numerics["numpy_simd"]
+    assert "cpu" in numerics
+
+
+def test_a_learned_agent_elsewhere_is_consistent_not_identical(
+    tmp_path: Path, manifest_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from agl_bench.manifest import load_manifest
+
+    doc = _other_numerics(dict(run_agent("ppo", load_manifest(manifest_path), trials=2)))
+    report = reproduce(doc, load_manifest(manifest_path))
+    assert not report.ok and report.consistent and report.float_agent
+    n = len(doc["episodes"])
+    assert report.n_same_outcome == n and report.n_same_path == n - 1
+    assert report.numerics["torch.threads"][0] == 97
+    summary = report.summary()
+    assert summary.startswith("consistent, not identical: SR ")
+    assert f"{n} of {n} episode outcomes and {n - 1} paths identical" in summary
+    assert "torch.threads (97 there" in summary and "numpy_simd (X86_V4 there" in summary
+    results = _write(tmp_path / "elsewhere.json", doc)
+    assert main(["reproduce", str(results), "--manifest", str(manifest_path), "--quiet"]) == 3
+    assert "consistent, not identical" in capsys.readouterr().err
+
+
+def test_an_agent_without_floats_is_never_merely_consistent(doc: Doc, manifest: Manifest) -> None:
+    report = reproduce(_other_numerics(doc), manifest)
+    assert not report.ok and not report.float_agent and not report.consistent
+    assert report.summary().startswith("not reproduced: 1 of ")
+
+
+def test_a_learned_agent_with_the_same_numerics_is_not_consistent(manifest_path: Path) -> None:
+    from agl_bench.manifest import load_manifest
+
+    doc = dict(run_agent("ppo", load_manifest(manifest_path), trials=2))
+    doc["episodes"][3]["path"] = [*doc["episodes"][3]["path"], 0]
+    report = reproduce(doc, load_manifest(manifest_path))
+    assert not report.consistent and report.summary().startswith("not reproduced")
