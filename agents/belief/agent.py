@@ -50,13 +50,15 @@ def likelihoods(model: Any, patches: np.ndarray, goals: np.ndarray) -> np.ndarra
     The network runs on fixed blocks of :data:`BLOCK` rows (the last one padded with zeros):
     a matrix product's rounding depends on how many rows it multiplies, and with blocks of one
     size an episode's numbers, hence its path, never depend on its batch (the batched evaluator,
-    its chunks, the gym loop's single row)."""
+    its chunks, the gym loop's single row). It computes in the network's precision (float64 for
+    a loaded checkpoint: the same numbers on every CPU)."""
     import torch
 
     m = len(patches)
     pad = (-m) % BLOCK
-    p = np.zeros((m + pad, patches.shape[1]), dtype=np.float32)
-    g = np.zeros((m + pad, goals.shape[1]), dtype=np.float32)
+    dtype = np.float64 if next(model.parameters()).dtype == torch.float64 else np.float32
+    p = np.zeros((m + pad, patches.shape[1]), dtype=dtype)
+    g = np.zeros((m + pad, goals.shape[1]), dtype=dtype)
     p[:m], g[:m] = patches, goals
     out = []
     with torch.no_grad():
@@ -118,7 +120,10 @@ class BeliefAgent(LearnedAgent):
 
     @classmethod
     def build(cls, config: CheckpointConfig) -> Any:
-        return likelihood_network(config.embed_dim, config.model)
+        # Evaluated in float64: in float32 the beam's order, hence the path, followed the CPU's
+        # kernels (1,052 of 1,250 paper-track paths the same under oneDNN's SSE4.1 kernels);
+        # training keeps its in-memory float32 network.
+        return likelihood_network(config.embed_dim, config.model).double()
 
     def _model_settings(self) -> dict[str, Any]:
         return dict(self.ckpt_config.model) if self.uses_likelihood else {}
