@@ -61,26 +61,199 @@ def model_file(path: str | os.PathLike[str]) -> Path:
     return file
 
 
+#: Largest ``data`` (JSON) and ``policy.pth`` entries of a model zip read.
+MAX_DATA_BYTES = 16 << 20
+MAX_WEIGHTS_BYTES = 1 << 30
+#: The entries of a model zip's ``data`` that building the policy needs.
+NEEDED_DATA = ("policy_class", "observation_space", "action_space", "policy_kwargs")
+
+
+def _allowed_global(module: str, name: str) -> Any:
+    """The object a model zip's pickled entry may name, or None: stable-baselines3 /
+    sb3-contrib policy and feature-extractor classes, gymnasium spaces, torch activation and
+    optimiser classes, numpy's array, dtype and random-state constructors. Nothing that runs a
+    command, opens a file or imports an arbitrary module is on the list."""
+    import importlib
+
+    import gymnasium
+    import torch
+    from stable_baselines3.common.policies import BasePolicy
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+    numpy_data = {
+        ("numpy", "dtype"),
+        ("numpy", "ndarray"),
+        ("numpy._core.multiarray", "scalar"),
+        ("numpy.core.multiarray", "scalar"),
+        ("numpy._core.multiarray", "_reconstruct"),
+        ("numpy.core.multiarray", "_reconstruct"),
+        ("numpy._core.numeric", "_frombuffer"),
+        ("numpy.core.numeric", "_frombuffer"),
+        ("numpy.random._pickle", "__generator_ctor"),
+        ("numpy.random._pickle", "__bit_generator_ctor"),
+        ("numpy.random._pickle", "__randomstate_ctor"),
+        ("numpy.random._pcg64", "PCG64"),
+        ("numpy.random._mt19937", "MT19937"),
+        ("numpy.random.bit_generator", "__pyx_unpickle_SeedSequence"),
+        ("numpy.random.bit_generator", "SeedSequence"),
+        ("collections", "OrderedDict"),
+    }
+    if (module, name) in numpy_data:
+        return getattr(importlib.import_module(module), name)
+    roots = ("stable_baselines3.", "sb3_contrib.", "gymnasium.spaces.", "torch.nn.", "torch.optim.")
+    if not module.startswith(roots) or name.startswith("_"):
+        return None
+    obj = getattr(importlib.import_module(module), name, None)
+    if not isinstance(obj, type):
+        return None
+    bases = (
+        BasePolicy,
+        BaseFeaturesExtractor,
+        gymnasium.spaces.Space,
+        torch.nn.Module,
+        torch.optim.Optimizer,
+    )
+    return obj if issubclass(obj, bases) else None
+
+
+def _restricted_loads(raw: bytes, what: str) -> Any:
+    """Unpickle ``raw`` with :func:`_allowed_global` as the only way to reach code; anything else
+    it names is refused before it is imported or called."""
+    import io
+    import pickle
+
+    class Restricted(pickle.Unpickler):
+        def find_class(self, module: str, name: str) -> Any:
+            obj = _allowed_global(module, name)
+            if obj is None:
+                raise pickle.UnpicklingError(
+                    f"{what} names {module}.{name}, which a policy does not need"
+                )
+            return obj
+
+    return Restricted(io.BytesIO(raw)).load()
+
+
+def _data_entry(value: Any, key: str, file: Path) -> Any:
+    """One entry of a model zip's ``data``: plain JSON, or SB3's ``{":serialized:": base64
+    pickle}`` read by :func:`_restricted_loads`."""
+    import base64
+    import binascii
+    import pickle
+
+    if not (isinstance(value, dict) and ":serialized:" in value):
+        return value
+    try:
+        raw = base64.b64decode(str(value[":serialized:"]), validate=True)
+        return _restricted_loads(raw, f"its data entry {key!r}")
+    except (binascii.Error, pickle.UnpicklingError, EOFError, ValueError, TypeError) as exc:
+        raise AglError(
+            f"{file} is refused: {str(exc)[:200]}; nothing in it was run. A model zip needs "
+            f"only a policy class, the spaces and plain policy settings (a model saved with "
+            f"model.save from stable-baselines3 or sb3-contrib)"
+        ) from None
+
+
+def _zip_member(archive: Any, name: str, limit: int, file: Path) -> bytes:
+    try:
+        info = archive.getinfo(name)
+    except KeyError:
+        raise AglError(
+            f"{file} holds no {name!r} entry: it is not a model saved with model.save"
+        ) from None
+    if info.file_size > limit:
+        raise AglError(
+            f"{file}: its {name!r} entry unpacks to {info.file_size} bytes, more than the "
+            f"{limit} a policy may take; refused"
+        )
+    data: bytes = archive.read(name)
+    if len(data) > limit:  # a header that lies about the size
+        raise AglError(f"{file}: its {name!r} entry is larger than it says; refused")
+    return data
+
+
 def load_policy(path: str | os.PathLike[str]) -> Any:
     """The policy of a model saved with ``model.save(path)`` (any stable-baselines3 or
-    sb3-contrib algorithm; the algorithm itself is not needed to act), on the CPU."""
-    from stable_baselines3.common.save_util import load_from_zip_file
+    sb3-contrib algorithm; the algorithm itself is not needed to act), on the CPU.
+
+    Nothing in the zip can run code: stable-baselines3's own loader unpickles the zip's ``data``
+    entries, so it is not used. The policy's weights are read with ``torch.load(weights_only=True)``
+    (tensors only), and of ``data`` only the entries a policy needs are decoded, with an
+    unpickler that can reach nothing but policy, space, layer and numpy array classes
+    (:func:`_allowed_global`); a zip that names anything else is refused with the name.
+    """
+    import io
+    import json
+    import zipfile
+
+    import torch
 
     file = model_file(path)
     try:
-        data, params, _ = load_from_zip_file(file, device="cpu")
-    except Exception as exc:  # a zip that is not a model: say which file, not a traceback
+        with zipfile.ZipFile(file) as archive:
+            text = _zip_member(archive, "data", MAX_DATA_BYTES, file)
+            weights = _zip_member(archive, "policy.pth", MAX_WEIGHTS_BYTES, file)
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
         raise AglError(f"{file} is not a stable-baselines3 model zip ({exc})") from None
-    if not data or "policy_class" not in data or "policy" not in params:
+    try:
+        data = json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise AglError(f"{file}: its data entry is not JSON ({str(exc)[:120]})") from None
+    if not isinstance(data, dict) or "policy_class" not in data:
         raise AglError(f"{file} holds no policy (saved with model.save? it lacks policy_class)")
-    policy = data["policy_class"](
-        data["observation_space"],
-        data["action_space"],
-        lambda _: 0.0,
-        **(data.get("policy_kwargs") or {}),
-    )
-    policy.load_state_dict(params["policy"])
+    entries = {k: _data_entry(data.get(k), k, file) for k in NEEDED_DATA}
+    from stable_baselines3.common.policies import BasePolicy
+
+    policy_class = entries["policy_class"]
+    if not (isinstance(policy_class, type) and issubclass(policy_class, BasePolicy)):
+        raise AglError(f"{file}: its policy_class is not a stable-baselines3 policy class")
+    kwargs = entries["policy_kwargs"] or {}
+    if not isinstance(kwargs, dict):
+        raise AglError(f"{file}: its policy_kwargs is not a mapping")
+    try:
+        state = torch.load(io.BytesIO(weights), map_location="cpu", weights_only=True)
+    except Exception as exc:  # weights_only refuses anything but tensors: say so, no traceback
+        raise AglError(
+            f"{file}: its policy.pth is not plain tensors ({str(exc).splitlines()[0][:160]}); "
+            f"nothing in it was run"
+        ) from None
+    try:
+        policy = policy_class(
+            entries["observation_space"], entries["action_space"], lambda _: 0.0, **kwargs
+        )
+        policy.load_state_dict(state)
+    except Exception as exc:  # spaces, settings and weights that do not fit one another
+        raise AglError(
+            f"{file}: its policy cannot be rebuilt from its spaces, settings and weights "
+            f"({type(exc).__name__}: {str(exc)[:160]})"
+        ) from None
     return policy.to("cpu").eval()
+
+
+def check_recorded_zip(agent_doc: dict[str, Any], kwargs: dict[str, Any], where: str) -> None:
+    """Before a recorded ``sb3`` run is rebuilt (``reproduce``, ``submit --reproduce``): the
+    model zip at ``kwargs["path"]`` has the sha256 the results file records
+    (``agent.config.sha256``), so a zip swapped after the run is refused before it is opened."""
+    from agl_bench.io import sha256_file
+
+    if "path" not in kwargs:
+        return
+    config = agent_doc.get("config")
+    stated = config.get("sha256") if isinstance(config, dict) else None
+    if not (isinstance(stated, str) and len(stated) == 64):
+        raise AglError(
+            f"{where}: agent.config.sha256 is {str(stated)[:70]!r}, not the sha256 of a model zip, "
+            f"so the zip at {kwargs['path']!r} cannot be checked before it is loaded; run it again "
+            f"with `agl-bench run --agent sb3` and reproduce that file"
+        )
+    file = model_file(kwargs["path"])
+    here = sha256_file(file)
+    if here != stated:
+        raise AglError(
+            f"{where}: agent.config.sha256={stated[:12]}..., but {file} has sha256 "
+            f"{here[:12]}...: not the model zip the run loaded, and it was not opened; pass "
+            f"--checkpoint PATH with that zip"
+        )
 
 
 class SB3Agent:

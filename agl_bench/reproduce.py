@@ -481,8 +481,13 @@ def reproduce(
     m = resolve_manifest_for(doc, manifest, where)
     name, kwargs = check_installed(agent_doc, where)
     if checkpoint is not None:
-        kwargs = {**kwargs, "checkpoint": str(checkpoint)}
+        key = "path" if name == "sb3" else "checkpoint"  # the sb3 agent loads a zip by path
+        kwargs = {**kwargs, key: str(checkpoint)}
     settings = _protocol(doc, where)
+    if name == "sb3" and agent_doc.get("origin") == BUILT_IN:
+        from agl_bench.agents.sb3 import check_recorded_zip
+
+        check_recorded_zip(agent_doc, kwargs, where)  # before the zip is opened
     agent = make_agent(name, **kwargs)
     check_checkpoint(agent_doc, agent, where)
     rerun = run_agent(agent, m, progress=progress, agent_kwargs=kwargs, **settings)
@@ -509,7 +514,7 @@ def reproduce(
         rerun_sr=rerun_sr,
         stated_interval=interval,
         same_episodes=same_episodes,
-        float_agent=loaded_checkpoint(agent)[0],
+        float_agent=loaded_checkpoint(agent)[0] or hasattr(agent, "policy"),
         numerics=numerics_differences(
             (prov or {}).get("numerics"), (rerun.get("provenance") or {}).get("numerics")
         ),
