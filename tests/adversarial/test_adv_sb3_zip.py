@@ -76,10 +76,8 @@ def _evil_weights(src: Path, dst: Path, marker: Path) -> Path:
 
 def _run(zip_path: Path, manifest: Path, out: Path, *more: str) -> int:
     args = json.dumps({"path": str(zip_path)})
-    return main(
-        ["run", "--agent", "sb3", "--agent-args", args, "--manifest", str(manifest), "--quiet"]
-        + ["--trials", "1", "--out", str(out), *more]
-    )
+    run = ["run", "--agent", "sb3", "--agent-args", args, "--manifest", str(manifest), "--quiet"]
+    return main([*run, "--trials", "1", "--out", str(out), *more])
 
 
 @pytest.mark.parametrize("kind", ["data", "weights"])
