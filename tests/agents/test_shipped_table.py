@@ -3,9 +3,10 @@
 `python scripts/paper_tables.py` writes `docs/results/paper_tables.json`; the README's agents x C
 table is copied from it. Here the default world is built from scratch (as a user's first run does),
 every agent of that table is evaluated with its shipped checkpoint, and each SR(C) must come out as
-the table states. On the machine that made the table the values are identical; the margin of 0.01
-per C (12 of 1,250 records) leaves room for float differences of another CPU's BLAS flipping a few
-sampled actions, and is far below the gaps the README discusses.
+the table states. The world and the encoder's vectors are the same bytes on every CPU; the learned
+agents' float32 networks are not (docs/protocol.md, "Reproducibility"), and the margin of 0.01 per C
+(12 of 1,250 records) leaves room for another CPU's kernels flipping a few sampled actions; it is
+far below the gaps the README discusses.
 """
 
 from __future__ import annotations
@@ -22,15 +23,46 @@ MARGIN_PER_C = 0.01
 MARGIN_MEAN = 0.005
 
 
+@pytest.fixture(scope="module")
+def fresh_home(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A data home in which the default world is built from scratch, once for this module."""
+    return tmp_path_factory.mktemp("fresh-home")
+
+
+def test_a_fresh_install_builds_the_released_world_and_submits_to_the_packaged_board(
+    fresh_home: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The README's first command, then a submission to the packaged board, as a new user does
+    them: the world built here is the one the board knows, so no warning and an accepted entry."""
+    from agl_bench.cli import main
+    from agl_bench.datasets import reference_hashes, resolve_manifest
+
+    monkeypatch.setenv("AGL_BENCH_HOME", str(fresh_home))
+    assert main(["run", "--agent", "random"]) == 0
+    err = capsys.readouterr().err
+    assert "this release builds" not in err, err
+    manifest = resolve_manifest(None, quiet=True)
+    assert manifest.sha256 == reference_hashes()[manifest.id], (
+        f"the default world built here ({manifest.sha256[:12]}) is not the one the packaged board "
+        f"knows ({reference_hashes()[manifest.id][:12]})"
+    )
+    assert main(["submit", "results.json", "--name", "fresh install", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["action"] == "accepted" and out["written"] and out["tier"] == "self-reported"
+
+
 @pytest.mark.skipif(not TABLE.is_file(), reason="docs/results/paper_tables.json is not in the tree")
-def test_shipped_checkpoints_reproduce_the_readme_table(_data_home: Path) -> None:
+def test_shipped_checkpoints_reproduce_the_readme_table(
+    fresh_home: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     pytest.importorskip("torch")
     from agl_bench.agents import make_agent
     from agl_bench.datasets import resolve_manifest
     from agl_bench.evaluate import evaluate
 
+    monkeypatch.setenv("AGL_BENCH_HOME", str(fresh_home))
     doc = json.loads(TABLE.read_text(encoding="utf-8"))
-    manifest = resolve_manifest(None, quiet=True)  # the default world, built in this data home
+    manifest = resolve_manifest(None, quiet=True)  # the default world, built from scratch
     assert manifest.sha256 == doc["manifest_sha256"], (
         f"the default world built here has sha256 {manifest.sha256[:12]}, the table was made on "
         f"{doc['manifest_sha256'][:12]}: re-run `python scripts/paper_tables.py`"
