@@ -157,8 +157,8 @@ def no_manifest(spec: str) -> ManifestError:
         hint = (
             f"{spec} was the default world of agl-bench releases before manifest version "
             f"{SYNTHETIC_VERSION}, whose bytes depended on the CPU that built it; this release "
-            f"builds {old.group(1)}-v{SYNTHETIC_VERSION} (the same world up to a few pixels, the same "
-            f"bytes on every CPU): use that id"
+            f"builds {old.group(1)}-v{SYNTHETIC_VERSION} (the same world up to a few pixels, "
+            f"the same bytes on every CPU): use that id"
         )
     return ManifestError(
         f"no manifest at {spec!r}: not a folder, and no manifest of that id in {root} "

@@ -230,5 +230,5 @@ def test_default_ids_build_on_first_use_and_other_ids_do_not(
         with pytest.raises(ManifestError, match="no manifest at"):
             resolve_manifest(other, quiet=True)
     # The first release's default id names its successor.
-    with pytest.raises(ManifestError, match="synthetic-5x5-v2 .*same bytes on every CPU"):
+    with pytest.raises(ManifestError, match=r"synthetic-5x5-v2 .*same bytes on every CPU"):
         resolve_manifest("synthetic-5x5-v1", quiet=True)
