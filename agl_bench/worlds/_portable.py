@@ -15,11 +15,15 @@ place, which the world does not need: what it needs is that the bits never chang
 
 Functions accept Python floats or numpy arrays and return float64 (a Python float for a
 Python float argument).
+
+Not replaced, and why: numpy's normal generator (ziggurat) compares against the C library's
+``exp`` only in its rare wedge branch, where a different last bit flips a draw only for a uniform
+within one unit in the last place of the boundary; ``scipy.special.ndtri`` sets one threshold per
+area from a scalar, where the same holds. Replacing either would have changed every area.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -34,8 +38,6 @@ __all__ = [
     "hypot",
     "interp",
     "log",
-    "ndtri",
-    "normal",
     "pow",
     "sin",
     "sincos",
@@ -179,7 +181,7 @@ def log(x: Any) -> Any:
     return _out(out, scalar)
 
 
-def pow(x: Any, y: float) -> Any:  # noqa: A001 - the name says what it computes
+def pow(x: Any, y: float) -> Any:
     """``x**y`` for ``x >= 0`` and a positive float ``y`` (0 at 0)."""
     a, scalar = _arr(x)
     if np.any(a < 0) or not y > 0:
@@ -248,47 +250,6 @@ def interp(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
     out = out + f0
     out = np.where(x <= xp[0], fp[0], out)
     return np.where(x >= xp[-1], fp[-1], out)
-
-
-def normal(rng: np.random.Generator, size: Any = None) -> Any:
-    """Standard normal draws by Box-Muller from ``rng.random`` (two uniforms a draw).
-
-    numpy's ziggurat compares against the C library's ``exp``, whose last bit may depend on
-    the CPU; this uses only the functions above.
-    """
-    n = 1 if size is None else int(np.prod(size))
-    u = rng.random(2 * n)
-    r = np.sqrt(-2.0 * np.asarray(log(1.0 - u[:n])))
-    z = r * np.asarray(cos(u[n:] * (2.0 * PI)))
-    return float(z[0]) if size is None else z.reshape(size)
-
-
-def ndtri(p: float) -> float:
-    """Inverse of the standard normal CDF (Acklam's rational approximation, ~1e-9), for
-    ``0 < p < 1``."""
-    if not 0.0 < p < 1.0:
-        raise ValueError(f"ndtri: p must be in (0, 1), got {p}")
-    a = (-39.69683028665376, 220.9460984245205, -275.9285104469687, 138.3577518672690)
-    a += (-30.66479806614716, 2.506628274631001)
-    b = (-54.47609879822406, 161.5858368580409, -155.6989798598866, 66.80131188771972)
-    b += (-13.28068155288572,)
-    c = (-0.007784894002430293, -0.3223964580411365, -2.400758277161838, -2.549732539343734)
-    c += (4.374664141464968, 2.938163982698783)
-    d = (0.007784695709041462, 0.3224671290700398, 2.445134137142996, 3.754408661907416)
-
-    def poly(cs: tuple[float, ...], v: float) -> float:
-        acc = cs[0]
-        for k in cs[1:]:
-            acc = acc * v + k
-        return acc
-
-    if p < 0.02425 or p > 1 - 0.02425:
-        q = math.sqrt(-2.0 * float(log(p if p < 0.5 else 1.0 - p)))
-        v = poly(c, q) / (poly(d, q) * q + 1.0)
-        return v if p < 0.5 else -v
-    q = p - 0.5
-    r = q * q
-    return poly(a, r) * q / (poly(b, r) * r + 1.0)
 
 
 def gaussian_filter(image: np.ndarray, sigma: float, truncate: float = 4.0) -> np.ndarray:

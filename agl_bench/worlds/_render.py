@@ -470,9 +470,7 @@ def place_landmarks(
         return False
 
     # Every town gets a church in one of the cells closest to its centre.
-    by_distance = sorted(
-        range(g * g), key=lambda k: P.hypot(k % g + 0.5 - tx, k // g + 0.5 - ty)
-    )
+    by_distance = sorted(range(g * g), key=lambda k: P.hypot(k % g + 0.5 - tx, k // g + 0.5 - ty))
     for k in [k for k in by_distance if k not in used][:4]:
         if attempt(k, "church"):
             break
