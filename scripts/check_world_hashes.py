@@ -21,7 +21,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 _CHILD = r"""
 import json, sys
@@ -52,7 +51,10 @@ def main() -> int:
             env["AGL_BENCH_HOME"] = home
             start = time.perf_counter()
             proc = subprocess.run(
-                [sys.executable, "-c", _CHILD, *sorted(want)], env=env, capture_output=True, text=True
+                [sys.executable, "-c", _CHILD, *sorted(want)],
+                env=env,
+                capture_output=True,
+                text=True,
             )
         label = f"{level} disabled" if level else "default kernels"
         if proc.returncode != 0:
@@ -67,8 +69,11 @@ def main() -> int:
             ok = got[ident] == sha
             failed |= not ok
             print(f"{label:22s} {ident:26s} {got[ident][:12]} {'==' if ok else '!='} {sha[:12]}")
-        print(f"{label}: X86_V3 {got['X86_V3']}, X86_V4 {got['X86_V4']}, "
-              f"{time.perf_counter() - start:.0f} s", flush=True)
+        print(
+            f"{label}: X86_V3 {got['X86_V3']}, X86_V4 {got['X86_V4']}, "
+            f"{time.perf_counter() - start:.0f} s",
+            flush=True,
+        )
     return 1 if failed else 0
 
 

@@ -10,7 +10,7 @@ the float16 vectors with the first setting's, row by row and element by element,
 Usage::
 
     python scripts/vector_agreement.py --manifest synthetic-5x5-v2 --split test
-    python scripts/vector_agreement.py --agents gomaa,belief --out docs/results/vector_agreement.json
+    python scripts/vector_agreement.py --agents gomaa,belief --out agreement.json
 """
 
 from __future__ import annotations
@@ -60,7 +60,11 @@ json.dump(records, open(out + "-records.json", "w"))
 
 
 def _run(setting: dict[str, str], args: argparse.Namespace, tmp: Path, tag: str) -> Path:
-    env = {k: v for k, v in os.environ.items() if k not in ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA")}
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA")
+    }
     env.update(setting)
     env["AGL_BENCH_HOME"] = str(tmp / f"home-{tag}")
     # Manifests are read from the caller's data home; vectors go to a fresh one each time.
@@ -79,7 +83,7 @@ def _run(setting: dict[str, str], args: argparse.Namespace, tmp: Path, tag: str)
 def _compare(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
     diff = a != b
     return {
-        "rows": int(len(a)),
+        "rows": len(a),
         "rows_differing": int(diff.any(axis=1).sum()),
         "elements_differing": int(diff.sum()),
         "elements": int(diff.size),
