@@ -13,15 +13,15 @@ SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
 @pytest.fixture(autouse=True)
-def _data_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+def _data_home(
+    tmp_path: Path, tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch
+) -> Path:
     """Point the data home at a temporary folder and run in another: no test touches the user's
     home or the folder pytest was started in (a user's own `results.json` there, written by the
     README's first command, must neither break a test nor be overwritten by one)."""
     home = tmp_path / "agl-home"
     monkeypatch.setenv("AGL_BENCH_HOME", str(home))
-    work = tmp_path / "cwd"
-    work.mkdir()
-    monkeypatch.chdir(work)
+    monkeypatch.chdir(tmp_path_factory.mktemp("cwd"))  # not in tmp_path: tests may list that
     return home
 
 

@@ -39,7 +39,7 @@ def test_manifest_json_has_the_protocol_keys(manifest_path: Path) -> None:
     doc = json.loads((manifest_path / "manifest.json").read_text())
     for key in ("schema_version", "dataset", "version", "grid", "splits", "sha256"):
         assert key in doc
-    assert doc["dataset"] == "synthetic" and doc["version"] == 1
+    assert doc["dataset"] == "synthetic" and doc["version"] == 2
     assert doc["grid"] == {"rows": 5, "cols": 5}
     assert doc["protocol"]["distances"] == [4, 5, 6, 7, 8]
     assert set(doc["splits"]) == {"train", "val", "test"}
@@ -56,12 +56,12 @@ def test_rebuilding_the_same_version_is_a_no_op(tmp_path: Path) -> None:
 def test_a_version_is_immutable(tmp_path: Path) -> None:
     path, _ = SyntheticBuilder(**TINY).build(tmp_path, progress=False)
     before = _tree(path)
-    with pytest.raises(ManifestExistsError, match="--version 2"):
+    with pytest.raises(ManifestExistsError, match="--version 3"):
         SyntheticBuilder(**TINY, world_seed=7).build(tmp_path, progress=False)
     assert _tree(path) == before
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]
-    bumped, created = SyntheticBuilder(**TINY, world_seed=7, version=2).build(tmp_path, False)
-    assert created and bumped.name == "synthetic-5x5-v2"
+    bumped, created = SyntheticBuilder(**TINY, world_seed=7, version=3).build(tmp_path, False)
+    assert created and bumped.name == "synthetic-5x5-v3"
 
 
 def test_an_interrupted_build_leaves_nothing(
