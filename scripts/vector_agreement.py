@@ -3,7 +3,8 @@
 Encodes every cell patch and cell text of one split with the default encoder, as the embedding
 cache does (``EmbeddingCache.cells`` and ``texts``, each in a fresh process with a fresh cache),
 under several settings of what can change a float: the torch thread count, torch's own CPU kernel
-level (``ATEN_CPU_CAPABILITY``) and oneDNN's instruction set (``ONEDNN_MAX_CPU_ISA``). It compares
+level (``ATEN_CPU_CAPABILITY``), oneDNN's instruction set (``ONEDNN_MAX_CPU_ISA``) and numpy's
+(``NPY_DISABLE_CPU_FEATURES``). It compares
 the float16 vectors with the first setting's, row by row and element by element, and with
 ``--agents`` also runs agents on them and compares the records (paths and outcomes).
 
@@ -31,6 +32,7 @@ SETTINGS: dict[str, dict[str, str]] = {
     "threads=1": {"AGL_THREADS": "1"},
     "ATEN_CPU_CAPABILITY=default": {"AGL_THREADS": "2", "ATEN_CPU_CAPABILITY": "default"},
     "ONEDNN_MAX_CPU_ISA=SSE41": {"AGL_THREADS": "2", "ONEDNN_MAX_CPU_ISA": "SSE41"},
+    "NPY_DISABLE_CPU_FEATURES=X86_V3": {"AGL_THREADS": "2", "NPY_DISABLE_CPU_FEATURES": "X86_V3"},
 }
 
 _CHILD = r"""
@@ -60,11 +62,8 @@ json.dump(records, open(out + "-records.json", "w"))
 
 
 def _run(setting: dict[str, str], args: argparse.Namespace, tmp: Path, tag: str) -> Path:
-    env = {
-        k: v
-        for k, v in os.environ.items()
-        if k not in ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA")
-    }
+    overrides = ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "NPY_DISABLE_CPU_FEATURES")
+    env = {k: v for k, v in os.environ.items() if k not in overrides}
     env.update(setting)
     env["AGL_BENCH_HOME"] = str(tmp / f"home-{tag}")
     # Manifests are read from the caller's data home; vectors go to a fresh one each time.
