@@ -458,9 +458,10 @@ class SplitEmbeddings:
         self.store = AreaStore(manifest, cache_size=2)
         self._text: dict[str, np.ndarray] = {}
         if modality == "text":
-            texts = [t for a in manifest.areas(split).values() for t in (a.cell_text or ())]
-            if manifest.splits[split].episodes:
-                texts += [e.text for e in manifest.episodes(split) if e.text is not None]
+            if manifest.splits[split].episodes:  # the fixed episodes' goals, nothing more
+                texts = [self._goal_text(e) for e in manifest.episodes(split)]
+            else:  # no fixed episodes: any cell may be a goal
+                texts = [t for a in manifest.areas(split).values() for t in (a.cell_text or ())]
             texts = list(dict.fromkeys(texts))
             self._text = dict(zip(texts, cache.texts(texts), strict=True))
         self._ground: dict[str, np.ndarray] = {}
@@ -475,6 +476,13 @@ class SplitEmbeddings:
     def dim(self) -> int:
         return int(self.cache.encoder.dim)
 
+    def _goal_text(self, episode: Any) -> str:
+        """The text goal of an episode: its own text, else its goal cell's description."""
+        if episode.text is not None:
+            return str(episode.text)
+        gr, gc = episode.goal[0] + episode.window[0], episode.goal[1] + episode.window[1]
+        return str(self.store.text(episode.area_id, gr, gc))
+
     def patch(self, area_id: str, row: int, col: int) -> np.ndarray:
         return np.asarray(self.cells.area(area_id)[row, col], dtype=np.float32)
 
@@ -485,11 +493,7 @@ class SplitEmbeddings:
             assert self.goal_cells is not None
             return np.asarray(self.goal_cells.area(episode.area_id)[gr, gc], dtype=np.float32)
         if self.modality == "text":
-            text = (
-                episode.text
-                if episode.text is not None
-                else self.store.text(episode.area_id, gr, gc)
-            )
+            text = self._goal_text(episode)
             if text not in self._text:
                 self._text[text] = self.cache.texts([text])[0]
             return self._text[text]

@@ -124,6 +124,25 @@ def test_split_embeddings_for_batches(enc_manifest: Manifest) -> None:
     np.testing.assert_allclose(emb.goal(episode), FakeEncoder().encode_text([text])[0], atol=2e-3)
 
 
+def test_text_goals_encode_the_episodes_goals_only(enc_manifest: Manifest, tmp_path: Path) -> None:
+    """A split with fixed episodes needs the texts of their goal cells, not of every cell (on the
+    search track's test split: at most 2,500 of 32,000)."""
+    log = tmp_path / "log"
+    cache = EmbeddingCache(FakeEncoder(log=log))
+    SplitEmbeddings(cache, enc_manifest, "test", "aerial")  # the cells, cached first
+    for p in log.iterdir():
+        p.unlink()
+    emb = SplitEmbeddings(cache, enc_manifest, "test", "text")
+    store = AreaStore(enc_manifest)
+    goals = {store.text(e.area_id, *e.goal) for e in enc_manifest.episodes("test")}
+    encoded = sum(int(p.read_text()) for p in log.iterdir() if p.read_text())
+    cells = sum(len(a.cell_text or ()) for a in enc_manifest.areas("test").values())
+    assert encoded == len(goals) < cells
+    for e in enc_manifest.episodes("test")[:5]:  # and each goal reads the vector of its text
+        want = FakeEncoder().encode_text([store.text(e.area_id, *e.goal)])[0]
+        np.testing.assert_allclose(emb.goal(e), want, atol=2e-3)
+
+
 def test_wrapper_swaps_pixels_for_cached_vectors(enc_manifest_path: Path) -> None:
     enc = FakeEncoder()
     env = gym.make(agl_bench.ENV_ID, manifest=enc_manifest_path, split="test")
