@@ -26,7 +26,7 @@ def test_train_maskable_ppo_trains_evaluates_submits_and_plots(tmp_path: Path) -
     assert results["agent"]["name"] == "my-maskable-ppo"
     assert results["agent"]["registry_name"] == "sb3"
     assert results["agent"]["config"]["observation"] == "embeddings"
-    assert results["dataset"]["manifest_id"] == "synthetic-5x5-v200"
+    assert results["dataset"]["manifest_id"] == "synthetic-5x5-v100"
     board = json.loads((out / "leaderboard.json").read_text())
     entry = board["entries"][-1]
     assert entry["name"] == "my-maskable-ppo" and entry["tier"] == "reproduced"

@@ -280,7 +280,7 @@ def test_a_paper_manifest_is_written_exactly_as_before_tracks(tmp_path: Path) ->
         "world_seed": 0,
         "protocol_seed": 0,
         "k": 5,
-        "version": 1,
+        "version": 2,  # the manifest version: 2 since the world's bytes are portable
     }
     assert doc["files"]["episodes/test.jsonl"] == (
         "19fb332550ae01ec3963760ac40c2984cdcc183cc342a41786958ec18d3de061"
@@ -301,7 +301,7 @@ def test_a_paper_manifest_is_written_exactly_as_before_tracks(tmp_path: Path) ->
 
 def test_a_search_manifest_records_its_track(search_manifest: Manifest) -> None:
     m = search_manifest
-    assert m.id == "synthetic-search-8x8-v2" == manifest_id("synthetic", Grid(8, 8), 1, "search")
+    assert m.id == "synthetic-search-8x8-v2" == manifest_id("synthetic", Grid(8, 8), 2, "search")
     assert m.track is SEARCH and m.doc["protocol"]["track"] == {"name": "search", "version": 1}
     assert m.distances == SEARCH.distances and m.grid == Grid(8, 8)
     params = m.doc["builder"]["params"]

@@ -73,7 +73,7 @@ def test_synthetic_export_has_standard_splits_patches_and_a_card(
     assert row["meta"]["cells"][3]["dominant"] == area.meta["cells"][3]["dominant"]
     # DatasetInfo: version from the manifest, licence and citation from the builder
     info = areas["test"].info
-    assert str(info.version) == "1.0.0" and info.config_name == "areas"
+    assert str(info.version) == "2.0.0" and info.config_name == "areas"
     assert info.license.startswith("mit: ") and "sarkar2024gomaa" in info.citation
     assert m.sha256 in info.description
     assert json.loads((out / "agl_manifest.json").read_text())["sha256"] == m.sha256
@@ -99,7 +99,7 @@ def test_synthetic_export_has_standard_splits_patches_and_a_card(
     assert [f["split"] for f in configs["areas"]["data_files"]] == ["train", "validation", "test"]
     assert {i["config_name"] for i in card.data.dataset_info} == {"areas", "episodes"}
     text = card.text
-    assert m.sha256 in text and "| version | 1 (the manifest's" in text
+    assert m.sha256 in text and "| version | 2 (the manifest's" in text
     assert "## Licence" in text and "MIT: the generated images" in text
     assert "@inproceedings{sarkar2024gomaa" in text
     params = json.loads(text.split("## Builder parameters\n\n```json\n")[1].split("```")[0])

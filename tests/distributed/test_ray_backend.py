@@ -15,8 +15,9 @@ import pytest
 from agl_bench.cli import main
 from agl_bench.manifest import load_manifest
 
-#: What may differ between two runs of the same evaluation: when it ran, and its command line.
-TIMING = ("started", "duration_s", "command")
+#: What may differ between two runs of the same evaluation: when it ran, its command line, and
+#: the process's numerics (a Ray worker has its own threads and imports).
+TIMING = ("started", "duration_s", "command", "numerics")
 
 
 def _same_but_timing(a: dict[str, Any], b: dict[str, Any]) -> None:
