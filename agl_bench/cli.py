@@ -885,7 +885,7 @@ def build_parser() -> argparse.ArgumentParser:
         "reproduce",
         "re-run the agent of a results file under its recorded protocol and compare every "
         "per-episode record (exit 0 when all are identical; 3 when they differ but the "
-        "re-run's SR lies inside the file's 95%% interval, as learned agents' records may on "
+        "file's SR lies inside the re-run's 95%% interval, as learned agents' records may on "
         "another machine; 1 otherwise)",
         [
             "agl-bench reproduce results.json",

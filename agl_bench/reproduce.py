@@ -16,7 +16,7 @@ The comparison is exact (JSON values, so ``true`` is not ``1``). It proves that 
 this agent produce these records; it needs a deterministic evaluator, not a particular one.
 
 When records differ, the report also says how many episode outcomes and paths agree, whether the
-re-run's mean SR lies inside the results file's 95 % interval (then the verdict is "consistent,
+file's mean SR lies inside the re-run's 95 % interval (then the verdict is "consistent,
 not identical", exit status 3 of ``agl-bench reproduce``), and where the two runs' floats came
 from different kernels, thread counts or torch versions (``provenance.numerics``): what honest
 runs of a learned agent do on another machine (docs/protocol.md, "Reproducibility").
@@ -101,8 +101,8 @@ class ReproduceReport:
         n_same_path: Records (in both) whose path is the same.
         stated_sr: The results file's mean SR (``metrics.sr``).
         rerun_sr: The re-run's.
-        stated_interval: The results file's 95 % interval of the mean SR (``sr_ci_low``,
-            ``sr_ci_high``), or None.
+        rerun_interval: The re-run's 95 % interval of the mean SR (``sr_ci_low``,
+            ``sr_ci_high``), or None: computed here, so a results file cannot widen it.
         numerics: What the floats depended on, where the run and the re-run differ:
             ``{key: (the run's, the re-run's)}`` from ``provenance.numerics``.
         same_episodes: Both sides hold the same ``(trial, episode_id)`` records, once each.
@@ -122,7 +122,7 @@ class ReproduceReport:
     n_same_path: int = 0
     stated_sr: float | None = None
     rerun_sr: float | None = None
-    stated_interval: tuple[float, float] | None = None
+    rerun_interval: tuple[float, float] | None = None
     numerics: dict[str, tuple[Any, Any]] = field(default_factory=dict)
     same_episodes: bool = False
     float_agent: bool = False
@@ -134,15 +134,15 @@ class ReproduceReport:
 
     @property
     def consistent(self) -> bool:
-        """Not identical, but the same episodes with the re-run's mean SR inside the results
-        file's interval: what honest runs of a learned agent give on another machine, thread
+        """Not identical, but the same episodes, and the results file's mean SR inside the
+        re-run's interval: what honest runs of a learned agent give on another machine, thread
         count or kernel level (docs/protocol.md, "Reproducibility")."""
         if self.ok or not self.same_episodes or not self.float_agent or not self.numerics:
             return False
-        if self.stated_interval is None or self.rerun_sr is None:
+        if self.rerun_interval is None or self.stated_sr is None:
             return False
-        low, high = self.stated_interval
-        return low <= self.rerun_sr <= high
+        low, high = self.rerun_interval
+        return low <= self.stated_sr <= high
 
     def summary(self) -> str:
         if self.ok:
@@ -155,11 +155,11 @@ class ReproduceReport:
             else ""
         )
         if self.consistent:
-            assert self.stated_interval is not None and self.rerun_sr is not None
-            low, high = self.stated_interval
+            assert self.rerun_interval is not None and self.stated_sr is not None
+            low, high = self.rerun_interval
             return (
-                f"consistent, not identical: SR {self.rerun_sr:.4f} here, "
-                f"{self.stated_sr:.4f} stated, inside its 95% interval [{low:.4f}, {high:.4f}]; "
+                f"consistent, not identical: SR {self.stated_sr:.4f} stated, inside the re-run's "
+                f"95% interval [{low:.4f}, {high:.4f}] (SR {self.rerun_sr:.4f} here); "
                 f"{self.n_same_outcome} of {total} episode outcomes and {self.n_same_path} paths "
                 f"identical{where}; first difference: {self.difference}"
             )
@@ -493,8 +493,8 @@ def reproduce(
     rerun = run_agent(agent, m, progress=progress, agent_kwargs=kwargs, **settings)
     difference, n_differing = compare_records(records, rerun["episodes"])
     same_outcome, same_path, same_episodes = agreement(records, rerun["episodes"])
-    stated_sr, interval = _sr_and_interval(doc)
-    rerun_sr, _ = _sr_and_interval(dict(rerun))
+    stated_sr, _ = _sr_and_interval(doc)
+    rerun_sr, interval = _sr_and_interval(dict(rerun))
     notes: list[str] = []
     prov = doc.get("provenance") if isinstance(doc.get("provenance"), dict) else {}
     stated_version = (prov or {}).get("agl_bench_version")
@@ -512,7 +512,7 @@ def reproduce(
         n_same_path=same_path,
         stated_sr=stated_sr,
         rerun_sr=rerun_sr,
-        stated_interval=interval,
+        rerun_interval=interval,
         same_episodes=same_episodes,
         float_agent=loaded_checkpoint(agent)[0] or hasattr(agent, "policy"),
         numerics=numerics_differences(

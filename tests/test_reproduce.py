@@ -295,6 +295,7 @@ def test_a_learned_agent_elsewhere_is_consistent_not_identical(
     assert report.numerics["torch.threads"][0] == 97
     summary = report.summary()
     assert summary.startswith("consistent, not identical: SR ")
+    assert "inside the re-run's 95% interval" in summary
     assert f"{n} of {n} episode outcomes and {n - 1} paths identical" in summary
     assert "torch.threads (97 there" in summary and "numpy_simd (X86_V4 there" in summary
     results = _write(tmp_path / "elsewhere.json", doc)
@@ -313,5 +314,16 @@ def test_a_learned_agent_with_the_same_numerics_is_not_consistent(manifest_path:
 
     doc = dict(run_agent("ppo", load_manifest(manifest_path), trials=2))
     doc["episodes"][3]["path"] = [*doc["episodes"][3]["path"], 0]
+    report = reproduce(doc, load_manifest(manifest_path))
+    assert not report.consistent and report.summary().startswith("not reproduced")
+
+
+def test_a_forged_interval_does_not_make_a_run_consistent(manifest_path: Path) -> None:
+    """The interval that decides "consistent" is the re-run's: a file that states a far-off SR
+    with an interval of [0, 1] is not reproduced."""
+    from agl_bench.manifest import load_manifest
+
+    doc = _other_numerics(dict(run_agent("ppo", load_manifest(manifest_path), trials=2)))
+    doc["metrics"].update(sr=1.0, sr_ci_low=0.0, sr_ci_high=1.0)
     report = reproduce(doc, load_manifest(manifest_path))
     assert not report.consistent and report.summary().startswith("not reproduced")
