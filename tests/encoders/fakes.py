@@ -67,3 +67,11 @@ class FakeEncoder(Encoder):
 
 def encode_calls(log: Path) -> int:
     return len(list(log.iterdir())) if log.exists() else 0
+
+
+def goal_texts(manifest: Any, split: str) -> set[str]:
+    """The texts a text-goal run of ``split`` encodes: its fixed episodes' goal descriptions."""
+    from agl_bench.areas import AreaStore
+
+    store = AreaStore(manifest)
+    return {e.text or store.text(e.area_id, *e.goal) for e in manifest.episodes(split)}

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from fakes import goal_texts
 
 open_clip = pytest.importorskip("open_clip")
 torch = pytest.importorskip("torch")
@@ -166,10 +167,8 @@ def test_cli_train_satellite_then_embed(
         "--quiet",
     ]
     assert main(args) == 0
-    texts = {
-        t for a in load_manifest(enc_manifest_path).areas("test").values() for t in a.cell_text
-    }
-    out = capsys.readouterr().out  # cells + texts
+    texts = goal_texts(load_manifest(enc_manifest_path), "test")
+    out = capsys.readouterr().out  # cells + the episodes' goal texts
     assert f"items   {50 + len(texts)} encoded, 0 read from the cache" in out
     assert main(args) == 0
     assert f"items   0 encoded, {50 + len(texts)} read from the cache" in capsys.readouterr().out
