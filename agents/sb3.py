@@ -272,6 +272,10 @@ class SB3Agent:
 
     privileged = False
     modalities = ("aerial", "ground", "text")
+    #: ``reproduce --checkpoint`` names the model zip, passed as ``path``.
+    checkpoint_argument = "path"
+    #: Run by ``reproduce`` before the agent is built: the recorded zip's sha256.
+    check_recorded = staticmethod(check_recorded_zip)
 
     def __init__(
         self,

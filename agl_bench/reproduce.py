@@ -377,19 +377,33 @@ def _record_difference(
     return None
 
 
+Keyed = tuple[dict[tuple[int, str], dict[str, Any]], Any]
+
+
+def _both_keyed(stated: Sequence[Any], rerun: Sequence[Any]) -> tuple[Keyed, Keyed]:
+    """Both sides' records by ``(trial, episode_id)`` (the re-run's as JSON values)."""
+    return (
+        _keyed(stated, "the results file's"),
+        _keyed(json.loads(canonical_json(list(rerun))), "the re-run's"),
+    )
+
+
 def agreement(stated: Sequence[Any], rerun: Sequence[Any]) -> tuple[int, int, bool]:
     """``(same success, same path, same episodes)``: records of both sides, matched by
     ``(trial, episode_id)``, that agree on the outcome and on the whole path, and whether both
     sides hold the same records once each."""
-    mine, twice = _keyed(stated, "the results file's")
-    theirs, again = _keyed(json.loads(canonical_json(list(rerun))), "the re-run's")
+    return _agreement(*_both_keyed(stated, rerun), len(stated), len(rerun))
+
+
+def _agreement(left: Keyed, right: Keyed, n_stated: int, n_rerun: int) -> tuple[int, int, bool]:
+    (mine, twice), (theirs, again) = left, right
     both = set(mine) & set(theirs)
     outcome = sum(mine[k].get("success") == theirs[k].get("success") for k in both)
     path = sum(
         canonical_json(mine[k].get("path")) == canonical_json(theirs[k].get("path")) for k in both
     )
     same = set(mine) == set(theirs) and twice is None and again is None
-    return outcome, path, same and len(stated) == len(rerun)
+    return outcome, path, same and n_stated == n_rerun
 
 
 def _flatten(block: Any, prefix: str = "") -> dict[str, Any]:
@@ -428,12 +442,15 @@ def _sr_and_interval(doc: dict[str, Any]) -> tuple[float | None, tuple[float, fl
 
 def compare_records(stated: Sequence[Any], rerun: Sequence[Any]) -> tuple[Difference | None, int]:
     """``(first difference, records that differ)``, in ``(trial, episode_id)`` order."""
-    mine, twice = _keyed(stated, "the results file's")
-    theirs, _ = _keyed(json.loads(canonical_json(list(rerun))), "the re-run's")
+    return _compare(*_both_keyed(stated, rerun), len(stated))
+
+
+def _compare(left: Keyed, right: Keyed, n_stated: int) -> tuple[Difference | None, int]:
+    (mine, twice), (theirs, _) = left, right
     if twice is not None:
         trial, eid = twice
         first = Difference(eid, trial, None, None, None, "the results file holds it twice")
-        return first, max(1, len(stated) - len(mine))
+        return first, max(1, n_stated - len(mine))
     found: Difference | None = None
     count = 0
     for key in sorted(set(mine) | set(theirs)):
@@ -469,7 +486,7 @@ def reproduce(
             package version not installed, another checkpoint. The message says which value
             differs and what to install.
     """
-    from agl_bench.agents import make_agent
+    from agl_bench.agents import AGENTS, make_agent
     from agl_bench.runner import run_agent
 
     if not isinstance(doc, dict):
@@ -480,19 +497,21 @@ def reproduce(
         raise ResultsError(f"{where} has no 'episodes' list")
     m = resolve_manifest_for(doc, manifest, where)
     name, kwargs = check_installed(agent_doc, where)
-    if checkpoint is not None:
-        key = "path" if name == "sb3" else "checkpoint"  # the sb3 agent loads a zip by path
-        kwargs = {**kwargs, key: str(checkpoint)}
+    target = AGENTS.get(name)
+    if checkpoint is not None:  # the argument that names what the agent loads
+        kwargs = {**kwargs, getattr(target, "checkpoint_argument", "checkpoint"): str(checkpoint)}
     settings = _protocol(doc, where)
-    if name == "sb3" and agent_doc.get("origin") == BUILT_IN:
-        from agl_bench.agents.sb3 import check_recorded_zip
-
-        check_recorded_zip(agent_doc, kwargs, where)  # before the zip is opened
+    check_recorded = getattr(target, "check_recorded", None)
+    if callable(check_recorded):  # files the agent would load, checked before it opens them
+        check_recorded(agent_doc, kwargs, where)
     agent = make_agent(name, **kwargs)
     check_checkpoint(agent_doc, agent, where)
     rerun = run_agent(agent, m, progress=progress, agent_kwargs=kwargs, **settings)
-    difference, n_differing = compare_records(records, rerun["episodes"])
-    same_outcome, same_path, same_episodes = agreement(records, rerun["episodes"])
+    left, right = _both_keyed(records, rerun["episodes"])
+    difference, n_differing = _compare(left, right, len(records))
+    same_outcome, same_path, same_episodes = _agreement(
+        left, right, len(records), len(rerun["episodes"])
+    )
     stated_sr, _ = _sr_and_interval(doc)
     rerun_sr, interval = _sr_and_interval(dict(rerun))
     notes: list[str] = []

@@ -26,8 +26,6 @@ _CHILD = r"""
 import json, sys
 from numpy._core._multiarray_umath import __cpu_features__ as f
 from agl_bench.datasets import resolve_manifest
-from agl_bench.protocol import Grid
-from agl_bench.tracks import TRACKS
 out = {"X86_V3": bool(f.get("X86_V3")), "X86_V4": bool(f.get("X86_V4"))}
 for ident in sys.argv[1:]:
     out[ident] = resolve_manifest(ident, quiet=True).sha256
