@@ -238,6 +238,11 @@ def check_recorded_zip(agent_doc: dict[str, Any], kwargs: dict[str, Any], where:
 
     if "path" not in kwargs:
         return
+    if not isinstance(kwargs["path"], str):
+        raise AglError(
+            f"{where}: agent.kwargs.path is {str(kwargs['path'])[:70]!r}, not the path of a model "
+            f"zip; pass --checkpoint PATH with the zip the run loaded"
+        )
     config = agent_doc.get("config")
     stated = config.get("sha256") if isinstance(config, dict) else None
     if not (isinstance(stated, str) and len(stated) == 64):

@@ -138,6 +138,12 @@ def test_reproduce_and_submit_refuse_a_swapped_zip_before_opening_it(
     assert main(submit) == 1
     assert "nothing in it was run" in capsys.readouterr().err
     assert not marker.exists()
+    # A path that is not a string is a message, not a traceback.
+    doc["agent"]["kwargs"]["path"] = 7
+    results.write_text(json.dumps(doc))
+    assert main(["reproduce", str(results), *manifest, "--quiet"]) == 1
+    assert "not the path of a model zip" in capsys.readouterr().err
+    doc["agent"]["kwargs"]["path"] = str(zip_path)
     # A file that records no sha256 at all cannot name a zip to load.
     doc["agent"]["config"]["sha256"] = None
     results.write_text(json.dumps(doc))
