@@ -28,17 +28,21 @@ across runs). The batched :class:`BatchView` holds the same per episode and noth
 episode id, no distance, no goal position, no manifest, no unvisited cell. Privileged agents get a
 :class:`PrivilegedBatchView` (and ``info["goal_position"]``), and results mark them.
 
-Randomness: every episode has its own stream, derived from ``(seed, trial, episode id)`` alone,
-so a result never depends on batch size, episode order or sharding. In the batched evaluator it
+Randomness: every episode has its own stream, derived from ``(run salt, seed + trial, episode
+id)`` alone, so a result never depends on batch size, episode order or sharding; the salt is a
+per-run secret (recorded in the results after the run), so no seed names its episode, and the
+run meets its episodes in a secret shuffled order. In the batched evaluator it
 is ``batch.rng``; in the gym loop :meth:`Agent.reset` builds the same stream from ``seed`` as
 ``self.rng``. Both are :class:`EpisodeRandom`: ``rng.random(k)`` gives ``(n, k)`` uniforms.
 
 Agents must act among the action mask; an invalid action is counted (the agent stays), not
 refused. :func:`agl_bench.agents.check.check_agent` tests an agent against all of this.
 
-The Python process is shared with the agent, so the boundary keeps every documented and casual
-channel closed; it cannot stop deliberate introspection of private interpreter state or reading
-files from disk. See ``docs/leaderboard.md`` for what a self-reported and a reproduced entry prove.
+The Python process is shared with the agent, so the boundary keeps every documented and named
+channel closed (the view's state lives in a closure, its arrays are read-only copies, vectors
+are looked up evaluator-side); it cannot stop deliberate introspection of private interpreter
+state or reading files from disk. See ``docs/leaderboard.md`` for what a self-reported and a
+reproduced entry prove.
 """
 
 from __future__ import annotations
@@ -122,7 +126,7 @@ class EpisodeRandom:
         seeds: ``(n,)`` episode seeds (what :meth:`Agent.reset` receives, one per episode).
     """
 
-    __slots__ = ("_count", "_keys")
+    __slots__ = ("_count", "_keys", "_seeds")
 
     def __init__(self, seeds: Sequence[int] | np.ndarray | int) -> None:
         try:  # the common case: seeds in 0 .. 2**63 - 1 (what the evaluator draws)
@@ -130,9 +134,25 @@ class EpisodeRandom:
         except (OverflowError, TypeError, ValueError):
             raw = np.atleast_1d(np.asarray(seeds, dtype=object))
             keys = np.array([int(s) & _MASK64 for s in raw], dtype=np.uint64)
+        self._seeds = keys
         with np.errstate(over="ignore"):
             self._keys = _splitmix(keys)
         self._count = 0
+
+    def state(self) -> tuple[np.ndarray, int]:
+        """``(seeds as uint64, draws taken)``: what :meth:`from_state` rebuilds the streams from
+        (an isolated agent's process gets its streams this way)."""
+        return self._seeds.copy(), self._count
+
+    @classmethod
+    def from_state(cls, seeds: np.ndarray, count: int) -> EpisodeRandom:
+        """The streams of :meth:`state`: the same numbers from the same draw on."""
+        out = cls.__new__(cls)
+        out._seeds = np.array(seeds, dtype=np.uint64).reshape(-1)
+        with np.errstate(over="ignore"):
+            out._keys = _splitmix(out._seeds)
+        out._count = int(count)
+        return out
 
     @property
     def n(self) -> int:
@@ -180,16 +200,20 @@ class _Source(Protocol):
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
-    view = array.view()
-    view.flags.writeable = False
-    return view
+    """A read-only copy: it shares no memory with the evaluator's array, so neither it nor its
+    ``base`` can be written back into the run."""
+    out = np.array(array, copy=True)
+    out.flags.writeable = False
+    return out
 
 
 class BatchView:
     """What ``act_batch`` sees of ``n`` episodes that advance together: their observations only.
 
-    Arrays are read-only views that the evaluator updates after every step. Episodes that have
-    ended stay in the batch (``active`` is False); their actions are ignored.
+    Arrays are read-only copies taken when read; the evaluator updates its own after every step.
+    Episodes that have ended stay in the batch (``active`` is False); their actions are ignored.
+    The evaluator's state lives in a closure, not in an attribute: nothing of it can be read or
+    written by name (only the methods below reach it).
 
     Attributes:
         n: Number of episodes.
@@ -203,19 +227,15 @@ class BatchView:
         rng: The per-episode random streams (:class:`EpisodeRandom`).
     """
 
-    __slots__ = (
-        "__source",
-        "_actions",
-        "_active",
-        "_last",
-        "_mask",
-        "_pos",
-        "_steps",
-        "budget",
-        "grid",
-        "modality",
-        "n",
-        "rng",
+    __slots__ = ("_read", "budget", "grid", "modality", "n", "rng")
+
+    _ARRAYS: ClassVar[tuple[str, ...]] = (
+        "positions",
+        "steps",
+        "active",
+        "action_mask",
+        "last_actions",
+        "actions",
     )
 
     def __init__(
@@ -227,55 +247,71 @@ class BatchView:
         arrays: dict[str, np.ndarray],
         rng: EpisodeRandom,
     ) -> None:
-        self.__source = source
+        held = {key: arrays[key] for key in self._ARRAYS}
+
+        def read(what: str, cache: Any = None) -> Any:
+            if what == "patches":
+                return source.patches(held["positions"].copy())
+            if what == "goals":
+                return source.goals()
+            if what == "patch_vectors":
+                return source.patch_vectors(cache, held["positions"].copy())
+            if what == "goal_vectors":
+                return source.goal_vectors(cache)
+            return _frozen(held[what])
+
+        self._read = read
         self.grid, self.budget, self.modality = grid, budget, modality
         self.n = len(arrays["positions"])
-        self._pos, self._steps = arrays["positions"], arrays["steps"]
-        self._active, self._mask = arrays["active"], arrays["action_mask"]
-        self._last, self._actions = arrays["last_actions"], arrays["actions"]
         self.rng = rng
 
     @property
     def positions(self) -> np.ndarray:
-        return _frozen(self._pos)
+        return self._read("positions")
 
     @property
     def steps(self) -> np.ndarray:
-        return _frozen(self._steps)
+        return self._read("steps")
 
     @property
     def active(self) -> np.ndarray:
-        return _frozen(self._active)
+        return self._read("active")
 
     @property
     def action_mask(self) -> np.ndarray:
-        return _frozen(self._mask)
+        return self._read("action_mask")
 
     @property
     def last_actions(self) -> np.ndarray:
-        return _frozen(self._last)
+        return self._read("last_actions")
 
     @property
     def actions(self) -> np.ndarray:
-        return _frozen(self._actions)
+        return self._read("actions")
 
     def patches(self) -> np.ndarray:
         """``(n, h, w, 3)`` uint8 patches of the cells the agents stand on now."""
-        return self.__source.patches(self._pos)
+        return self._read("patches")
 
     def goals(self) -> np.ndarray | list[str]:
         """Goal descriptions: ``(n, h, w, 3)`` patches or photos, or a list of texts."""
-        return self.__source.goals()
+        return self._read("goals")
 
     def patch_vectors(self, cache: Any) -> np.ndarray:
-        """``(n, dim)`` float32 cached vectors of the current cells, from an
-        :class:`~agl_bench.cache.EmbeddingCache` (the same values encoding :meth:`patches`
-        would give, rounded as the cache stores them)."""
-        return self.__source.patch_vectors(cache, self._pos)
+        """``(n, dim)`` float32 vectors of the current cells for the encoder of ``cache`` (an
+        :class:`~agl_bench.cache.EmbeddingCache`, or an encoder): the same values encoding
+        :meth:`patches` would give, rounded to float16 as the cache stores them.
+
+        The evaluator computes them, never the agent's object: for a built-in encoder it builds
+        its own from the encoder's spec (or uses one the caller trusted) and reads its embedding
+        cache; for any other encoder it encodes only what the agent observes (the current
+        patches and the goals) with the agent's encoder. Nothing of the episode, the manifest or
+        an unvisited cell reaches agent code either way."""
+        return self._read("patch_vectors", cache)
 
     def goal_vectors(self, cache: Any) -> np.ndarray:
-        """``(n, dim)`` float32 cached vectors of the goal descriptions."""
-        return self.__source.goal_vectors(cache)
+        """``(n, dim)`` float32 vectors of the goal descriptions (as :meth:`patch_vectors`)."""
+        return self._read("goal_vectors", cache)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(n={self.n}, grid={self.grid.label()}, budget={self.budget})"

@@ -181,7 +181,7 @@ def check_agent(
         leak_trials: Trials of the blank-world check (over every ordered pair).
         name: The agent's name for messages (default: its ``name``).
     """
-    from agl_bench.evaluate import evaluate, select_episodes
+    from agl_bench.evaluate import evaluate, new_salt, select_episodes
     from agl_bench.protocol import default_budget
 
     label = name or str(getattr(agent, "name", type(agent).__name__))
@@ -224,6 +224,8 @@ def check_agent(
         add(CheckResult(check, status, message))
 
     base: dict[str, Any] = {}
+    # One secret salt for every run of the check: records are compared across runs.
+    kw["salt"] = new_salt()
 
     def run(**extra: Any) -> list[dict[str, Any]]:
         args = {**kw, "episodes": chosen, "trials": n_trials, "seed": 3, **extra}
@@ -277,7 +279,7 @@ def check_agent(
         if solved:
             fastest = min(solved, key=lambda r: (r["steps"], r["episode_id"]))["episode_id"]
             shuffled.sort(key=lambda e: e.episode_id != fastest)
-        again = run(episodes=shuffled)
+        again = run(episodes=shuffled, shuffle=False)
         diff = _first_difference(base["records"], again)
         if diff == "identical":
             return "pass", "shuffled episodes give identical records"

@@ -222,7 +222,8 @@ def val_sr(agent: Any, manifest: Manifest, budget: int) -> dict[str, Any]:
     from agl_bench.evaluate import evaluate
     from agl_bench.scoring import score
 
-    run = evaluate(agent, manifest, split="val", budget=budget, trials=1, seed=0)
+    # The public salt: model selection is our own, repeatable measurement, not a trusted score.
+    run = evaluate(agent, manifest, split="val", budget=budget, trials=1, seed=0, salt="")
     # The track decides what "SR" is: the mean over C (paper) or pooled (search).
     metrics = score(run.records, manifest.distances, track=getattr(manifest, "track", None))
     per = {c: m["sr"] for c, m in metrics["per_distance"].items()}

@@ -188,6 +188,8 @@ def evaluate(
     agent_args: Mapping[str, Any] | None = None,
     progress: bool = False,
     out: str | os.PathLike[str] | None = None,
+    salt: str | None = None,
+    isolate: str | bool | None = None,
 ) -> Results:
     """Evaluate ``agent`` on a manifest's fixed episodes, as ``agl-bench run`` does.
 
@@ -208,6 +210,11 @@ def evaluate(
             so ``agl-bench reproduce`` rebuilds it).
         progress: Show progress bars (and the default world's build).
         out: Also write the results file here (an existing file is refused).
+        salt: The run's secret salt (default: a fresh one, recorded in the results after the
+            run); pass a results file's ``protocol.salt`` to repeat that run exactly.
+        isolate: Build and run the agent (a registry name) in a sandboxed child process that
+            sees only its observations: ``True`` / ``"auto"``, ``"bwrap"``, ``"unshare"``, or
+            ``"process"`` (a plain child, labelled unsandboxed). See :mod:`agl_bench.isolation`.
     """
     from agl_bench.protocol import parse_distances
     from agl_bench.runner import run_agent
@@ -230,6 +237,8 @@ def evaluate(
         mode=mode,
         progress=progress,
         agent_kwargs=kwargs,
+        salt=salt,
+        isolate=isolate,
     )
     results = Results(doc, manifest=loaded)
     if target is not None:

@@ -241,14 +241,28 @@ def cmd_run(args: argparse.Namespace) -> int:
     refuse_overwrite(out, args.force)  # before the agent is built or anything evaluated
     check_backend_args(args)
     kwargs = agent_kwargs(args)
+    isolate = args.isolate
+    if isolate is not None and args.backend == "ray":
+        raise AglError("--isolate runs on the local backend only; drop --backend ray")
     if args.backend == "ray":  # the agent is built on the workers
         from agl_bench.distributed.commands import ray_runner
 
         run_agent, agent = ray_runner(args), args.agent
+    elif isolate is not None:  # built inside the sandbox: never imported in this process
+        from agl_bench.agents import AGENTS, load_plugins
+        from agl_bench.isolation import choose
+
+        load_plugins()
+        AGENTS.entry(args.agent)  # an unknown name fails here, before any build
+        isolate = choose(isolate)  # no sandbox here: a message naming both, before any build
+        agent = args.agent
     else:
         agent = make_agent(args.agent, **kwargs)  # unknown names fail here, before any build
     manifest, budget, distances = _manifest_and_protocol(args)
-    _check_run_size(args, agent, manifest, budget, distances)
+    from types import SimpleNamespace
+
+    sized = SimpleNamespace(stochastic=True) if isolate is not None else agent  # 5 trials at most
+    _check_run_size(args, sized, manifest, budget, distances)
     doc = run_agent(
         agent,
         manifest,
@@ -262,6 +276,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         agent_kwargs=kwargs,
         registry_name=args.agent,
+        salt=args.salt,
+        **({"isolate": isolate} if isolate is not None else {}),
     )
     write_results(out, doc)  # before printing: a reader that leaves (`| head`) loses nothing
     print(header_line(doc))
@@ -695,13 +711,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             modality=args.modality,
             trials=args.trials,
             seed=args.seed,
+            salt=args.salt,
         )
         m = doc["metrics"]["per_distance"][str(distance)]
         ref = doc["reference"]["random_walk_sr"][str(distance)]
         blind = blind_of(doc)
         b = blind["sr"][str(distance)]
         norm = m.get("normalized")
-        norm = normalized(m["sr"], b) if norm is None else norm
+        against = blind["against"]["sr"].get(str(distance), b)
+        norm = normalized(m["sr"], against) if norm is None else norm
         out.append(
             {
                 "budget": budget,
@@ -709,6 +727,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                 "random_walk_sr": ref,
                 "blind_sr": b,
                 "blind_exact": blind["exact"],
+                # The blind optimum on these episodes; norm. uses the larger of the two.
+                "blind_sr_evaluated": blind["evaluated"].get(str(distance)),
                 "normalized": norm,
             }
         )
@@ -842,6 +862,23 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_argument_group("run")
     g.add_argument("--trials", type=int, default=None, help="trials (default 5 if stochastic)")
     g.add_argument("--seed", type=int, default=0, help="seed of trial 0 (trial t: seed+t)")
+    g.add_argument(
+        "--salt",
+        default=None,
+        help="the run's secret salt (default: a fresh random one, written to the results as "
+        "protocol.salt after the run); pass a results file's salt to repeat that run exactly",
+    )
+    g.add_argument(
+        "--isolate",
+        nargs="?",
+        const="auto",
+        default=None,
+        choices=["auto", "bwrap", "unshare", "process"],
+        help="build and run the agent in a sandboxed child process that sees only its "
+        "observations (no data home, manifests, network or evaluator memory): bwrap where it "
+        "works, else unshare (auto, the default of a bare --isolate); 'process' is a plain "
+        "child process, labelled unsandboxed in the results",
+    )
     g.add_argument(
         "--mode",
         default="auto",
@@ -1037,6 +1074,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_protocol(p, with_budget=False)
     p.add_argument("--trials", type=int, default=None, help="trials (default 5 if stochastic)")
     p.add_argument("--seed", type=int, default=0, help="seed of trial 0")
+    p.add_argument(
+        "--salt", default=None, help="one run salt for every budget (default: a fresh one each)"
+    )
     _add_agent_args(p)
     p.add_argument("--out", help="JSON file for the sweep")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")

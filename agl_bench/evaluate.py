@@ -10,8 +10,17 @@ Two paths, same rules, same records:
 * **gym loop**: the plain per-episode ``gymnasium`` loop over :class:`~agl_bench.env.AGLEnv`, for
   every other agent; its ``info`` carries an opaque token instead of the episode id.
 
-Every episode's random stream is seeded from ``(seed + trial, episode id)`` alone
-(:func:`episode_seed`), so records do not depend on batch size, episode order or sharding.
+Every episode's random stream is seeded from ``(run salt, seed + trial, episode id)`` alone
+(:func:`episode_seed`), so records do not depend on batch size, episode order or sharding. The
+**salt** is a per-run secret (drawn at random unless the caller passes one, and written to the
+results only after the run): without it, an agent cannot invert the seed it is handed, or its
+``rng``, back to the episode with the public episode generator. The episodes also run in a
+salt-keyed shuffled order (records come back in manifest order), so the order in which an agent
+meets them says nothing either. Passing the recorded salt again (``reproduce`` does) repeats a run
+record for record.
+
+Vectors (``batch.patch_vectors(cache)``) are looked up evaluator-side: no object an agent supplies
+ever receives the manifest, an area id, a goal cell or an unvisited cell (:class:`Vectors`).
 
 Both record, per episode and trial: ``episode_id``, ``area_id``, ``distance``, ``start``, ``goal``,
 ``success``, ``steps``, ``path`` (visited cells, start first), ``final_distance`` and ``trial``.
@@ -21,6 +30,7 @@ from __future__ import annotations
 
 import gc
 import hashlib
+import secrets
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -67,17 +77,58 @@ def gc_paused() -> Iterator[None]:
             gc.enable()
 
 
-def episode_key(episode_id: str) -> int:
-    """A 64-bit hash of an episode id (sha256), the episode's part of its seed."""
-    digest = hashlib.sha256(f"agl-bench/v1|episode|{episode_id}".encode()).digest()
+#: The salt of runs before salts existed (and of a caller who passes ``salt=""`` on purpose): the
+#: episode seeds are then public functions of the episode ids, and results say so.
+PUBLIC_SALT = ""
+
+
+def new_salt() -> str:
+    """A fresh per-run secret: 128 random bits from the operating system, as hex."""
+    return secrets.token_hex(16)
+
+
+def check_salt(salt: Any) -> str:
+    """``salt`` if it is a valid run salt (``""`` or up to 64 hex digits), else a ProtocolError."""
+    if not isinstance(salt, str) or len(salt) > 64 or any(c not in _HEX for c in salt):
+        raise ProtocolError(
+            f"a run salt is a string of at most 64 hex digits (as results record it under "
+            f"protocol.salt), got {salt!r}"
+        )
+    return salt
+
+
+_HEX = frozenset("0123456789abcdef")
+
+
+def episode_key(episode_id: str, salt: str = PUBLIC_SALT) -> int:
+    """A 64-bit hash (sha256) of an episode id and the run's salt: the episode's part of its
+    seed. With the public salt it is the hash of the id alone (as before salts existed)."""
+    if salt:
+        text = f"agl-bench/v2|episode|{salt}|{episode_id}"
+    else:
+        text = f"agl-bench/v1|episode|{episode_id}"
+    digest = hashlib.sha256(text.encode()).digest()
     return int.from_bytes(digest[:8], "little")
 
 
-def episode_seed(trial_seed: int, episode_id: str) -> int:
-    """The seed of one episode's random stream: a function of ``(trial seed, episode id)`` alone,
-    so no result depends on batch size, episode order or sharding (``< 2**62``)."""
-    mixed = splitmix_int(episode_key(episode_id) ^ splitmix_int(int(trial_seed) & (2**64 - 1)))
+def episode_seed(trial_seed: int, episode_id: str, salt: str = PUBLIC_SALT) -> int:
+    """The seed of one episode's random stream: a function of ``(salt, trial seed, episode id)``
+    alone, so no result depends on batch size, episode order or sharding (``< 2**62``)."""
+    key = episode_key(episode_id, salt)
+    mixed = splitmix_int(key ^ splitmix_int(int(trial_seed) & (2**64 - 1)))
     return mixed >> 2
+
+
+def run_order(episodes: Sequence[Episode], salt: str) -> list[int]:
+    """The order in which a run meets its episodes: sorted by a salt-keyed hash of their ids (a
+    shuffle nobody can predict without the salt); manifest order under the public salt."""
+    if not salt:
+        return list(range(len(episodes)))
+    keys = [
+        hashlib.sha256(f"agl-bench/v2|order|{salt}|{e.episode_id}".encode()).digest()
+        for e in episodes
+    ]
+    return sorted(range(len(episodes)), key=keys.__getitem__)
 
 
 def episode_seeds(trial_seed: int, keys: np.ndarray) -> np.ndarray:
@@ -87,14 +138,123 @@ def episode_seeds(trial_seed: int, keys: np.ndarray) -> np.ndarray:
         return (_splitmix(keys ^ t) >> np.uint64(2)).astype(np.int64)
 
 
+#: Encoders the evaluator built itself from a built-in spec, by ``(spec, device, half, batch)``.
+_REBUILT: dict[tuple[str, str | None, bool, int], Any] = {}
+#: Backends whose code is the evaluator's own (an entry-point encoder is the submitter's code).
+_OWN_BACKENDS = "agl_bench.encoders."
+
+
+def _rebuild(encoder: Any, encoder_id: str) -> Any:
+    """The evaluator's own copy of a built-in encoder, from the ``build_args`` that
+    :func:`~agl_bench.encoders.base.make_encoder` attached; None unless that gives an encoder of
+    one of agl_bench's own backends with the same ``encoder_id``."""
+    from agl_bench.encoders.base import make_encoder
+
+    args = getattr(encoder, "build_args", None)
+    if not isinstance(args, dict):
+        return None
+    spec, device = args.get("spec"), args.get("device")
+    half, batch = args.get("half"), args.get("batch_size")
+    if not (
+        isinstance(spec, str)
+        and (device is None or isinstance(device, str))
+        and isinstance(half, bool)
+        and isinstance(batch, int)
+        and not isinstance(batch, bool)
+    ):
+        return None
+    key = (spec, device, half, batch)
+    built = _REBUILT.get(key)
+    if built is None:
+        try:
+            built = make_encoder(spec, device=device, half=half, batch_size=batch)
+        except AglError:
+            return None
+        if not type(built).__module__.startswith(_OWN_BACKENDS):
+            return None
+        _REBUILT[key] = built
+    return built if str(built.encoder_id) == encoder_id else None
+
+
+class Vectors:
+    """Evaluator-side vector look-ups for the batched view (``batch.patch_vectors(cache)``).
+
+    An agent names its encoder by passing its cache (or the encoder itself); the evaluator reads
+    only the encoder's ``encoder_id`` and ``build_args``, then
+
+    * **cache**: uses an encoder the caller trusted (``evaluate(encoders=[...])``) with that id,
+      or builds the same built-in encoder itself (checked: one of agl_bench's own backends, the
+      same ``encoder_id``), and reads *its* embedding cache of the split;
+    * **observed**: for any other encoder, encodes exactly what the agent observes (its current
+      patches and its goals) with the agent's encoder, rounded to float16 as the cache stores
+      vectors. Nothing else reaches the agent's code: no manifest, area id, goal cell or unvisited
+      cell.
+
+    Args:
+        trusted: Encoders the caller vouches for (their code runs on every cell of the split).
+        root: Embedding cache folder (default: the data home's).
+    """
+
+    def __init__(self, trusted: Sequence[Any] = (), root: Any = None) -> None:
+        self._trusted = {str(e.encoder_id): e for e in trusted}
+        self.root = root
+        self._caches: dict[str, Any] = {}
+        #: encoder_id -> ``cache`` or ``observed``: how the run's vectors were computed.
+        self.used: dict[str, str] = {}
+
+    def resolve(self, cache: Any) -> tuple[str, Any, Any]:
+        """``(encoder_id, the evaluator's EmbeddingCache or None, the agent's encoder)``."""
+        from agl_bench.cache import EmbeddingCache
+
+        encoder = getattr(cache, "encoder", None)
+        if encoder is None:
+            encoder = cache
+        encoder_id = str(encoder.encoder_id)
+        if encoder_id not in self.used:
+            trusted = self._trusted.get(encoder_id) or _rebuild(encoder, encoder_id)
+            if trusted is not None:
+                self._caches[encoder_id] = EmbeddingCache(trusted, root=self.root)
+                self.used[encoder_id] = "cache"
+            else:
+                self.used[encoder_id] = "observed"
+        return encoder_id, self._caches.get(encoder_id), encoder
+
+
+def _observed_vectors(encoder: Any, items: Any, modality: str, n: int) -> np.ndarray:
+    """The agent's encoder on what the agent observes, checked and rounded as the cache rounds."""
+    try:
+        out = np.asarray(encoder.encode(items, modality), dtype=np.float32)
+    except AglError:
+        raise
+    except Exception as exc:
+        raise AglError(
+            f"the agent's encoder failed on {n} observed {modality} items: "
+            f"{type(exc).__name__}: {exc}"
+        ) from exc
+    dim = int(encoder.dim)
+    if out.shape != (n, dim) or not np.isfinite(out).all():
+        raise AglError(
+            f"the agent's encoder returned {out.shape} vectors for {n} {modality} items; "
+            f"expected ({n}, {dim}) finite rows"
+        )
+    return out.astype(np.float16).astype(np.float32)
+
+
 class _World:
     """What the evaluator knows about a chunk of episodes, behind a :class:`BatchView`.
 
     Agents never get this object; the view asks it only for the current cells and the goals.
     """
 
-    def __init__(self, episodes: Sequence[Episode], store: AreaStore, modality: str) -> None:
+    def __init__(
+        self,
+        episodes: Sequence[Episode],
+        store: AreaStore,
+        modality: str,
+        vectors: Vectors | None = None,
+    ) -> None:
         self.episodes, self.store, self.modality = episodes, store, modality
+        self.vectors = vectors if vectors is not None else Vectors()
         self._cells: np.ndarray | None = None
         self._area_index: np.ndarray | None = None
         self.windows = np.array([e.window for e in episodes], dtype=np.int64).reshape(-1, 2)
@@ -134,10 +294,9 @@ class _World:
             ]
         )
 
-    def _embeddings(self, cache: Any) -> tuple[Any, np.ndarray]:
+    def _embeddings(self, key: str, cache: Any) -> tuple[Any, np.ndarray]:
         from agl_bench.cache import SplitEmbeddings
 
-        key = str(cache.encoder.encoder_id)
         if key not in self._emb:
             manifest = self.store.manifest
             area = self.episodes[0].area_id
@@ -150,7 +309,10 @@ class _World:
         return self._emb[key]
 
     def patch_vectors(self, cache: Any, positions: np.ndarray) -> np.ndarray:
-        emb, index = self._embeddings(cache)
+        key, own, encoder = self.vectors.resolve(cache)
+        if own is None:
+            return _observed_vectors(encoder, self.patches(positions), "aerial", len(positions))
+        emb, index = self._embeddings(key, own)
         win = self.windows
         return np.asarray(
             emb.cells.lookup(index, positions[:, 0] + win[:, 0], positions[:, 1] + win[:, 1]),
@@ -158,10 +320,15 @@ class _World:
         )
 
     def goal_vectors(self, cache: Any) -> np.ndarray:
-        key = str(cache.encoder.encoder_id)
+        key, own, encoder = self.vectors.resolve(cache)
         if key not in self._goal_vectors:
-            emb, _ = self._embeddings(cache)
-            vectors = np.stack([emb.goal(e) for e in self.episodes]).astype(np.float32)
+            if own is None:
+                vectors = _observed_vectors(
+                    encoder, self.goals(), self.modality, len(self.episodes)
+                )
+            else:
+                emb, _ = self._embeddings(key, own)
+                vectors = np.stack([emb.goal(e) for e in self.episodes]).astype(np.float32)
             self._goal_vectors[key] = vectors
         return self._goal_vectors[key].copy()
 
@@ -179,10 +346,12 @@ class _BlankWorld(_World):
         return [""] * len(goals) if isinstance(goals, list) else np.zeros_like(goals)
 
     def patch_vectors(self, cache: Any, positions: np.ndarray) -> np.ndarray:
-        return np.zeros((len(positions), int(cache.encoder.dim)), dtype=np.float32)
+        _, _, encoder = self.vectors.resolve(cache)
+        return np.zeros((len(positions), int(encoder.dim)), dtype=np.float32)
 
     def goal_vectors(self, cache: Any) -> np.ndarray:
-        return np.zeros((len(self.episodes), int(cache.encoder.dim)), dtype=np.float32)
+        _, _, encoder = self.vectors.resolve(cache)
+        return np.zeros((len(self.episodes), int(encoder.dim)), dtype=np.float32)
 
 
 def batch_arrays(n: int, budget: int) -> dict[str, np.ndarray]:
@@ -222,6 +391,10 @@ class Run:
     seeds: list[int]
     mode: str
     spec: TaskSpec
+    #: The run's salt (secret until the run is over; pass it again to repeat the run exactly).
+    salt: str = PUBLIC_SALT
+    #: How the batched view's vectors were computed, per encoder id (``cache`` / ``observed``).
+    vectors: dict[str, str] | None = None
 
 
 def select_episodes(
@@ -258,6 +431,9 @@ def evaluate(
     batch_size: int | None = None,
     progress: bool = False,
     blank_observations: bool = False,
+    salt: str | None = None,
+    encoders: Sequence[Any] = (),
+    shuffle: bool = True,
 ) -> Run:
     """Run ``agent`` on the split's fixed episodes, ``trials`` times with seeds ``seed + t``.
 
@@ -278,6 +454,14 @@ def evaluate(
         progress: Show a progress bar.
         blank_observations: Replace every patch and goal by a blank one (zeros, empty text):
             the agent checker's leak test.
+        salt: The run's secret salt (default: a fresh random one). Every episode seed and the
+            episode order depend on it; the run returns it (``Run.salt``) and results record it
+            after the run. Pass a recorded salt to repeat a run exactly; ``""`` (public seeds, as
+            before salts) only to repeat such an old run.
+        encoders: Encoders the caller trusts to run on every cell of the split (their vectors
+            come from the embedding cache); built-in encoders are trusted without it.
+        shuffle: Meet the episodes in the salt-keyed order (the default); False: in the order
+            given (the agent checker's order test). Records come back in the given order.
     """
     agent = as_agent(agent, str(getattr(agent, "name", type(agent).__name__)))
     check_budget(budget)
@@ -314,6 +498,7 @@ def evaluate(
     if mode not in ("batched", "gym"):
         raise ProtocolError(f"mode must be auto, batched or gym, got mode={mode!r}")
 
+    salt = new_salt() if salt is None else check_salt(salt)
     privileged = bool(agent.privileged)
     store = AreaStore(manifest)
     first = store.area(episodes[0].area_id)
@@ -328,7 +513,12 @@ def evaluate(
     )
     agent.setup(spec)
     seeds = [seed + t for t in range(n_trials)]
-    keys = np.array([episode_key(e.episode_id) for e in episodes], dtype=np.uint64)
+    # The run meets its episodes in a salt-keyed order; records go back to manifest order below.
+    order = run_order(episodes, salt) if shuffle else list(range(len(episodes)))
+    listed = list(episodes)
+    episodes = [listed[i] for i in order]
+    keys = np.array([episode_key(e.episode_id, salt) for e in episodes], dtype=np.uint64)
+    vectors = Vectors(encoders)
     records: list[Record] = []
     bar = tqdm(total=len(episodes) * n_trials, unit="ep", disable=not progress, desc=agent.name)
     with gc_paused():
@@ -347,6 +537,7 @@ def evaluate(
                             trial_seed,
                             chunk_seeds,
                             blank_observations,
+                            vectors,
                         )
                     )
                     bar.update(len(chunk))
@@ -357,17 +548,27 @@ def evaluate(
                 env.store = store
                 env.blank_observations = blank_observations
                 for episode in episodes:
-                    records.append(_run_gym(agent, env, episode, trial, trial_seed))
+                    records.append(_run_gym(agent, env, episode, trial, trial_seed, salt))
                     bar.update(1)
     bar.close()
-    return Run(records, n_trials, seeds, mode, spec)
+    # Back to manifest order within each trial: records never show the run's order.
+    n = len(order)
+    rank = np.empty(n, dtype=np.int64)
+    rank[np.asarray(order, dtype=np.int64)] = np.arange(n)
+    records = [records[t * n + int(rank[i])] for t in range(n_trials) for i in range(n)]
+    return Run(records, n_trials, seeds, mode, spec, salt, dict(vectors.used))
 
 
 def _run_gym(
-    agent: AgentProtocol, env: AGLEnv, episode: Episode, trial: int, trial_seed: int
+    agent: AgentProtocol,
+    env: AGLEnv,
+    episode: Episode,
+    trial: int,
+    trial_seed: int,
+    salt: str = PUBLIC_SALT,
 ) -> Record:
     obs, info = env.reset(options={"task": _task_option(episode)})
-    agent.reset(obs, info, episode_seed(trial_seed, episode.episode_id))
+    agent.reset(obs, info, episode_seed(trial_seed, episode.episode_id, salt))
     success, steps = False, 0
     while True:
         action = agent.act(obs, info)
@@ -484,11 +685,12 @@ def _run_batched(
     trial_seed: int,
     seeds: np.ndarray,
     blank: bool = False,
+    vectors: Vectors | None = None,
 ) -> list[Record]:
     grid = spec.grid
     starts = np.array([e.start for e in episodes], dtype=np.int64)
     goals = np.array([e.goal for e in episodes], dtype=np.int64)
-    source = (_BlankWorld if blank else _World)(episodes, store, spec.modality)
+    source = (_BlankWorld if blank else _World)(episodes, store, spec.modality, vectors)
     success, steps, paths = run_batched_arrays(
         agent, spec, starts, goals, source, seeds, reset_seed=trial_seed
     )

@@ -672,6 +672,177 @@ def _cell_indices(grid: Grid, cells: Sequence[tuple[int, int]]) -> np.ndarray:
     return np.array([int(r) * grid.cols + int(c) for r, c in cells], dtype=np.int64)
 
 
+# == The blind reference on the evaluated episodes ================================================
+#
+# The exact blind optimum is the best blind policy for the episode *distribution*. A fixed,
+# public list of episodes is a distribution of its own: a blind agent that has learnt the list
+# plays the best open-loop paths for exactly those (start, goal) pairs. So beside the exact value
+# results carry the blind optimum of the evaluated episodes (the same search with the pair
+# weights counted from the episodes), and normalized scores use the larger of the two.
+
+
+def episode_weights(
+    grid: Grid,
+    starts: np.ndarray,
+    goals: np.ndarray,
+    distances: np.ndarray,
+    pooled: bool,
+) -> np.ndarray:
+    """Integer pair weights of a list of episodes (cell indices and each episode's C).
+
+    ``W[s, g]`` counts the episodes from ``s`` to ``g``. Pooled (the search track: SR =
+    successes / episodes) the counts are the weights. Otherwise (the paper track: SR = the mean
+    of SR(C), every C counting equally) an episode at ``C`` weighs ``lcm / n_C``, where ``n_C``
+    is the number of episodes at ``C``, so that every C weighs ``lcm`` in all; the weighted
+    objective is then the mean over C of the SR on the episodes at C, with exact integer ties.
+    """
+    starts, goals = np.asarray(starts).ravel(), np.asarray(goals).ravel()
+    distances = np.asarray(distances).ravel()
+    out = np.zeros((grid.n_cells, grid.n_cells), dtype=np.int64)
+    if len(starts) == 0:
+        return out
+    if pooled:
+        np.add.at(out, (starts, goals), 1)
+        return out
+    cs, counts = np.unique(distances, return_counts=True)
+    lcm = math.lcm(*(int(k) for k in counts))
+    share = {int(c): lcm // int(k) for c, k in zip(cs, counts, strict=True)}
+    np.add.at(out, (starts, goals), np.array([share[int(c)] for c in distances], dtype=np.int64))
+    return out
+
+
+@dataclass(frozen=True)
+class EvaluatedBlind:
+    """The best blind policy for a given list of episodes, and its SR on them.
+
+    Attributes:
+        sr: Per C (of the episodes), the policy's SR on the episodes at that C.
+        overall: Its SR on the episodes as the track aggregates it (the mean of ``sr`` over the
+            C, or pooled: successes / episodes). The optimum when ``exact``, else a lower bound
+            that the policy achieves.
+        exact: True when ``overall`` is the proven optimum for these episodes.
+        upper: For a bound, an upper bound on ``overall`` for any blind policy; None when exact.
+        reference: The solved :class:`BlindReference` (its policy, method, and so on).
+    """
+
+    sr: dict[int, float]
+    overall: float
+    exact: bool
+    upper: float | None
+    reference: BlindReference
+
+
+def evaluated_blind(
+    grid: Grid,
+    budget: int,
+    starts: np.ndarray,
+    goals: np.ndarray,
+    distances: np.ndarray,
+    pooled: bool = False,
+    *,
+    max_states: int = BLIND_MAX_STATES,
+    beam: int = BLIND_BEAM,
+) -> EvaluatedBlind:
+    """The blind optimum *on these episodes*: :func:`blind_reference` with the pair weights of
+    :func:`episode_weights` (cached by those weights), and its SR on them per C and overall.
+
+    Past ``max_states`` the solver returns a proven bound (``exact`` False): ``overall`` is then
+    what its real policy achieves and ``upper`` bounds every blind policy.
+    """
+    starts = np.asarray(starts, dtype=np.int64).ravel()
+    goals = np.asarray(goals, dtype=np.int64).ravel()
+    distances = np.asarray(distances, dtype=np.int64).ravel()
+    if len(starts) == 0:
+        raise ProtocolError("the blind reference on the evaluated episodes needs an episode")
+    weights = episode_weights(grid, starts, goals, distances, pooled)
+    ref = blind_reference(grid, budget, weights=weights, max_states=max_states, beam=beam)
+    covered = {int(s): ref.covered(int(s)) for s in np.unique(starts)}
+    hit = np.array([int(g) in covered[int(s)] for s, g in zip(starts, goals, strict=True)])
+    sr = {int(c): float(hit[distances == c].mean()) for c in np.unique(distances)}
+    overall = float(hit.mean()) if pooled else math.fsum(sr.values()) / len(sr)
+    upper = None
+    if not ref.exact and ref.upper_mean is not None:
+        upper = max(float(ref.upper_mean), overall)
+    return EvaluatedBlind(sr, overall, bool(ref.exact), upper, ref)
+
+
+def bin_optimum(
+    grid: Grid, budget: int, bins: Mapping[str, Sequence[int]]
+) -> dict[str, BlindReference]:
+    """Per bin of C, the blind optimum of that bin's own pairs (pairs uniform among those at the
+    bin's distances). Each is an upper bound on what a blind policy reaches in its bin: one
+    policy need not reach every bin's optimum at once."""
+    return {
+        label: blind_reference(grid, budget, tuple(cs), objective=POOLED)
+        for label, cs in bins.items()
+        if cs
+    }
+
+
+def _r6(x: float | None) -> float | None:
+    return None if x is None else round(float(x), 6)
+
+
+def _larger(a: float | None, b: float | None) -> float | None:
+    """The larger of two reference values, either of which may be missing."""
+    values = [float(v) for v in (a, b) if v is not None]
+    return max(values) if values else None
+
+
+def normalizing_blind(reference: Mapping[str, Any]) -> dict[str, Any]:
+    """The blind values normalized scores are measured against, from a ``reference`` block
+    (:func:`reference_section`): per C, overall and per bin, the larger of the exact blind
+    reference and the blind optimum on the evaluated episodes.
+
+    Returns ``sr`` (per C), ``mean`` (the paper track; None on a pooled track), ``pooled`` and
+    ``bins`` (a pooled track; else None). Per bin the exact value is the bin's own optimum
+    (``blind_sr_bin_optimum``). A block without the evaluated values (an older results file)
+    gives the exact ones.
+    """
+    exact_sr = reference.get("blind_sr") or {}
+    evaluated = reference.get("blind_sr_evaluated") or {}
+    sr = {str(c): _larger(v, evaluated.get(str(c))) for c, v in exact_sr.items()}
+    out: dict[str, Any] = {"sr": sr, "mean": None, "pooled": None, "bins": None}
+    if "blind_sr_pooled" in reference:
+        out["pooled"] = _larger(
+            reference.get("blind_sr_pooled"), reference.get("blind_sr_evaluated_pooled")
+        )
+        own = reference.get("blind_sr_bin_optimum") or reference.get("blind_sr_bins") or {}
+        evaluated_bins = reference.get("blind_sr_evaluated_bins") or {}
+        out["bins"] = {str(k): _larger(v, evaluated_bins.get(str(k))) for k, v in own.items()}
+    else:
+        mean = reference.get("blind_sr_mean")
+        if mean is None and exact_sr:
+            mean = math.fsum(float(v) for v in exact_sr.values()) / len(exact_sr)
+        out["mean"] = _larger(mean, reference.get("blind_sr_evaluated_mean"))
+    return out
+
+
+def distinct_episodes(records: Sequence[Mapping[str, Any]]) -> list[Any]:
+    """The evaluated episodes of a results file's records: one per distinct ``episode_id``
+    (trials repeat every episode), in order; records without ids count the first trial's."""
+    from types import SimpleNamespace
+
+    seen: set[str] = set()
+    out = []
+    first_trial = min((int(r.get("trial", 0)) for r in records), default=0)
+    for r in records:
+        eid = r.get("episode_id")
+        if eid is None:
+            if int(r.get("trial", 0)) != first_trial:
+                continue
+        elif str(eid) in seen:
+            continue
+        else:
+            seen.add(str(eid))
+        out.append(
+            SimpleNamespace(
+                start=tuple(r["start"]), goal=tuple(r["goal"]), distance=int(r["distance"])
+            )
+        )
+    return out
+
+
 def reference_section(
     grid: Grid,
     budget: int,
@@ -690,6 +861,11 @@ def reference_section(
             ``.distance``.
         track: The run's track (default the paper track). A pooled track (search) adds the
             pooled and per-bin values (``*_pooled``, ``*_bins``) and ``aggregation``.
+
+    Besides the exact blind reference (``blind_sr*``) the block holds the blind optimum on the
+    evaluated episodes (``blind_sr_evaluated*``, :func:`evaluated_blind`) and, in
+    ``normalized_against``, the larger of the two (:func:`normalizing_blind`), which the
+    normalized scores use.
     """
     wanted = tuple(int(c) for c in distances)
     by_c = {c: [e for e in episodes if int(e.distance) == c] for c in wanted}
@@ -706,6 +882,15 @@ def reference_section(
             grid, [e.goal for e in eps]
         )
 
+    def solve_evaluated(eps: list[Any]) -> EvaluatedBlind | None:
+        if not eps:
+            return None
+        starts, goals = starts_goals(eps)
+        cs = np.array([int(e.distance) for e in eps], dtype=np.int64)
+        return evaluated_blind(grid, budget, starts, goals, cs, pooled)
+
+    eps_all = [e for eps in by_c.values() for e in eps]
+    evaluated = solve_evaluated(eps_all)
     out: dict[str, Any] = {
         "random_walk_sr": {
             str(k): round(v, 6) for k, v in random_walk_sr(grid, budget, wanted).items()
@@ -728,6 +913,13 @@ def reference_section(
             for c, eps in by_c.items()
         },
         "blind_method": blind.method,
+        "blind_sr_evaluated": (
+            {str(c): round(v, 6) for c, v in evaluated.sr.items()} if evaluated else {}
+        ),
+        "blind_sr_evaluated_mean": _r6(evaluated.overall) if evaluated else None,
+        "blind_evaluated_exact": evaluated.exact if evaluated else True,
+        "blind_evaluated_upper_mean": _r6(evaluated.upper) if evaluated else None,
+        "blind_evaluated_method": evaluated.reference.method if evaluated else None,
         "note": " ".join(
             [
                 "random_walk_sr: exact SR of the uniform-valid-action random walk over all",
@@ -740,21 +932,35 @@ def reference_section(
                 "optimum; false when it is a lower bound (a real blind policy achieves it) and",
                 "blind_upper (per C) / blind_upper_mean bound every blind policy from above",
                 "(null when exact). blind_sr_episodes: the SR of that same blind policy on the",
-                "evaluated episodes. blind_method: how it was computed. The score normalized to",
-                "the blind reference is (SR - blind) / (1 - blind): 0 = the blind optimum,",
-                "1 = perfect, undefined where blind = 1.",
+                "evaluated episodes. blind_method: how it was computed.",
+                "blind_sr_evaluated: per C, the SR on the evaluated episodes of the best blind",
+                "policy for these very episodes (the same search, pairs weighted by how often",
+                "they were evaluated, every C counting equally); blind_sr_evaluated_mean: its",
+                "mean over C, the optimum on these episodes. blind_evaluated_exact: false when",
+                "that is a lower bound and blind_evaluated_upper_mean bounds it from above.",
+                "normalized_against: the blind values the normalized scores use, the larger of",
+                "the exact and the evaluated-episode one, per C and for the mean. The",
+                "normalized score is (SR - blind) / (1 - blind): 0 = the blind optimum,",
+                "1 = perfect, undefined where blind = 1; the mean's is the normalized mean,",
+                "(mean SR - mean blind) / (1 - mean blind) over every C.",
             ]
         ),
     }
     if not pooled:
+        out["normalized_against"] = _rounded(normalizing_blind(out))
         return out
     assert track is not None
     bins = track.bin_labels(wanted)
-    eps_all = [e for eps in by_c.values() for e in eps]
     eps_bins = {label: [e for c in cs for e in by_c.get(c, [])] for label, cs in bins.items()}
     eps_bins = {label: eps for label, eps in eps_bins.items() if eps}
     del out["blind_sr_mean"], out["blind_upper_mean"]
+    del out["blind_sr_evaluated_mean"], out["blind_evaluated_upper_mean"]
     bin_upper = blind.bin_upper(bins)
+    own = bin_optimum(grid, budget, bins)
+    evaluated_bins = {label: solve_evaluated(eps) for label, eps in eps_bins.items()}
+    bins_exact = all(r.exact for r in own.values()) and all(
+        e.exact for e in evaluated_bins.values() if e is not None
+    )
     out.update(
         {
             "aggregation": track.aggregation,
@@ -787,6 +993,13 @@ def reference_section(
                 k: round(blind_episode_sr(blind, grid, *starts_goals(eps)), 6)
                 for k, eps in eps_bins.items()
             },
+            "blind_sr_bin_optimum": {k: round(r.mean, 6) for k, r in own.items()},
+            "blind_sr_evaluated_pooled": _r6(evaluated.overall) if evaluated else None,
+            "blind_evaluated_upper_pooled": _r6(evaluated.upper) if evaluated else None,
+            "blind_sr_evaluated_bins": {
+                k: round(e.overall, 6) for k, e in evaluated_bins.items() if e is not None
+            },
+            "blind_bins_exact": bins_exact,
             "note": " ".join(
                 [
                     f"Track {track.label()}: episodes are ordered pairs (start, goal != start)",
@@ -796,14 +1009,50 @@ def reference_section(
                     "distances of each). random_walk_sr*: the exact SR of the",
                     "uniform-valid-action random walk. blind_sr*: the SR of the best blind",
                     "agent (never looks at a patch or the goal; knows its position, the step",
-                    "and this distribution); per C and per bin it is the split of that one",
-                    "optimal policy (the documented tie-break). blind_exact: true when",
-                    "blind_sr_pooled is the proven optimum; false when it is a lower bound and",
-                    "blind_upper_pooled (and per C, per bin) bound every blind policy from",
-                    "above. The normalized score is (SR - blind) / (1 - blind): 0 = the blind",
-                    "optimum, 1 = perfect.",
+                    "and this distribution); per C and per bin (blind_sr_bins) it is the split",
+                    "of that one optimal policy (the documented tie-break). blind_exact: true",
+                    "when blind_sr_pooled is the proven optimum; false when it is a lower bound",
+                    "and blind_upper_pooled (and per C, per bin) bound every blind policy from",
+                    "above. blind_sr_bin_optimum: per bin, that bin's own blind optimum (its",
+                    "pairs alone): an upper bound per bin, since no single blind policy reaches",
+                    "every bin's at once. blind_sr_evaluated_pooled: the best blind policy for",
+                    "the evaluated episodes themselves (the same search, each pair weighted by",
+                    "how often it was evaluated), its pooled SR on them, and per C",
+                    "(blind_sr_evaluated) its split; blind_sr_evaluated_bins: per bin, the",
+                    "bin's own blind optimum on its evaluated episodes (an upper bound per bin",
+                    "too). blind_evaluated_exact / blind_bins_exact: false where a value is a",
+                    "lower bound (blind_evaluated_upper_pooled bounds the pooled one).",
+                    "normalized_against: the blind values the normalized scores use, the larger",
+                    "of the exact and the evaluated-episode one (per bin: of the two bin",
+                    "optima). The normalized score is (SR - blind) / (1 - blind): 0 = the",
+                    "blind optimum, 1 = perfect.",
                 ]
             ),
         }
     )
+    out["normalized_against"] = _rounded(normalizing_blind(out))
     return out
+
+
+def _rounded(values: dict[str, Any]) -> dict[str, Any]:
+    """``normalizing_blind``'s values rounded as results files store them, Nones dropped."""
+    out: dict[str, Any] = {"sr": {c: _r6(v) for c, v in values["sr"].items()}}
+    for key in ("mean", "pooled"):
+        if values[key] is not None:
+            out[key] = _r6(values[key])
+    if values["bins"] is not None:
+        out["bins"] = {k: _r6(v) for k, v in values["bins"].items()}
+    return out
+
+
+def score_blind(reference: Mapping[str, Any]) -> dict[str, Any]:
+    """The blind keyword arguments of :func:`agl_bench.scoring.score` for a ``reference``
+    block: its ``normalized_against`` values (else, for an older block, those
+    :func:`normalizing_blind` derives from it)."""
+    against = reference.get("normalized_against") or _rounded(normalizing_blind(reference))
+    return {
+        "blind": against["sr"],
+        "blind_mean": against.get("mean"),
+        "blind_pooled": against.get("pooled"),
+        "blind_bins": against.get("bins"),
+    }

@@ -40,6 +40,7 @@ from agl_bench.agent_record import (
     package_of,
 )
 from agl_bench.errors import AglError, ResultsError
+from agl_bench.evaluate import PUBLIC_SALT, check_salt
 from agl_bench.io import canonical_json
 from agl_bench.manifest import Manifest
 
@@ -321,7 +322,16 @@ def _protocol(doc: dict[str, Any], where: str) -> dict[str, Any]:
         "trials": trials,
         "seed": seeds[0],
         "mode": protocol.get("evaluator", "auto"),
+        # The recorded salt (absent: a run from before salts, whose seeds were public).
+        "salt": _salt(protocol, where),
     }
+
+
+def _salt(protocol: dict[str, Any], where: str) -> str:
+    try:
+        return check_salt(protocol.get("salt", PUBLIC_SALT))
+    except AglError as exc:
+        raise ResultsError(f"{where}: protocol.salt: {exc}") from None
 
 
 # -- the comparison -------------------------------------------------------------------------------

@@ -327,23 +327,31 @@ def blind_for(protocol: dict[str, Any]) -> dict[str, float]:
     return sr
 
 
+def evaluated_reference(doc: dict[str, Any]) -> dict[str, Any]:
+    """The ``reference`` block of a results document, recomputed from its protocol and the
+    distinct episodes of its records (:func:`agl_bench.reference.distinct_episodes`): the exact
+    blind reference, the blind optimum on those episodes and ``normalized_against``."""
+    from agl_bench.protocol import Grid
+    from agl_bench.reference import distinct_episodes, reference_section
+    from agl_bench.tracks import track_from
+
+    protocol = doc["protocol"]
+    grid = Grid(int(protocol["grid"]["rows"]), int(protocol["grid"]["cols"]))
+    distances = tuple(int(c) for c in protocol["distances"])
+    episodes = distinct_episodes(doc["episodes"])
+    return reference_section(
+        grid, int(protocol["budget"]), distances, episodes, track=track_from(protocol)
+    )
+
+
 def rescore(doc: dict[str, Any]) -> dict[str, Any]:
     """The metrics of a results document, recomputed from its per-episode records alone
-    (against the blind reference of its protocol, with its track's aggregation), exactly as
-    ``agl-bench run`` computed them."""
+    (against the larger of its protocol's exact blind reference and the blind optimum on its
+    episodes, with its track's aggregation), exactly as ``agl-bench run`` computed them."""
+    from agl_bench.reference import score_blind
     from agl_bench.scoring import score
     from agl_bench.tracks import track_from
 
     protocol = doc["protocol"]
-    track = track_from(protocol)
-    refs = blind_refs_for(protocol)
-    if not track.pooled:
-        return score(doc["episodes"], protocol["distances"], blind=refs["sr"])
-    return score(
-        doc["episodes"],
-        protocol["distances"],
-        blind=refs["sr"],
-        track=track,
-        blind_pooled=refs["pooled"],
-        blind_bins=refs["bins"],
-    )
+    refs = score_blind(evaluated_reference(doc))
+    return score(doc["episodes"], protocol["distances"], track=track_from(protocol), **refs)

@@ -11,7 +11,7 @@ from agl_bench.agent_record import agent_block
 from agl_bench.agents import make_agent
 from agl_bench.evaluate import evaluate, select_episodes
 from agl_bench.manifest import Manifest
-from agl_bench.reference import reference_section
+from agl_bench.reference import reference_section, score_blind
 from agl_bench.results import RESULTS_SCHEMA_VERSION, ResultsDoc, provenance
 from agl_bench.scoring import score
 
@@ -29,6 +29,8 @@ def run_agent(
     progress: bool = False,
     agent_kwargs: dict[str, Any] | None = None,
     registry_name: str | None = None,
+    salt: str | None = None,
+    isolate: str | bool | None = None,
 ) -> ResultsDoc:
     """Evaluate an agent (an instance or a registered name) and return the results document.
 
@@ -37,15 +39,73 @@ def run_agent(
     (``agent.kwargs``) so that ``agl-bench reproduce`` can build the same agent again.
     ``registry_name``: the registry name an instance was built from (when its ``name`` differs,
     e.g. ``sb3`` with ``name="my-ppo"``), recorded so that it can be rebuilt.
+    ``salt``: the run's secret salt (default: a fresh one; results record it as
+    ``protocol.salt`` once the run is over, and ``reproduce`` passes it back).
+    ``isolate``: run the agent in a sandboxed child process (:mod:`agl_bench.isolation`:
+    ``True`` / ``"auto"``, ``"bwrap"``, ``"unshare"`` or the unsandboxed ``"process"``); the
+    agent must then be a registry name, built inside the sandbox. Results record the mode as
+    ``protocol.isolation`` (``"none"`` in-process).
 
     The manifest's track (:attr:`~agl_bench.manifest.Manifest.track`) sets the default budget
     (the track's for the grid: 10 on the paper track's 5 x 5, 14 on the search track's 8 x 8),
     how SR aggregates and which references the results carry; the results record it as
     ``protocol.track``.
     """
-    if isinstance(agent, str):
+    from agl_bench.isolation import IN_PROCESS, IsolatedAgent, IsolationError, choose
+
+    isolation = choose(isolate)
+    proxy: IsolatedAgent | None = None
+    if isolation != IN_PROCESS:
+        if not isinstance(agent, str):
+            raise IsolationError(
+                "an isolated run builds the agent inside its sandbox, so it needs the agent's "
+                f"registry name (and agent_kwargs), not an object ({type(agent).__name__}): the "
+                "object's code has already run in this process"
+            )
+        registry_name = agent
+        proxy = IsolatedAgent(agent, agent_kwargs, isolation, manifest=manifest)
+        agent = proxy
+    elif isinstance(agent, str):
         registry_name = agent
         agent = make_agent(agent, **(agent_kwargs or {}))
+    try:
+        return _run(
+            agent,
+            manifest,
+            split,
+            budget,
+            distances,
+            modality,
+            trials,
+            seed,
+            mode,
+            progress,
+            agent_kwargs,
+            registry_name,
+            salt,
+            isolation,
+        )
+    finally:
+        if proxy is not None:
+            proxy.close()
+
+
+def _run(
+    agent: Any,
+    manifest: Manifest,
+    split: str,
+    budget: int | None,
+    distances: Sequence[int] | None,
+    modality: str,
+    trials: int | None,
+    seed: int,
+    mode: str,
+    progress: bool,
+    agent_kwargs: dict[str, Any] | None,
+    registry_name: str | None,
+    salt: str | None,
+    isolation: str,
+) -> ResultsDoc:
     track = manifest.track
     if budget is None:
         budget = track.budget_for(manifest.grid)
@@ -64,6 +124,7 @@ def run_agent(
         episodes=episodes,
         distances=wanted,  # the run's distance set (a search split may lack some C)
         progress=progress,
+        salt=salt,
     )
     duration = time.perf_counter() - t0
     return results_document(
@@ -77,7 +138,14 @@ def run_agent(
         # name, privileged, stochastic, config, and what a re-run needs: origin, package, kwargs,
         # checkpoint_sha256 (see agl_bench.agent_record).
         agent_block(agent, agent_kwargs, registry_name),
-        {"trials": run.trials, "seeds": run.seeds, "mode": run.mode},
+        {
+            "trials": run.trials,
+            "seeds": run.seeds,
+            "mode": run.mode,
+            "salt": run.salt,
+            "vectors": run.vectors or {},
+            "isolation": isolation,
+        },
         started,
         duration,
     )
@@ -102,17 +170,9 @@ def results_document(
     track = manifest.track
     grid = manifest.grid
     reference = reference_section(grid, budget, wanted, episodes, track=track)
-    if track.pooled:
-        metrics = score(
-            records,
-            wanted,
-            blind=reference["blind_sr"],
-            track=track,
-            blind_pooled=reference["blind_sr_pooled"],
-            blind_bins=reference["blind_sr_bins"],
-        )
-    else:
-        metrics = score(records, wanted, blind=reference["blind_sr"])
+    # Normalized against the larger of the exact blind reference and the blind optimum on these
+    # episodes (reference.normalized_against).
+    metrics = score(records, wanted, track=track, **score_blind(reference))
     return {
         "schema_version": RESULTS_SCHEMA_VERSION,
         "agent": agent,
@@ -132,7 +192,16 @@ def results_document(
             "modality": modality,
             "trials": run["trials"],
             "seeds": run["seeds"],
+            # Secret during the run (seeds and episode order depend on it); public from now on.
+            "salt": run.get("salt", ""),
             "evaluator": run["mode"],
+            # How the batched view's vectors were computed, per encoder id: "cache" (the
+            # evaluator's own encoder and cache) or "observed" (the agent's encoder on its own
+            # observations only).
+            "vectors": dict(run.get("vectors") or {}),
+            # Where the agent ran: "none" (this process), "bwrap" / "unshare" (a sandboxed child
+            # process that saw only its observations) or "process" (a child, unsandboxed).
+            "isolation": run.get("isolation", "none"),
         },
         "metrics": metrics,
         "reference": reference,

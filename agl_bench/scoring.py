@@ -11,8 +11,11 @@
   which does treat every record of every trial as one, is kept as ``wilson_low`` /
   ``wilson_high`` for reference only; it is too narrow.
 * Normalized score, given the blind reference SR per ``C``: ``(SR(C) - blind) / (1 - blind)``,
-  undefined (``None``) where the blind reference is 1; the overall value is the mean over the
-  distances where it is defined, with an interval from the same bootstrap.
+  undefined (``None``) where the blind reference is 1; the overall value is the normalized mean,
+  ``(SR - mean blind) / (1 - mean blind)`` over every C (as D4RL normalizes its aggregate), with
+  the SR's interval mapped the same way. The blind values are the caller's: results files use the
+  larger of the exact blind reference and the blind optimum on the evaluated episodes
+  (``reference.normalized_against``, :func:`agl_bench.reference.normalizing_blind`).
 * Per ``C`` also: SPL = mean of ``S_i * C_i / max(C_i, steps_i)``, mean steps on success, mean
   final Manhattan distance on failure.
 * Trials: SR per trial (overall and per C), and the mean and sample standard deviation
@@ -277,6 +280,22 @@ def _normalized(sr: float, blind: float | None) -> float | None:
     return (sr - blind) / (1.0 - blind)
 
 
+def normalized_mean(
+    sr: float, interval: tuple[float, float], blind: float | None
+) -> tuple[float | None, tuple[float, float] | None]:
+    """The normalized aggregate ``(SR - blind) / (1 - blind)`` and its interval.
+
+    ``blind`` is the aggregate blind value (the mean over every C, or pooled); the map is
+    increasing and affine, so the SR's interval maps onto the normalized score's. ``(None, None)``
+    where ``blind`` is missing or 1 (no score can rise above a blind agent: undefined).
+    """
+    norm = _normalized(sr, blind)
+    if norm is None or blind is None:
+        return None, None
+    lo, hi = interval
+    return norm, ((lo - blind) / (1.0 - blind), (hi - blind) / (1.0 - blind))
+
+
 def _group(
     pooled: dict[str, Any], boot: dict[str, Any], j: int, norm: float | None
 ) -> dict[str, Any]:
@@ -308,11 +327,14 @@ def score(
     track: Track | None = None,
     blind_pooled: float | None = None,
     blind_bins: Mapping[str, float] | None = None,
+    blind_mean: float | None = None,
 ) -> dict[str, Any]:
     """All metrics of a run: pooled per distance, overall, and per trial.
 
     ``blind`` maps a distance (an int or its string) to the blind reference SR at that distance;
-    with it, ``normalized`` is filled in per distance and overall. The intervals are those of
+    with it, ``normalized`` is filled in per distance and overall. The overall one is the
+    normalized mean ``(SR - blind_mean) / (1 - blind_mean)``; ``blind_mean`` defaults to the mean
+    of ``blind`` over every distance (None when one lacks a value). The intervals are those of
     :func:`cluster_intervals`; the defaults of ``replicates`` and ``seed`` are the ones results
     files and the leaderboard use.
 
@@ -324,7 +346,7 @@ def score(
     ``(SR - blind_pooled) / (1 - blind_pooled)`` and, per bin, against ``blind_bins``.
     """
     records = list(records)
-    metrics = _score_mean_over_c(records, distances, blind, replicates, seed)
+    metrics = _score_mean_over_c(records, distances, blind, replicates, seed, blind_mean)
     if track is None or not track.pooled:
         return metrics
     return _score_pooled(
@@ -338,6 +360,7 @@ def _score_mean_over_c(
     blind: Mapping[Any, float] | None,
     replicates: int,
     seed: int,
+    blind_mean: float | None = None,
 ) -> dict[str, Any]:
     """The paper track's metrics (SR = the mean of SR(C)); also the per-C part of every track."""
     by_distance: dict[int, list[dict[str, Any]]] = defaultdict(list)
@@ -363,24 +386,21 @@ def _score_mean_over_c(
         len({r.get("episode_id", id(r)) for r in by_distance.get(int(d), [])}) for d in distances
     ]
     boot = cluster_intervals(
-        table[:, :k],
-        table[:, k:],
-        blind=refs,
-        replicates=replicates,
-        seed=seed,
-        floor_n=distinct,
+        table[:, :k], table[:, k:], replicates=replicates, seed=seed, floor_n=distinct
     )
 
     per_distance: dict[str, dict[str, Any]] = {}
-    normalized: list[float] = []
+    raw: list[float] = []
     for j, d in enumerate(distances):
         pooled = score_distance(by_distance.get(d, []))
         raw_sr = pooled["successes"] / pooled["n"] if pooled["n"] else 0.0
+        raw.append(raw_sr)
         norm = _normalized(raw_sr, refs[j]) if refs is not None else None
-        if norm is not None:
-            normalized.append(norm)
         per_distance[str(d)] = _group(pooled, boot, j, norm)
     sr = _mean([per_distance[str(d)]["sr"] for d in distances]) or 0.0
+    if blind_mean is None and refs is not None and refs and all(b is not None for b in refs):
+        blind_mean = math.fsum(float(b) for b in refs if b is not None) / len(refs)
+    mean_norm, norm_ci = normalized_mean(_mean(raw) or 0.0, boot["sr_ci"], blind_mean)
     trials: list[dict[str, Any]] = []
     trial_srs: list[float] = []
     per_c_values: dict[int, list[float]] = {d: [] for d in distances}
@@ -400,13 +420,12 @@ def _score_mean_over_c(
         str(d): {"mean": _round(_mean(v) or 0.0), "std": _round(_std(v))}
         for d, v in per_c_values.items()
     }
-    norm_ci = boot["normalized_ci"]
     return {
         "per_distance": per_distance,
         "sr": _round(sr),
         "sr_ci_low": _round(boot["sr_ci"][0]),
         "sr_ci_high": _round(boot["sr_ci"][1]),
-        "normalized": _round(_mean(normalized)),
+        "normalized": _round(mean_norm),
         "normalized_ci_low": _round(norm_ci[0]) if norm_ci else None,
         "normalized_ci_high": _round(norm_ci[1]) if norm_ci else None,
         "ci_method": ci_method(replicates),
@@ -454,7 +473,7 @@ def _score_pooled(
         refs = [None if blind_bins.get(b) is None else float(blind_bins[b]) for b in labels]
     distinct = [len({r.get("episode_id", id(r)) for r in by_bin.get(j, [])}) for j in range(k)]
     boot = cluster_intervals(
-        table[:, :k], table[:, k:], blind=refs, replicates=replicates, seed=seed, floor_n=distinct
+        table[:, :k], table[:, k:], replicates=replicates, seed=seed, floor_n=distinct
     )
     per_bin: dict[str, dict[str, Any]] = {}
     for j, label in enumerate(labels):
@@ -466,15 +485,13 @@ def _score_pooled(
     whole = cluster_intervals(
         table[:, :k].sum(axis=1),
         table[:, k:].sum(axis=1),
-        blind=[blind_pooled] if blind_pooled is not None else None,
         replicates=replicates,
         seed=seed,
         floor_n=[len({r.get("episode_id", id(r)) for _, r in kept})],
     )
     everything = score_distance([r for _, r in kept])
     raw_sr = everything["successes"] / everything["n"] if everything["n"] else 0.0
-    norm = _normalized(raw_sr, blind_pooled)
-    norm_ci = whole["normalized_ci"] if norm is not None else None
+    norm, norm_ci = normalized_mean(raw_sr, (whole["ci_low"][0], whole["ci_high"][0]), blind_pooled)
     trials: list[dict[str, Any]] = []
     trial_srs: list[float] = []
     for old in metrics["trials"]:

@@ -38,10 +38,53 @@ def blind_of(doc: Mapping[str, Any]) -> dict[str, Any]:
 
     Returns ``sr`` (per C, string keys), ``mean`` (the track's overall value: the mean over C,
     or for the search track the pooled SR), ``exact``, ``upper`` (per C or None) and
-    ``upper_mean``; for a pooled track also ``bins`` (per bin of C) and ``upper_bins``.
-    Results files written before the blind reference existed lack it; then it is computed from
-    the document's protocol (track, grid, budget, distances).
+    ``upper_mean``; for a pooled track also ``bins`` (per bin of C, the split of the one optimal
+    policy) and ``upper_bins``. Results files written before the blind reference existed lack
+    it; then it is computed from the document's protocol (track, grid, budget, distances).
+
+    Also the blind optimum on the evaluated episodes (:func:`_with_evaluated`): ``evaluated``
+    (per C; empty for older files), ``evaluated_mean``, ``evaluated_exact``,
+    ``evaluated_upper_mean`` and ``against`` (what the normalized scores use: ``sr``, ``mean``
+    or ``pooled``, ``bins``); for a pooled track ``bin_optimum`` (each bin's own optimum, an
+    upper bound per bin) and ``evaluated_bins``.
     """
+    return _with_evaluated(_blind_exact(doc), doc)
+
+
+def _with_evaluated(out: dict[str, Any], doc: Mapping[str, Any]) -> dict[str, Any]:
+    """Add the evaluated-episode blind values of ``doc``'s reference block to ``out``."""
+    from agl_bench.reference import normalizing_blind
+
+    ref = doc.get("reference") or {}
+    pooled = "bins" in out
+    out["evaluated"] = {str(c): float(v) for c, v in (ref.get("blind_sr_evaluated") or {}).items()}
+    out["evaluated_mean"] = ref.get(
+        "blind_sr_evaluated_pooled" if pooled else "blind_sr_evaluated_mean"
+    )
+    out["evaluated_exact"] = bool(ref.get("blind_evaluated_exact", True))
+    out["evaluated_upper_mean"] = ref.get(
+        "blind_evaluated_upper_pooled" if pooled else "blind_evaluated_upper_mean"
+    )
+    against = ref.get("normalized_against")
+    if not against:
+        base = {"blind_sr": out["sr"], "blind_sr_mean": out["mean"]}
+        if pooled:
+            base = {"blind_sr": out["sr"], "blind_sr_pooled": out["mean"]}
+            base["blind_sr_bins"] = out["bins"]
+        against = normalizing_blind({**base, **ref})
+    out["against"] = dict(against)
+    if pooled:
+        out["bin_optimum"] = {
+            str(k): float(v) for k, v in (ref.get("blind_sr_bin_optimum") or {}).items()
+        }
+        out["evaluated_bins"] = {
+            str(k): float(v) for k, v in (ref.get("blind_sr_evaluated_bins") or {}).items()
+        }
+        out["bins_exact"] = bool(ref.get("blind_bins_exact", True))
+    return out
+
+
+def _blind_exact(doc: Mapping[str, Any]) -> dict[str, Any]:
     from agl_bench.tracks import track_from
 
     track = track_from(doc.get("protocol"))
@@ -96,13 +139,37 @@ def blind_label(blind: Mapping[str, Any]) -> str:
     return "blind (exact)" if blind["exact"] else "blind (lower bound)"
 
 
+def evaluated_label(blind: Mapping[str, Any]) -> str:
+    """Column header of the blind optimum on the evaluated episodes."""
+    exact = blind.get("evaluated_exact", True)
+    return "blind (these episodes)" if exact else "blind (these episodes, lower bound)"
+
+
+def evaluated_note(blind: Mapping[str, Any]) -> str:
+    """The footnote line of the evaluated-episode blind column."""
+    line = (
+        f"{evaluated_label(blind)}: SR on these episodes of the best blind policy for these very "
+        "episodes (one that knows the list); norm. uses the larger of the two blind columns"
+    )
+    if not blind.get("evaluated_exact", True):
+        line += (
+            f"; not known exactly: no blind agent exceeds {f4(blind.get('evaluated_upper_mean'))}"
+            " overall on them, norm. uses the lower bound"
+        )
+    if not blind.get("evaluated"):
+        line += " ('-': the results file predates it; norm. uses the exact blind)"
+    return line + "."
+
+
 def blind_note(blind: Mapping[str, Any]) -> str:
     """Footnote lines explaining the blind and ``norm.`` columns."""
     lines = [
         f"{blind_label(blind)}: SR of the best agent that never looks (one fixed path per start), "
         "over all pairs at each C;",
+        evaluated_note(blind),
         "norm. = (SR - blind) / (1 - blind): 0 = the blind optimum, 1 = perfect, '-' where "
-        "blind = 1 (undefined); the mean row's norm. is the mean over the C where it is defined.",
+        "blind = 1 (undefined); the mean row's norm. is the normalized mean, (mean SR - mean "
+        "blind) / (1 - mean blind) over every C.",
     ]
     if not blind["exact"]:
         upper = blind.get("upper") or {}
@@ -137,6 +204,7 @@ def metric_headers(blind: dict[str, Any]) -> list[str]:
         "random exact (all pairs)",
         "(these episodes)",
         blind_label(blind),
+        evaluated_label(blind),
         "norm.",
     ]
 
@@ -153,14 +221,13 @@ def results_table(doc: Mapping[str, Any]) -> str:
     ref = doc.get("reference", {}).get("random_walk_sr", {})
     ref_eps = doc.get("reference", {}).get("random_walk_sr_episodes", {})
     blind = blind_of(doc)
+    against = blind["against"]
+    evaluated = blind["evaluated"]
     rows = []
-    norms: list[float] = []
     for c in doc["protocol"]["distances"]:
         m = metrics["per_distance"][str(c)]
         b = blind["sr"].get(str(c))
-        norm = _norm(m, b)
-        if norm is not None:
-            norms.append(norm)
+        norm = _norm(m, (against.get("sr") or {}).get(str(c), b))
         rows.append(
             [
                 c,
@@ -173,6 +240,7 @@ def results_table(doc: Mapping[str, Any]) -> str:
                 f4(ref.get(str(c))),
                 f4(ref_eps.get(str(c))),
                 f4(b),
+                f4(evaluated.get(str(c))),
                 f3(norm),
             ]
         )
@@ -180,8 +248,8 @@ def results_table(doc: Mapping[str, Any]) -> str:
     if metrics.get("sr_ci_low") is not None and metrics.get("sr_ci_high") is not None:
         mean_ci = f"[{f3(metrics['sr_ci_low'])}, {f3(metrics['sr_ci_high'])}]"
     mean_norm = metrics.get("normalized")
-    if mean_norm is None and norms:
-        mean_norm = sum(norms) / len(norms)
+    if mean_norm is None and against.get("mean") is not None:
+        mean_norm = _norm({"sr": metrics["sr"]}, float(against["mean"]))
     blind_sr = list(blind["sr"].values())
     rows.append(
         [
@@ -195,6 +263,7 @@ def results_table(doc: Mapping[str, Any]) -> str:
             f4(sum(ref.values()) / len(ref)) if ref else "",
             f4(sum(ref_eps.values()) / len(ref_eps)) if ref_eps else "",
             f4(sum(blind_sr) / len(blind_sr)) if blind_sr else "",
+            f4(blind["evaluated_mean"]),
             f3(mean_norm),
         ]
     )
@@ -211,11 +280,14 @@ def pooled_table(doc: Mapping[str, Any]) -> str:
     blind = blind_of(doc)
     rw_bins = ref.get("random_walk_sr_bins") or {}
     rw_eps_bins = ref.get("random_walk_sr_episodes_bins") or {}
-    blind_bins = blind.get("bins") or {}
+    # Per bin: each bin's own blind optimum (an upper bound per bin); older files: the split.
+    blind_bins = blind.get("bin_optimum") or blind.get("bins") or {}
+    evaluated_bins = blind.get("evaluated_bins") or {}
+    against_bins = blind["against"].get("bins") or {}
     rows = []
     for label, m in (metrics.get("per_bin") or {}).items():
         b = blind_bins.get(label)
-        norm = _norm(m, b)
+        norm = _norm(m, against_bins.get(label, b))
         rows.append(
             [
                 label,
@@ -228,6 +300,7 @@ def pooled_table(doc: Mapping[str, Any]) -> str:
                 f4(rw_bins.get(label)),
                 f4(rw_eps_bins.get(label)),
                 f4(b),
+                f4(evaluated_bins.get(label)),
                 f3(norm),
             ]
         )
@@ -246,17 +319,30 @@ def pooled_table(doc: Mapping[str, Any]) -> str:
             f4(ref.get("random_walk_sr_pooled")),
             f4(ref.get("random_walk_sr_episodes_pooled")),
             f4(blind["mean"]),
+            f4(blind.get("evaluated_mean")),
             f3(metrics.get("normalized")),
         ]
     )
     headers = metric_headers(blind)
+    own = bool(blind.get("bin_optimum"))
+    if own:
+        headers[-3] = f"{blind_label(blind)} *"
+        headers[-2] = f"{evaluated_label(blind)} *"
+    per_bin = (
+        "* per bin, that bin's own blind optimum: an upper bound per bin (no single blind policy "
+        "reaches every bin's at once); in the 'these episodes' column the bin's own optimum on "
+        "its evaluated episodes"
+        if own
+        else "per bin, the split of that one policy"
+    )
     notes = [
         f"95% CI: {metrics.get('ci_method') or 'Wilson score interval (older results file)'}",
         "SR pooled: successes / episodes over every C (episodes: ordered pairs of distinct cells, "
         "uniform); rows: bins of C, pooled within the bin (per C: metrics.per_distance in the "
         "results file).",
         f"{blind_label(blind)}: SR of the best agent that never looks (one fixed path per start) "
-        "under this distribution; per bin, the split of that one policy;",
+        f"under this distribution; {per_bin};",
+        evaluated_note(blind),
         "norm. = (SR - blind) / (1 - blind): 0 = the blind optimum, 1 = perfect.",
     ]
     if not blind["exact"]:
@@ -341,13 +427,17 @@ def comparison_table(docs: Sequence[Mapping[str, Any]], names: Sequence[str]) ->
             keys += [k for k in d["metrics"].get("per_bin") or {} if k not in keys]
         per_key, overall = "per_bin", "pooled SR [95% CI]"
         rw, rw_all = ref.get("random_walk_sr_bins") or {}, ref.get("random_walk_sr_pooled")
-        bl = blind.get("bins") or {}
+        bl = blind.get("bin_optimum") or blind.get("bins") or {}
+        ev, ev_all = blind.get("evaluated_bins") or {}, blind.get("evaluated_mean")
+        against_all = blind["against"].get("pooled")
     else:
         keys = [str(c) for c in first["protocol"]["distances"]]
         per_key, overall = "per_distance", "mean SR [95% CI]"
         rw = ref.get("random_walk_sr") or {}
         rw_all = sum(rw.values()) / len(rw) if rw else None
         bl = blind["sr"]
+        ev, ev_all = blind.get("evaluated") or {}, blind.get("evaluated_mean")
+        against_all = blind["against"].get("mean")
     rows: list[list[Any]] = []
     for doc, name in zip(docs, names, strict=True):
         m = doc["metrics"]
@@ -375,17 +465,37 @@ def comparison_table(docs: Sequence[Mapping[str, Any]], names: Sequence[str]) ->
             "",
             *[f4(bl.get(k)) for k in keys],
             f4(blind["mean"]),
-            f3(0.0),
+            f3(_norm({"sr": blind["mean"]}, against_all)),
             "",
         ]
     )
+    if ev_all is not None:
+        rows.append(
+            [
+                evaluated_label(blind),
+                "",
+                "",
+                "",
+                *[f4(ev.get(k)) for k in keys],
+                f4(ev_all),
+                f3(_norm({"sr": ev_all}, against_all)),
+                "",
+            ]
+        )
     headers = ["agent", "file", "trials", "n", *[f"C={k}" for k in keys], overall]
     headers += ["norm. [95% CI]", "SPL"]
     ci = first["metrics"].get("ci_method") or "Wilson score interval (older results file)"
     notes = [
         f"95% CI: {ci}",
-        f"{blind_label(blind)}: SR of the best agent that never looks (one fixed path per start); "
-        "norm. = (SR - blind) / (1 - blind): 0 = the blind optimum, 1 = perfect.",
+        f"{blind_label(blind)}: SR of the best agent that never looks (one fixed path per start)"
+        + (
+            "; per bin, each bin's own blind optimum (an upper bound per bin);"
+            if pooled and blind.get("bin_optimum")
+            else ";"
+        ),
+        evaluated_note(blind),
+        "norm. = (SR - blind) / (1 - blind): 0 = the blind optimum, 1 = perfect; overall, the "
+        "normalized mean (SR - mean blind) / (1 - mean blind).",
     ]
     if any(_agent_cell(d).endswith("[privileged]") for d in docs):
         notes.append(
@@ -403,9 +513,11 @@ def sweep_rows(doc: Mapping[str, Any]) -> list[list[Any]]:
     for entry in doc["sweep"]:
         m = entry["metrics"]
         b = entry.get("blind_sr")
+        ev = entry.get("blind_sr_evaluated")
         norm = entry.get("normalized", m.get("normalized"))
-        if norm is None and b is not None:
-            norm = normalized(float(m["sr"]), float(b))
+        against = max((float(v) for v in (b, ev) if v is not None), default=None)
+        if norm is None and against is not None:
+            norm = normalized(float(m["sr"]), against)
         rows.append(
             [
                 entry["budget"],
@@ -414,6 +526,7 @@ def sweep_rows(doc: Mapping[str, Any]) -> list[list[Any]]:
                 f"[{f3(m.get('ci_low'))}, {f3(m.get('ci_high'))}]",
                 f4(entry.get("random_walk_sr")),
                 f4(b),
+                f4(ev),
                 f3(norm),
             ]
         )
@@ -424,11 +537,14 @@ def sweep_table(doc: Mapping[str, Any]) -> str:
     """The table of one budget sweep (``agl-bench sweep``): one row per budget B at fixed C."""
     exact = all(e.get("blind_exact", True) for e in doc["sweep"])
     blind_header = blind_label({"exact": exact})
-    headers = ["B", "n", "SR", "95% CI", "random walk (exact)", blind_header, "norm."]
+    headers = ["B", "n", "SR", "95% CI", "random walk (exact)", blind_header]
+    headers += ["blind (these episodes)", "norm."]
     return (
         f"{table(headers, sweep_rows(doc))}\n"
         f"blind: the best agent that never looks, for episodes at C={doc['distance']} alone; "
-        "norm. = (SR - blind) / (1 - blind), '-' where blind = 1"
+        "blind (these episodes): the best blind policy for the evaluated episodes themselves "
+        "('-' in older files); norm. = (SR - blind) / (1 - blind) with the larger of the two, "
+        "'-' where blind = 1"
     )
 
 

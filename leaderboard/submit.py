@@ -69,6 +69,7 @@ from agl_bench.results import (
     RESULTS_SCHEMA_VERSION,
     blind_refs_for,
     canonical_record,
+    evaluated_reference,
     integral,
     records_hash,
     rescore,
@@ -79,6 +80,16 @@ from agl_bench.tracks import Track as ProtocolTrack
 from agl_bench.tracks import track_from
 
 NAME_MAX = 80
+#: Reference keys that depend on a results file's episodes: each, when stated, must equal the value
+#: recomputed from the file's records (:func:`agl_bench.results.evaluated_reference`).
+EVALUATED_KEYS = (
+    "blind_sr_evaluated",
+    "blind_sr_evaluated_mean",
+    "blind_sr_evaluated_pooled",
+    "blind_sr_evaluated_bins",
+    "blind_sr_bin_optimum",
+    "normalized_against",
+)
 FLOAT_TOLERANCE = 1e-9
 REPRODUCED = "reproduced"
 SELF_REPORTED = "self-reported"
@@ -373,6 +384,16 @@ def check_metrics(doc: dict[str, Any], where: str) -> dict[str, Any]:
                 f"{where}: {found}; that is not the exact blind reference of this track, grid, "
                 f"budget and distance set, so the file was changed after the run"
             )
+    evaluated = evaluated_reference(doc)
+    for key in EVALUATED_KEYS:
+        if reference.get(key) is None:
+            continue
+        found = first_difference(reference[key], evaluated.get(key), f"reference.{key}")
+        if found:
+            raise LeaderboardError(
+                f"{where}: {found}; that is not the blind optimum on the file's own episodes, so "
+                "the file was changed after the run"
+            )
     recomputed = rescore(doc)
     found = first_difference(doc["metrics"], recomputed, "metrics")
     if found:
@@ -534,6 +555,10 @@ def entry_reference(doc: dict[str, Any], distances: Sequence[int]) -> dict[str, 
             out["blind_sr_bins"] = {str(k): v for k, v in bins.items() if _is_number(v)}
     if out and isinstance(reference.get("blind_exact"), bool):
         out["blind_exact"] = reference["blind_exact"]
+    # The blind optimum on the file's evaluated episodes (checked against its records).
+    for key in ("blind_sr_evaluated_mean", "blind_sr_evaluated_pooled"):
+        if out and _is_number(reference.get(key)):
+            out[key] = reference[key]
     return out
 
 

@@ -16,8 +16,11 @@ SR, best first: the mean of SR(C) over its distance set on the paper track, succ
 pooled on the search track; equal SRs share a rank. Each track carries its references: the exact
 random-walk SR and the exact blind optimum under that track's episode distribution (both
 computed here from the track, grid, budget and distances, never taken from an entry; per bin of
-C and pooled on the search track, whose columns are those bins); a ``norm.`` column (the
-normalized score) appears when entries carry ``normalized``. Keys an entry lacks are not shown.
+C and pooled on the search track, whose columns are those bins, with each bin's own blind
+optimum, an upper bound per bin); a ``norm.`` column (the normalized score) appears when entries
+carry ``normalized``. The blind optimum on the evaluated episodes depends on the episodes, not the
+track alone: it is shown when the track's verified entries (whose results ``agl-bench submit``
+recomputed from their records) agree on it. Keys an entry lacks are not shown.
 """
 
 from __future__ import annotations
@@ -206,6 +209,7 @@ def _pooled_reference(track: Track) -> dict[str, Any]:
     random walk and the blind optimum under that track's distribution."""
     from agl_bench.protocol import Grid
     from agl_bench.reference import (
+        bin_optimum,
         blind_reference,
         random_walk_bins,
         random_walk_pooled,
@@ -225,7 +229,22 @@ def _pooled_reference(track: Track) -> dict[str, Any]:
         "blind_sr_bins": {k: round(v, 6) for k, v in blind.bin_sr(bins).items()},
         "blind_sr_pooled": round(float(blind.mean), 6),
         "blind_exact": bool(blind.exact),
+        # Each bin's own blind optimum: an upper bound per bin (one policy need not reach all).
+        "blind_sr_bin_optimum": {
+            k: round(float(r.mean), 6) for k, r in bin_optimum(grid, track.budget, bins).items()
+        },
     }
+
+
+def _evaluated(entries: Sequence[dict[str, Any]], key: str) -> float | None:
+    """The blind optimum on the evaluated episodes that every entry carrying one states (the
+    entries' ``reference.<key>``), or None when none does or they differ."""
+    values = {
+        float(v)
+        for e in entries
+        if isinstance(e.get("reference"), dict) and _number(v := e["reference"].get(key))
+    }
+    return values.pop() if len(values) == 1 else None
 
 
 def track_reference(track: Track, entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -237,6 +256,8 @@ def track_reference(track: Track, entries: Sequence[dict[str, Any]]) -> dict[str
     if track.pooled():
         with contextlib.suppress(AglError, ValueError, KeyError):  # none shown if it fails
             out.update(_pooled_reference(track))
+        if (value := _evaluated(entries, "blind_sr_evaluated_pooled")) is not None:
+            out["blind_sr_evaluated_pooled"] = value
         methods = sorted({e["ci_method"] for e in entries if isinstance(e.get("ci_method"), str)})
         if methods:
             out["ci_method"] = "; ".join(methods)
@@ -254,6 +275,8 @@ def track_reference(track: Track, entries: Sequence[dict[str, Any]]) -> dict[str
         blind = None
     if blind is not None:
         out["blind_sr"], out["blind_sr_mean"], out["blind_exact"] = blind
+    if (value := _evaluated(entries, "blind_sr_evaluated_mean")) is not None:
+        out["blind_sr_evaluated_mean"] = value
     methods = sorted({e["ci_method"] for e in entries if isinstance(e.get("ci_method"), str)})
     if methods:
         out["ci_method"] = "; ".join(methods)
@@ -487,6 +510,12 @@ def reference_lines(track: dict[str, Any]) -> list[str]:
             kind = "exact" if ref.get("blind_exact") is True else "lower bound"
             values = _bin_values(ref["blind_sr_bins"], ref.get("blind_sr_pooled"), bins)
             parts.append(f"blind ({kind}) SR {values}")
+        if ref.get("blind_sr_bin_optimum"):
+            values = _bin_values(ref["blind_sr_bin_optimum"], None, bins)
+            parts.append(f"each bin's own blind optimum (an upper bound per bin) {values}")
+        if _number(ref.get("blind_sr_evaluated_pooled")):
+            value = f4(ref["blind_sr_evaluated_pooled"])
+            parts.append(f"blind on the evaluated episodes {value} pooled")
         lines = ["references: " + "; ".join(parts)] if parts else []
         if ref.get("ci_method"):
             lines.append(f"intervals: {ref['ci_method']}")
@@ -500,6 +529,8 @@ def reference_lines(track: dict[str, Any]) -> list[str]:
         kind = "exact" if exact is True else ("lower bound" if exact is False else "from results")
         values = _ref_values(ref["blind_sr"], ref.get("blind_sr_mean"), distances)
         parts.append(f"blind ({kind}) SR {values}")
+    if _number(ref.get("blind_sr_evaluated_mean")):
+        parts.append(f"blind on the evaluated episodes {f4(ref['blind_sr_evaluated_mean'])} mean")
     lines = ["references: " + "; ".join(parts)] if parts else []
     if ref.get("ci_method"):
         lines.append(f"intervals: {ref['ci_method']}")
@@ -511,7 +542,9 @@ _INTRO = (
     "± is the std over trials); search-track tables rank by SR pooled over episodes, with "
     "columns per bin of C. Tier: reproduced = agl-bench re-ran the agent and every "
     "record was identical; self-reported = consistent, legal records, not re-run. "
-    "norm. = mean of (SR - blind) / (1 - blind) over C (search: on the pooled SR), where shown."
+    "norm. = (SR - blind) / (1 - blind) on the mean SR over C (search: on the pooled SR), blind "
+    "being the larger of the exact blind optimum and the blind optimum on the entry's evaluated "
+    "episodes, where shown."
 )
 _EMPTY = "no entries yet; add one with `agl-bench submit RESULTS.json`"
 

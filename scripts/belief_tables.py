@@ -62,7 +62,7 @@ def run(agent: Any, manifest: Any, budget: int, trials: int, **kw: Any) -> dict[
     built = make_agent(agent) if isinstance(agent, str) else agent
     n_trials = trials if built.stochastic else 1
     t0 = time.perf_counter()
-    doc = run_agent(built, manifest, split="test", budget=budget, trials=n_trials, **kw)
+    doc = run_agent(built, manifest, split="test", budget=budget, trials=n_trials, salt="", **kw)
     out = dict(doc["metrics"])
     out["reference"] = {k: v for k, v in doc["reference"].items() if k != "note"}
     out["seconds"] = round(time.perf_counter() - t0, 2)
@@ -97,13 +97,21 @@ def track_table(results: dict[str, dict[str, Any]], pooled: bool) -> str:
         rw = [f"{refs['random_walk_sr_bins'][h[2:]]:.3f}" for h in heads]
         bl = [f"{refs['blind_sr_bins'][h[2:]]:.3f}" for h in heads]
         rows.append(["random walk (exact)", *rw, f"{refs['random_walk_sr_pooled']:.3f}", ""])
-        rows.append(["blind optimum (exact)", *bl, f"{refs['blind_sr_pooled']:.4f}", "0"])
+        rows.append(["blind optimum (exact)", *bl, f"{refs['blind_sr_pooled']:.4f}", ""])
+        own = [f"{refs['blind_sr_bin_optimum'][h[2:]]:.3f}" for h in heads]
+        rows.append(["blind, each bin's own optimum (upper bound per bin)", *own, "", ""])
+        ev = [f"{refs['blind_sr_evaluated_bins'][h[2:]]:.3f}" for h in heads]
+        pooled_ev = f"{refs['blind_sr_evaluated_pooled']:.4f}"
+        rows.append(["blind optimum (these episodes; per bin: upper bound)", *ev, pooled_ev, ""])
     else:
         rw = [f"{refs['random_walk_sr'][h[2:]]:.3f}" for h in heads]
         bl = [f"{refs['blind_sr'][h[2:]]:.3f}" for h in heads]
         rw_mean = sum(refs["random_walk_sr"].values()) / len(refs["random_walk_sr"])
         rows.append(["random walk (exact)", *rw, f"{rw_mean:.3f}", ""])
-        rows.append(["blind optimum (exact)", *bl, f"{refs['blind_sr_mean']:.4f}", "0"])
+        rows.append(["blind optimum (exact)", *bl, f"{refs['blind_sr_mean']:.4f}", ""])
+        ev = [f"{refs['blind_sr_evaluated'][h[2:]]:.3f}" for h in heads]
+        mean_ev = f"{refs['blind_sr_evaluated_mean']:.4f}"
+        rows.append(["blind optimum (these episodes)", *ev, mean_ev, ""])
     for name, m in results.items():
         _, cells = columns(m)
         rows.append(
@@ -194,8 +202,11 @@ def main(argv: list[str] | None = None) -> int:
         "# Belief search against GOMAA-Geo",
         "",
         "Test splits; cells: SR with its 95 % area-cluster bootstrap interval (trials kept "
-        "inside their area); normalized = (SR - blind) / (1 - blind) against the exact blind "
-        "optimum. GOMAA-Geo: 5 trials; the belief agents and blind: deterministic, 1 trial. "
+        "inside their area); normalized = (SR - blind) / (1 - blind) against the larger of the "
+        "exact blind optimum and the blind optimum on these very test episodes (what a blind "
+        "agent that learnt the public test list reaches; the overall value is the normalized "
+        "mean or pooled SR). GOMAA-Geo: 5 trials; the belief agents and blind: deterministic, "
+        "1 trial. "
         "Checkpoints: `agents/checkpoints/belief` (paper), `agents/checkpoints/search/belief` "
         "(search). Made by `python scripts/belief_tables.py`.",
         "",

@@ -48,7 +48,7 @@ def run(agent: str, manifest: Any, trials: int, **kw: Any) -> dict[str, Any] | N
     from agl_bench.agents import make_agent
     from agl_bench.errors import AglError
     from agl_bench.evaluate import evaluate
-    from agl_bench.reference import blind_sr
+    from agl_bench.reference import distinct_episodes, reference_section, score_blind
     from agl_bench.scoring import score
 
     try:
@@ -56,7 +56,8 @@ def run(agent: str, manifest: Any, trials: int, **kw: Any) -> dict[str, Any] | N
         t0 = time.perf_counter()
         # Deterministic agents run once: identical trials would narrow the interval falsely.
         n_trials = trials if built.stochastic else 1
-        result = evaluate(built, manifest, split="test", trials=n_trials, **kw)
+        # The public salt: a table anyone can re-make record for record (tests check it).
+        result = evaluate(built, manifest, split="test", trials=n_trials, salt="", **kw)
     except (AglError, OSError) as exc:
         print(f"  {agent}: n/a ({exc})", file=sys.stderr)
         return None
@@ -65,9 +66,14 @@ def run(agent: str, manifest: Any, trials: int, **kw: Any) -> dict[str, Any] | N
         return None
     distances = kw.get("distances") or manifest.distances
     budget = kw.get("budget", 10)
-    blind = blind_sr(manifest.grid, budget, tuple(distances))
-    metrics = score(result.records, distances, blind=blind)
-    metrics["blind_sr"] = {str(c): round(v, 6) for c, v in blind.items()}
+    # As `agl-bench run` scores: against the larger of the exact blind optimum and the blind
+    # optimum on the evaluated episodes (docs/protocol.md, "On the evaluated episodes").
+    reference = reference_section(
+        manifest.grid, budget, tuple(distances), distinct_episodes(result.records)
+    )
+    metrics = score(result.records, distances, **score_blind(reference))
+    for key in ("blind_sr", "blind_sr_mean", "blind_sr_evaluated", "blind_sr_evaluated_mean"):
+        metrics[key] = reference[key]
     metrics["seconds"] = round(time.perf_counter() - t0, 2)
     metrics["trials_run"] = result.trials
     print(f"  {agent} {kw}: SR {metrics['sr']:.4f} ({metrics['seconds']} s)", file=sys.stderr)
@@ -93,8 +99,11 @@ def norm_cell(m: dict[str, Any] | None) -> str:
     return f"{m['normalized']:.3f} [{m['normalized_ci_low']:.3f}, {m['normalized_ci_high']:.3f}]"
 
 
-def reference_rows(distances: list[int], budget: int, grid: Any) -> list[list[str]]:
-    """The exact random walk and the exact blind optimum, as table rows."""
+def reference_rows(
+    distances: list[int], budget: int, grid: Any, results: dict[str, Any] | None = None
+) -> list[list[str]]:
+    """The exact random walk, the exact blind optimum and (from ``results``, whose agents all
+    ran the same episodes) the blind optimum on the evaluated episodes, as table rows."""
     from agl_bench.reference import blind_reference, random_walk_sr
 
     rw = random_walk_sr(grid, budget, tuple(distances))
@@ -107,7 +116,24 @@ def reference_rows(distances: list[int], budget: int, grid: Any) -> list[list[st
             f"{sum(rw.values()) / len(rw):.3f}",
             "",
         ],
-        [label, *(f"{bl.sr[c]:.3f}" for c in distances), f"{bl.mean:.3f}", "0 (by definition)"],
+        [label, *(f"{bl.sr[c]:.3f}" for c in distances), f"{bl.mean:.3f}", ""],
+        *_evaluated_row(distances, results),
+    ]
+
+
+def _evaluated_row(distances: list[int], results: dict[str, Any] | None) -> list[list[str]]:
+    """The blind optimum on these test episodes, the row normalized scores are measured from."""
+    m = next((m for m in (results or {}).values() if m and "blind_sr_evaluated" in m), None)
+    if m is None:
+        return []
+    ev = m["blind_sr_evaluated"]
+    return [
+        [
+            "blind optimum (these episodes)",
+            *(f"{ev[str(c)]:.3f}" for c in distances),
+            f"{m['blind_sr_evaluated_mean']:.3f}",
+            "",
+        ]
     ]
 
 
@@ -124,7 +150,8 @@ def agents_table(
 
 
 def claims(main: dict[str, Any], abl: dict[str, Any], modal: dict[str, Any]) -> list[str]:
-    """What the intervals support, recomputed: each agent against the blind optimum, GOMAA-Geo
+    """What the intervals support, recomputed: each agent against the blind reference (the larger
+    of the exact optimum and the optimum on these episodes), GOMAA-Geo
     against the best baseline and its ablations, text against aerial goals."""
     lines = []
     for a, m in main.items():
@@ -132,11 +159,11 @@ def claims(main: dict[str, Any], abl: dict[str, Any], modal: dict[str, Any]) -> 
             continue
         lo, hi = m["normalized_ci_low"], m["normalized_ci_high"]
         verdict = (
-            "above the blind optimum"
+            "above the blind reference"
             if lo > 0
-            else "BELOW the blind optimum"
+            else "BELOW the blind reference"
             if hi < 0
-            else "not separable from the blind optimum"
+            else "not separable from the blind reference"
         )
         lines.append(
             f"- {a}: normalized {m['normalized']:.3f} [{lo:.3f}, {m['normalized_ci_high']:.3f}]: "
@@ -267,14 +294,16 @@ def main(argv: list[str] | None = None) -> int:
         "stochastic agents (seeds 0..T-1), 1 for deterministic ones. Cells: SR pooled over trials "
         "with its 95 % area-cluster bootstrap interval (50 test areas; trials kept inside their "
         "area; docs/protocol.md, Intervals). Beside them: the exact random walk and the exact "
-        "blind optimum (the best agent that never looks). normalized = (SR - blind) / "
-        "(1 - blind), averaged over the C where blind < 1 (on 5 x 5, B = 10: C = 4, 5, 6). "
+        "blind optimum (the best agent that never looks) and the blind optimum on these very "
+        "test episodes (the best open-loop paths for exactly these start-goal pairs, what a "
+        "blind agent that learnt the public test list reaches). normalized = (mean SR - "
+        "blind) / (1 - blind), the normalized mean, against the larger of the two. "
         "These are numbers on the synthetic world, **not** on the paper's datasets. Made by "
         "`python scripts/paper_tables.py`.",
         "",
         "## Agents x C (5 x 5, B = 10, aerial goals)",
         "",
-        agents_table(main_r, d5, refs=reference_rows(d5, 10, m5.grid)),
+        agents_table(main_r, d5, refs=reference_rows(d5, 10, m5.grid, main_r)),
         "",
     ]
     if abl:
@@ -311,7 +340,7 @@ def main(argv: list[str] | None = None) -> int:
         md += [
             "## 10 x 10 grid (B = 20), models trained on 5 x 5",
             "",
-            agents_table(grid10, d10, refs=reference_rows(d10, 20, m10.grid)),
+            agents_table(grid10, d10, refs=reference_rows(d10, 20, m10.grid, grid10)),
             "",
         ]
     md += ["## What the intervals support", "", *claims(main_r, abl, modal), ""]

@@ -42,7 +42,7 @@ def run(agent: str, manifest: Any, trials: int, **kw: Any) -> dict[str, Any] | N
         built = make_agent(agent)
         t0 = time.perf_counter()
         n_trials = trials if built.stochastic else 1  # identical trials would narrow intervals
-        doc = run_agent(built, manifest, split="test", budget=14, trials=n_trials, **kw)
+        doc = run_agent(built, manifest, split="test", budget=14, trials=n_trials, salt="", **kw)
     except (AglError, OSError) as exc:
         print(f"  {agent}: n/a ({exc})", file=sys.stderr)
         return None
@@ -74,7 +74,17 @@ def agents_table(results: dict[str, Any], bins: list[str], label: str, refs: Any
         rows.append(
             [f"blind optimum ({kind})"]
             + [f"{refs['blind_sr_bins'][b]:.3f}" for b in bins]
-            + [f"{refs['blind_sr_pooled']:.3f}", "0 (by definition)"]
+            + [f"{refs['blind_sr_pooled']:.3f}", ""]
+        )
+        rows.append(
+            ["blind, each bin's own optimum (upper bound per bin)"]
+            + [f"{refs['blind_sr_bin_optimum'][b]:.3f}" for b in bins]
+            + ["", ""]
+        )
+        rows.append(
+            ["blind optimum (these episodes; per bin: upper bound)"]
+            + [f"{refs['blind_sr_evaluated_bins'][b]:.3f}" for b in bins]
+            + [f"{refs['blind_sr_evaluated_pooled']:.3f}", ""]
         )
     for name, m in results.items():
         if m is None:
@@ -199,7 +209,10 @@ def main(argv: list[str] | None = None) -> int:
         f"areas x 5 episodes, goals uniform over the area), B = 14, {args.trials} trials for "
         "stochastic agents, 1 for deterministic ones. Cells: SR pooled within each bin of C with "
         "its 95 % area-cluster bootstrap interval; SR (pooled) over every episode; normalized = "
-        "(SR - blind) / (1 - blind) against the exact blind optimum (14 / 63). Checkpoints: "
+        "(SR - blind) / (1 - blind) against the larger of the exact blind optimum (14 / 63) and "
+        "the blind optimum on these very test episodes (what a blind agent that learnt the "
+        "public test list reaches); per bin against the larger of the bin's own two optima, each "
+        "an upper bound per bin. Checkpoints: "
         "`agents/checkpoints/search/`. Made by `python scripts/search_tables.py`.",
         "",
         "## Agents",

@@ -127,7 +127,7 @@ def test_evaluate_equals_the_runner_and_results_round_trip(
     manifest, manifest_path: Path, tmp_path: Path
 ) -> None:
     results = agl_bench.evaluate("random", manifest=str(manifest_path), trials=2)
-    doc = run_agent("random", manifest, trials=2)
+    doc = run_agent("random", manifest, trials=2, salt=results.doc["protocol"]["salt"])
     assert results.doc["metrics"] == doc["metrics"]
     assert results.doc["episodes"] == doc["episodes"]
     assert results.sr == doc["metrics"]["sr"]

@@ -265,10 +265,11 @@ def test_results_table_shows_blind_and_normalized(with_blind: bool) -> None:
     row8 = next(line for line in text.splitlines() if line.startswith("8 "))
     assert row8.rstrip().endswith("-")  # blind = 1: undefined
     mean_row = next(line for line in text.splitlines() if line.startswith("mean"))
-    # Over the C where it is defined (4, 5, 6; blind is 1 at 7 and 8).
-    expected = ((0.7 - 0.483333) / (1 - 0.483333) + 0.0 + 0.0) / 3
+    # The normalized mean over every C: (mean SR - mean blind) / (1 - mean blind), the mean SR
+    # being the document's (0.5), not a mean over the C where blind < 1.
+    expected = (0.5 - 0.796667) / (1 - 0.796667)
     assert f"{expected:.3f}" in mean_row
-    assert "mean over the C where it is defined" in text
+    assert "normalized mean" in text and "blind (these episodes)" in text
 
 
 def test_results_table_takes_normalized_and_ci_method_from_metrics() -> None:

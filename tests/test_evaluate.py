@@ -76,8 +76,8 @@ def test_batched_and_gym_loop_agree_on_a_deterministic_agent(manifest: Manifest)
 
 def test_same_seed_same_records(manifest: Manifest) -> None:
     a = evaluate(make_agent("random"), manifest, trials=2, seed=5)
-    b = evaluate(make_agent("random"), manifest, trials=2, seed=5)
-    c = evaluate(make_agent("random"), manifest, trials=2, seed=6)
+    b = evaluate(make_agent("random"), manifest, trials=2, seed=5, salt=a.salt)
+    c = evaluate(make_agent("random"), manifest, trials=2, seed=6, salt=a.salt)
     assert a.records == b.records and a.records != c.records
     assert a.seeds == [5, 6] and {r["trial"] for r in a.records} == {0, 1}
 

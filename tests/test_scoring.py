@@ -192,18 +192,22 @@ def test_normalized_score() -> None:
     m = score(records, (4, 5), blind={4: 0.5, 5: 1.0})
     assert m["per_distance"]["4"]["normalized"] == pytest.approx(0.5)
     assert m["per_distance"]["5"]["normalized"] is None  # blind = 1: undefined
+    # The normalized mean over every C: (0.875 - 0.75) / (1 - 0.75), C = 5 (blind 1) included.
     assert m["normalized"] == pytest.approx(0.5)
-    # The interval is the per-C interval mapped by (x - 0.5) / 0.5 (only C = 4 is defined).
-    d = m["per_distance"]["4"]
-    assert m["normalized_ci_low"] == pytest.approx((d["ci_low"] - 0.5) / 0.5, abs=1e-5)
-    assert m["normalized_ci_high"] == pytest.approx((d["ci_high"] - 0.5) / 0.5, abs=1e-5)
+    # Its interval is the mean SR's, mapped by (x - 0.75) / 0.25.
+    assert m["normalized_ci_low"] == pytest.approx((m["sr_ci_low"] - 0.75) / 0.25, abs=1e-5)
+    assert m["normalized_ci_high"] == pytest.approx((m["sr_ci_high"] - 0.75) / 0.25, abs=1e-5)
     assert score(records, (4, 5), blind={"4": 0.5, "5": 1.0}) == m  # results files: str keys
     plain = score(records, (4, 5))
     assert plain["normalized"] is None and plain["normalized_ci_low"] is None
     assert plain["per_distance"]["4"]["normalized"] is None
     both = score(records, (4, 5), blind={4: 0.5, 5: 0.8})
     assert both["per_distance"]["5"]["normalized"] == pytest.approx(1.0)
-    assert both["normalized"] == pytest.approx(0.75)
+    # (0.875 - 0.65) / 0.35, not the mean of the per-C values (0.75).
+    assert both["normalized"] == pytest.approx(0.225 / 0.35)
+    assert score(records, (4, 5), blind={4: 0.5, 5: 0.8}, blind_mean=0.7)["normalized"] == (
+        pytest.approx(0.175 / 0.3)
+    )
     assert score(records, (4, 5), blind={4: 1.0, 5: 1.0})["normalized"] is None
 
 

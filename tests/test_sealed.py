@@ -221,10 +221,20 @@ def test_the_checker_catches_a_step_counter_bug_like_the_old_dit(manifest: Manif
 def test_records_do_not_depend_on_batch_size_or_order(manifest: Manifest) -> None:
     episodes = manifest.episodes("test")
     a = evaluate(make_agent("random"), manifest, trials=2, seed=4)
-    b = evaluate(make_agent("random"), manifest, trials=2, seed=4, batch_size=5)
+    b = evaluate(make_agent("random"), manifest, trials=2, seed=4, batch_size=5, salt=a.salt)
     shuffled = list(episodes)
     np.random.default_rng(1).shuffle(shuffled)
-    c = evaluate(make_agent("random"), manifest, trials=2, seed=4, episodes=shuffled)
+    c = evaluate(make_agent("random"), manifest, trials=2, seed=4, episodes=shuffled, salt=a.salt)
+    d = evaluate(
+        make_agent("random"),
+        manifest,
+        trials=2,
+        seed=4,
+        episodes=shuffled,
+        salt=a.salt,
+        shuffle=False,
+    )
+    assert c.records == d.records  # the order the agent meets them in changes nothing
 
     def key(r: dict[str, Any]) -> tuple[int, str]:
         return r["trial"], r["episode_id"]
@@ -235,7 +245,7 @@ def test_records_do_not_depend_on_batch_size_or_order(manifest: Manifest) -> Non
 
 def test_random_is_identical_on_both_paths(manifest: Manifest) -> None:
     a = evaluate(make_agent("random"), manifest, trials=2, seed=9, mode="batched")
-    b = evaluate(make_agent("random"), manifest, trials=2, seed=9, mode="gym")
+    b = evaluate(make_agent("random"), manifest, trials=2, seed=9, mode="gym", salt=a.salt)
     assert a.records == b.records
 
 

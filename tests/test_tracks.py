@@ -384,8 +384,15 @@ def test_run_on_a_search_manifest_pools_and_rescores(search_manifest: Manifest) 
     ref = doc["reference"]
     assert ref["blind_sr_pooled"] == round(14 / 63, 6) and ref["blind_exact"] is True
     assert "blind_sr_mean" not in ref and ref["random_walk_sr_pooled"] == 0.130413
-    norm = (m["sr"] - ref["blind_sr_pooled"]) / (1 - ref["blind_sr_pooled"])
-    assert m["normalized"] == pytest.approx(norm, abs=1e-6)
+    # Normalized against the larger of the exact and the evaluated-episode blind optimum; on 20
+    # episodes a blind path per start can cover every goal, and then it is undefined.
+    against = ref["normalized_against"]["pooled"]
+    assert against == max(ref["blind_sr_pooled"], ref["blind_sr_evaluated_pooled"])
+    if against < 1:
+        norm = (m["sr"] - against) / (1 - against)
+        assert m["normalized"] == pytest.approx(norm, abs=1e-6)
+    else:
+        assert m["normalized"] is None
     for t in m["trials"]:
         trial = [r["success"] for r in records if r["trial"] == t["trial"]]
         assert t["sr"] == round(sum(trial) / len(trial), 6)
@@ -401,10 +408,14 @@ def test_the_blind_agent_plays_the_search_tracks_optimum(search_manifest: Manife
 def test_paper_metrics_are_unchanged_by_the_track_argument(manifest: Manifest) -> None:
     doc = run_agent("random", manifest, trials=2)
     assert doc["protocol"]["track"] == {"name": "paper", "version": 1}
-    blind = doc["reference"]["blind_sr"]
-    plain = score(doc["episodes"], doc["protocol"]["distances"], blind=blind)
+    against = doc["reference"]["normalized_against"]
+    blind, mean = against["sr"], against["mean"]
+    plain = score(doc["episodes"], doc["protocol"]["distances"], blind=blind, blind_mean=mean)
     assert plain == doc["metrics"] == rescore(doc)
-    assert score(doc["episodes"], doc["protocol"]["distances"], blind=blind, track=PAPER) == plain
+    again = score(
+        doc["episodes"], doc["protocol"]["distances"], blind=blind, blind_mean=mean, track=PAPER
+    )
+    assert again == plain
     assert "per_bin" not in plain and "aggregation" not in plain
     old = {k: v for k, v in doc["protocol"].items() if k != "track"}
     assert rescore({**doc, "protocol": old}) == plain  # a file from before tracks: the paper's

@@ -125,6 +125,7 @@ def sweep_runner(args: argparse.Namespace, manifest: Any, budgets: list[int]) ->
         args.modality,
         args.trials,
         args.seed,
+        getattr(args, "salt", None),
     )
     done = run_matrix(cells, args.out_dir, backend=args.backend, address=args.address)
     docs = {r.cell.budget: r.doc for r in done}

@@ -9,6 +9,8 @@ A *matrix file* (TOML or JSON) names the axes; every combination is a cell::
     budgets = ["default", 12]            # "default": the track's budget for the grid
     seeds = [0, 1]                       # seed of trial 0 (default [0])
     split = "test"                       # optional: split, distances, modality, trials, mode, grid
+    salt = "5eed"                        # optional: one run salt for every cell (default: each
+                                         # cell draws a secret one; results record it)
 
 Cells run as Ray tasks (``backend="ray"``) or one after another in this process (``local``);
 either way each finished cell is written at once as ``OUT/<cell id>.json`` (a results file, the
@@ -54,6 +56,7 @@ KEYS = (
     "trials",
     "mode",
     "grid",
+    "salt",
 )
 
 
@@ -73,6 +76,8 @@ class Cell:
     modality: str = "aerial"
     trials: int | None = None
     mode: str = "auto"
+    #: The run salt of every cell (None: each run draws a secret one); not part of the cell id.
+    salt: str | None = None
 
     @property
     def id(self) -> str:
@@ -202,6 +207,14 @@ def matrix_cells(raw: dict[str, Any], where: str = "matrix", quiet: bool = True)
     trials = raw.get("trials")
     if trials is not None and (not isinstance(trials, int) or trials < 1):
         raise _fail(where, f"'trials' must be an integer >= 1, got {trials!r}")
+    salt = raw.get("salt")
+    if salt is not None:
+        from agl_bench.evaluate import check_salt
+
+        try:
+            salt = check_salt(salt)
+        except AglError as exc:
+            raise _fail(where, f"'salt': {exc}") from None
     cells: dict[str, Cell] = {}
     for agent in agents:
         for m in manifests:
@@ -223,6 +236,7 @@ def matrix_cells(raw: dict[str, Any], where: str = "matrix", quiet: bool = True)
                         modality=str(raw.get("modality", "aerial")),
                         trials=trials,
                         mode=str(raw.get("mode", "auto")),
+                        salt=salt,
                     )
                     cells.setdefault(cell.id, cell)
     return list(cells.values())
@@ -237,6 +251,7 @@ def sweep_cells(
     modality: str = "aerial",
     trials: int | None = None,
     seed: int = 0,
+    salt: str | None = None,
 ) -> list[Cell]:
     """The cells of ``agl-bench sweep``: one per budget, at the one distance ``distance``."""
     return [
@@ -252,6 +267,7 @@ def sweep_cells(
             distances=(distance,),
             modality=modality,
             trials=trials,
+            salt=salt,
         )
         for b in budgets
     ]
@@ -284,6 +300,7 @@ def run_cell(cell: Cell, env: dict[str, str] | None = None) -> dict[str, Any]:
                 trials=cell.trials,
                 seed=cell.seed,
                 mode=cell.mode,
+                salt=cell.salt,
             )
         )
 
@@ -311,6 +328,8 @@ def check_cell(doc: dict[str, Any], cell: Cell, manifest: Manifest) -> str | Non
         checks["trials"] = (trials, cell.trials)
     if cell.mode != "auto":
         checks["evaluator"] = (protocol.get("evaluator"), cell.mode)
+    if cell.salt is not None:
+        checks["salt"] = (protocol.get("salt"), cell.salt)
     for key, (got, want) in checks.items():
         if got != want:
             return f"protocol.{key} is {got!r}, not {want!r}"

@@ -115,6 +115,7 @@ class ShardRunner:
                 mode=options["mode"],
                 episodes=mine,
                 distances=wanted,
+                salt=options["salt"],
             )
             block = agent_block(self.agent, self.agent_kwargs, self.registry_name)
         return {
@@ -122,6 +123,8 @@ class ShardRunner:
             "trials": run.trials,
             "seeds": run.seeds,
             "mode": run.mode,
+            "salt": run.salt,
+            "vectors": run.vectors or {},
             "agent": block,
         }
 
@@ -143,6 +146,8 @@ def run_agent(
     address: str | None = None,
     workers: int | None = None,
     retries: int = DEFAULT_RETRIES,
+    salt: str | None = None,
+    isolate: str | bool | None = None,
 ) -> dict[str, Any]:
     """:func:`agl_bench.runner.run_agent` on the ``local`` or the ``ray`` backend.
 
@@ -162,6 +167,11 @@ def run_agent(
     results equal the local ones except ``provenance.started`` / ``duration_s`` / ``command``.
     """
     check_backend(backend)
+    if isolate not in (None, False, "none") and backend != "local":
+        raise AglError(
+            "--isolate runs on the local backend only (each Ray actor would need its own "
+            "sandbox); drop --backend ray, or run without --isolate"
+        )
     if backend == "local":
         from agl_bench.agents.base import is_factory
         from agl_bench.runner import run_agent as local_run
@@ -181,11 +191,13 @@ def run_agent(
                 progress=progress,
                 agent_kwargs=agent_kwargs,
                 registry_name=registry_name,
+                salt=salt,
+                isolate=isolate,
             )
         )
     from tqdm import tqdm
 
-    from agl_bench.evaluate import select_episodes
+    from agl_bench.evaluate import check_salt, new_salt, select_episodes
     from agl_bench.protocol import check_budget, check_modality
 
     check_agent_name(agent)
@@ -223,6 +235,8 @@ def run_agent(
         "trials": trials,
         "seed": seed,
         "mode": mode,
+        # One secret for every shard, so that records do not depend on the sharding.
+        "salt": new_salt() if salt is None else check_salt(salt),
     }
     started = datetime.now(timezone.utc).isoformat(timespec="seconds")
     t0 = time.perf_counter()

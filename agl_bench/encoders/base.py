@@ -28,6 +28,7 @@ Built-in backends are listed as lazy targets, so listing them imports no torch.
 from __future__ import annotations
 
 import abc
+import contextlib
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -147,6 +148,21 @@ def make_encoder(
         batch_size: Items per forward pass.
     """
     spec = spec or DEFAULT_ENCODER
+    encoder = _make(spec, device, half, batch_size)
+    # What the evaluator needs to build the same encoder itself (evaluate.py, "vectors"): it
+    # never computes vectors with an agent's encoder object beyond the agent's own observations.
+    # (An encoder class with __slots__ cannot take it: the evaluator then cannot rebuild it.)
+    with contextlib.suppress(AttributeError):
+        encoder.build_args = {  # type: ignore[attr-defined]
+            "spec": spec,
+            "device": device,
+            "half": bool(half),
+            "batch_size": int(batch_size),
+        }
+    return encoder
+
+
+def _make(spec: str, device: str | None, half: bool, batch_size: int) -> Encoder:
     if batch_size < 1:
         raise EncoderError(f"batch_size must be >= 1, got batch_size={batch_size}")
     common: dict[str, Any] = {"device": device, "half": half, "batch_size": batch_size}

@@ -79,5 +79,6 @@ def test_a_goal_blind_agent_relabelled_text_is_a_true_text_run(world: World) -> 
     """Why an aerial random walk labelled text is accepted: the random agent never looks at the
     goal, so its text run is record for record the aerial run (and `--reproduce` re-runs the
     label it states). An agent that reads the goal is caught by the check above or by the re-run."""
-    text = dict(run_agent("random", world.manifest, trials=2, seed=0, modality="text"))
+    salt = world.doc("random")["protocol"]["salt"]
+    text = dict(run_agent("random", world.manifest, trials=2, seed=0, modality="text", salt=salt))
     assert text["episodes"] == world.doc("random")["episodes"]

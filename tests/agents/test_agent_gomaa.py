@@ -112,8 +112,8 @@ def test_two_stages_save_load_evaluate_identically(trained: Path, tiny_manifest)
     assert gasp["model"]["stage"] == "gasp"
     first = make_agent("gomaa", checkpoint=str(trained), encoder=TinyEncoder())
     second = make_agent("gomaa", checkpoint=str(trained), encoder=TinyEncoder())
-    a = evaluate(first, tiny_manifest, split="test", trials=2, seed=5)
-    b = evaluate(second, tiny_manifest, split="test", trials=2, seed=5)
+    a = evaluate(first, tiny_manifest, split="test", trials=2, seed=5, salt="a5")
+    b = evaluate(second, tiny_manifest, split="test", trials=2, seed=5, salt="a5")
     assert a.mode == "batched"
     assert _paths(a) == _paths(b)
     gym = evaluate(first, tiny_manifest, split="test", trials=1, seed=5, mode="gym")
@@ -305,7 +305,9 @@ def test_records_do_not_depend_on_chunks_or_on_dropping_ended_episodes(
     folder = trained / "gasp" if name == "llm-geo" else trained
     agent = make_agent(name, checkpoint=str(folder), encoder=TinyEncoder())
     agent.drop_finished = False
-    whole = evaluate(agent, tiny_manifest, split="test", trials=2, seed=3, batch_size=1 << 16)
+    whole = evaluate(
+        agent, tiny_manifest, split="test", trials=2, seed=3, batch_size=1 << 16, salt="a3"
+    )
     steps = sum(r["steps"] for r in whole.records)
     assert sum(computed) >= steps
     longest = max(r["steps"] for r in whole.records)
@@ -314,6 +316,8 @@ def test_records_do_not_depend_on_chunks_or_on_dropping_ended_episodes(
     agent.drop_finished = True
     for batch_size in (1 << 16, 16, 5):
         computed.clear()
-        run = evaluate(agent, tiny_manifest, split="test", trials=2, seed=3, batch_size=batch_size)
+        run = evaluate(
+            agent, tiny_manifest, split="test", trials=2, seed=3, batch_size=batch_size, salt="a3"
+        )
         assert run.records == whole.records, batch_size
         assert sum(computed) == steps, batch_size

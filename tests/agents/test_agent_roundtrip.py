@@ -51,11 +51,11 @@ def test_train_save_load_evaluate(agent, trained, tiny_manifest, tiny_encoder) -
 
     first = make_agent(agent, checkpoint=str(out), encoder=tiny_encoder)
     second = make_agent(agent, checkpoint=str(out), encoder=TinyEncoder())
-    a = evaluate(first, tiny_manifest, split="test", trials=1, seed=3)
-    b = evaluate(second, tiny_manifest, split="test", trials=1, seed=3)
+    a = evaluate(first, tiny_manifest, split="test", trials=1, seed=3, salt="a3")
+    b = evaluate(second, tiny_manifest, split="test", trials=1, seed=3, salt="a3")
     assert _paths(a) == _paths(b)
     # The plain gym loop takes valid actions only, and (deterministic DT) the same ones.
-    g = evaluate(second, tiny_manifest, split="test", trials=1, seed=3, mode="gym")
+    g = evaluate(second, tiny_manifest, split="test", trials=1, seed=3, mode="gym", salt="a3")
     for rec in g.records:
         path = rec["path"]
         assert all(p != q for p, q in itertools.pairwise(path))  # no bumps into walls

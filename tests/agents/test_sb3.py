@@ -138,8 +138,10 @@ def test_pixel_policy_batched_equals_gym(pixel_model: Any, pixel_manifest_path: 
     assert agent.observation == "pixels"
     manifest = load_manifest(pixel_manifest_path)
     episodes = manifest.episodes("test")[::5]
-    a = evaluate(agent, manifest, split="test", trials=2, episodes=episodes)
-    b = evaluate(agent, manifest, split="test", trials=2, episodes=episodes, mode="gym")
+    a = evaluate(agent, manifest, split="test", trials=2, episodes=episodes, salt="5a17")
+    b = evaluate(
+        agent, manifest, split="test", trials=2, episodes=episodes, mode="gym", salt="5a17"
+    )
     assert len(a.records) == 20 and a.records == b.records
 
 

@@ -74,7 +74,8 @@ def test_shipped_checkpoints_reproduce_the_readme_table(
             continue
         agent = make_agent(name)
         trials = doc["trials"] if agent.stochastic else 1
-        run = evaluate(agent, manifest, split="test", trials=trials)
+        # The table was made with the public salt (scripts/paper_tables.py), so re-made with it.
+        run = evaluate(agent, manifest, split="test", trials=trials, salt="")
         per_c: dict[str, list[bool]] = {}
         for r in run.records:
             per_c.setdefault(str(r["distance"]), []).append(bool(r["success"]))
@@ -97,7 +98,7 @@ def test_shipped_checkpoints_reproduce_the_readme_table(
         )
         for name in ("belief", "belief-noprior", "belief-nolikelihood", "belief-greedy"):
             stated = paper["agents"][name]
-            run = evaluate(make_agent(name), manifest, split="test", budget=10, trials=1)
+            run = evaluate(make_agent(name), manifest, split="test", budget=10, trials=1, salt="")
             per_c = {}
             for r in run.records:
                 per_c.setdefault(str(r["distance"]), []).append(bool(r["success"]))

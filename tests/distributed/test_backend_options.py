@@ -113,7 +113,7 @@ def test_the_local_backend_runs_an_agent_object_that_is_callable(manifest: Manif
         def __call__(self, *args: object) -> None:
             raise AssertionError("the agent was called as a factory")
 
-    doc = run_agent(CallableRandom(), manifest, trials=1)
+    doc = run_agent(CallableRandom(), manifest, trials=1, salt="ab12")
     assert doc["agent"]["name"] == "random" and doc["episodes"]
-    factory = run_agent(RandomAgent, manifest, trials=1)  # a class is a factory
+    factory = run_agent(RandomAgent, manifest, trials=1, salt="ab12")  # a class: a factory
     assert factory["episodes"] == doc["episodes"]

@@ -43,7 +43,7 @@ def test_run_gomaa_on_ray_writes_the_local_results_file(
     ray_cluster: Any, dist_manifest_path: Path, tmp_path: Path
 ) -> None:
     common = ["run", "--agent", "gomaa", "--manifest", str(dist_manifest_path), "--quiet"]
-    common += ["--trials", "2", "--distances", "4-5"]
+    common += ["--trials", "2", "--distances", "4-5", "--salt", "ab12"]  # one salt for both
     assert main([*common, "--out", str(tmp_path / "local.json")]) == 0
     assert main([*common, "--backend", "ray", "--out", str(tmp_path / "ray.json")]) == 0
     local = json.loads((tmp_path / "local.json").read_text())
@@ -63,10 +63,10 @@ def test_a_worker_killed_mid_run_is_retried_and_changes_nothing(
     marker = tmp_path / "killed"
     factory = functools.partial(KillOnceAgent, str(marker))
     # 3 shards of one area on the cluster's 2 CPUs: one actor runs two shards in turn.
-    on_ray = run_agent(factory, manifest, trials=2, backend="ray", workers=3)
+    on_ray = run_agent(factory, manifest, trials=2, backend="ray", workers=3, salt="ab12")
     assert marker.exists()  # a worker did die
     assert int(marker.read_text()) != __import__("os").getpid()  # and it was not this process
-    local = run_agent(factory, manifest, trials=2)  # the marker is there: nothing dies here
+    local = run_agent(factory, manifest, trials=2, salt="ab12")  # the marker is there: none dies
     _same_but_timing(local, on_ray)
 
 
@@ -90,7 +90,7 @@ def test_sweep_on_ray_prints_and_writes_what_the_local_sweep_does(
     ray_cluster: Any, dist_manifest_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     common = ["sweep", "--agent", "random", "--distance", "5", "--offsets", "0,2"]
-    common += ["--manifest", str(dist_manifest_path), "--trials", "1"]
+    common += ["--manifest", str(dist_manifest_path), "--trials", "1", "--salt", "ab12"]
     assert main([*common, "--out", str(tmp_path / "local.json")]) == 0
     local_out = capsys.readouterr().out
     args = ["--backend", "ray", "--out-dir", str(tmp_path / "cells")]
@@ -110,6 +110,7 @@ def _matrix(tmp_path: Path, manifest: Path) -> Path:
         "seeds": [0, 1],
         "trials": 1,
         "distances": "4-6",
+        "salt": "ab12",  # local and Ray cells: the same run
     }
     path = tmp_path / "matrix.json"
     path.write_text(json.dumps(spec), encoding="utf-8")
