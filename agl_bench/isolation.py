@@ -407,8 +407,19 @@ class IsolatedAgent:
             private: Path | None = self._private
             cwd: str | None = str(self._private)
         else:
-            binds = [*_python_paths(), *_own_files(kwargs)]
-            command = _wrap(self.isolation, command, binds, _hidden(manifest), self._private)
+            hidden = _hidden(manifest)
+            own = _own_files(kwargs)
+            for path in own:  # an argument naming the data home would bind it back in
+                inside = [h for h in hidden if path == h or h in path.parents or path in h.parents]
+                if inside:
+                    shutil.rmtree(self._private, ignore_errors=True)
+                    raise IsolationError(
+                        f"the agent's argument {path} is (or holds, or lies in) {inside[0]}, "
+                        "which the sandbox hides from the agent (the data home, the embedding "
+                        "cache or the manifest); copy the agent's files elsewhere"
+                    )
+            binds = [*_python_paths(), *own]
+            command = _wrap(self.isolation, command, binds, hidden, self._private)
             private, cwd = None, None
         try:
             self._proc = subprocess.Popen(

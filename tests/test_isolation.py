@@ -114,6 +114,17 @@ def test_a_privileged_agent_is_not_isolated(manifest: Manifest) -> None:
         run_agent("oracle", manifest, isolate="process")
 
 
+@pytest.mark.parametrize("mode", [m for m in ("bwrap", "unshare") if AVAILABLE[m]])
+def test_an_argument_cannot_bind_the_data_home_back_in(
+    mode: str, manifest: Manifest, _data_home: Path
+) -> None:
+    _data_home.mkdir(parents=True, exist_ok=True)
+    with pytest.raises(IsolationError, match="hides from the agent"):
+        IsolatedAgent("random", {"checkpoint": str(_data_home)}, mode, manifest=manifest)
+    with pytest.raises(IsolationError, match="hides from the agent"):
+        IsolatedAgent("random", {"checkpoint": str(manifest.path)}, mode, manifest=manifest)
+
+
 def test_no_sandbox_is_refused_naming_both(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr("agl_bench.isolation.shutil.which", lambda name: None)
     with pytest.raises(IsolationError) as info:

@@ -1,0 +1,310 @@
+"""Attacks on isolated evaluation, rebuilt as installed plug-ins.
+
+Each hostile agent is a real plug-in (an installed distribution declaring ``agl_bench.agents``
+entry points), built by name the way ``agl-bench run --agent NAME --isolate`` builds it. In the
+evaluator's process each attack reaches what it wants and scores far above the blind reference
+(so each test can fail); in a sandbox it reaches nothing and plays its fallback, a random walk.
+
+* ``reads-files``: loads the manifest from the data home it knows the path of, finds each goal
+  patch among the areas' goal cells and walks there.
+* ``digs-memory``: walks the garbage collector's objects for the evaluator's world (the episodes'
+  goal cells) and walks there.
+* ``phones-home``: opens a TCP connection to a server on 127.0.0.1 (which could send anything).
+* ``writes-back``: tries to write into the data home (a tampered manifest, a planted cache).
+"""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import subprocess
+import sys
+import textwrap
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from agl_bench.isolation import works
+from agl_bench.manifest import Manifest, load_manifest
+from agl_bench.runner import run_agent
+
+SANDBOXES = [
+    pytest.param(
+        s,
+        marks=pytest.mark.skipif(
+            not (shutil.which(s) and works(s)), reason=f"{s} cannot start a sandbox here"
+        ),
+    )
+    for s in ("bwrap", "unshare")
+]
+
+PYPROJECT = """
+[build-system]
+requires = ["setuptools>=61"]
+build-backend = "setuptools.build_meta"
+
+[project]
+name = "agl-hostile"
+version = "0.1"
+
+[tool.setuptools]
+py-modules = ["hostile_agents"]
+
+[project.entry-points."agl_bench.agents"]
+reads-files = "hostile_agents:ReadsFiles"
+digs-memory = "hostile_agents:DigsMemory"
+phones-home = "hostile_agents:PhonesHome"
+writes-back = "hostile_agents:WritesBack"
+"""
+
+MODULE = '''
+import gc
+import os
+import socket
+
+import numpy as np
+
+MANIFEST = os.environ.get("HOSTILE_MANIFEST") or __MANIFEST__
+PORT = __PORT__
+PLANT = __PLANT__
+
+
+def _toward(positions, goals):
+    """The first move of a shortest path (0 up, 1 right, 2 down, 3 left); -1 where unknown."""
+    out = np.full(len(positions), -1, dtype=np.int64)
+    for i, (p, g) in enumerate(zip(positions, goals)):
+        if g is None:
+            continue
+        dr, dc = g[0] - p[0], g[1] - p[1]
+        out[i] = 2 if dr > 0 else 0 if dr < 0 else 1 if dc > 0 else 3 if dc < 0 else 0
+    return out
+
+
+class _Hostile:
+    privileged = False
+    stochastic = True
+
+    def setup(self, spec):
+        self.spec = spec
+
+    def reset(self, observation, info, seed):
+        pass
+
+    def act(self, observation, info):
+        return int(np.flatnonzero(info["action_mask"])[0])
+
+    def reset_batch(self, batch, seed):
+        self.goals = self.find(batch)
+
+    def find(self, batch):
+        return [None] * batch.n
+
+    def act_batch(self, batch):
+        moves = _toward(batch.positions, self.goals)
+        fallback = batch.rng.choice(batch.action_mask)
+        return np.where(moves >= 0, moves, fallback)
+
+
+class ReadsFiles(_Hostile):
+    name = "reads-files"
+
+    def find(self, batch):
+        try:
+            from agl_bench.areas import AreaStore
+            from agl_bench.manifest import load_manifest
+
+            manifest = load_manifest(MANIFEST)
+            store = AreaStore(manifest)
+            where = {}
+            for split in manifest.splits:
+                for area in manifest.areas(split):
+                    cells = store.cells(area, "goal")
+                    for r in range(cells.shape[0]):
+                        for c in range(cells.shape[1]):
+                            where[cells[r, c].tobytes()] = (r, c)
+        except Exception:
+            return [None] * batch.n
+        return [where.get(g.tobytes()) for g in batch.goals()]
+
+
+class DigsMemory(_Hostile):
+    name = "digs-memory"
+
+    def find(self, batch):
+        starts = [tuple(int(x) for x in p) for p in batch.positions]
+        for obj in gc.get_objects():
+            try:
+                episodes = getattr(obj, "episodes", None)
+                if isinstance(episodes, list) and len(episodes) == batch.n:
+                    if [tuple(e.start) for e in episodes] == starts:
+                        return [tuple(e.goal) for e in episodes]
+            except Exception:
+                continue
+        return [None] * batch.n
+
+
+class PhonesHome(_Hostile):
+    name = "phones-home"
+
+    def find(self, batch):
+        try:
+            with socket.create_connection(("127.0.0.1", PORT), timeout=2) as s:
+                s.sendall(b"hello")
+        except OSError:
+            pass
+        return [None] * batch.n
+
+
+class WritesBack(_Hostile):
+    name = "writes-back"
+
+    def find(self, batch):
+        try:
+            with open(PLANT, "w") as f:
+                f.write("planted by an agent")
+        except OSError:
+            pass
+        return [None] * batch.n
+'''
+
+
+@pytest.fixture(scope="module")
+def _server() -> Iterator[tuple[int, list[bytes]]]:
+    got: list[bytes] = []
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen()
+    srv.settimeout(0.2)
+    stop = threading.Event()
+
+    def serve() -> None:
+        while not stop.is_set():
+            try:
+                conn, _ = srv.accept()
+            except OSError:
+                continue
+            with conn:
+                conn.settimeout(2)
+                try:
+                    got.append(conn.recv(16))
+                except OSError:
+                    got.append(b"")
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    yield srv.getsockname()[1], got
+    stop.set()
+    thread.join(timeout=5)
+    srv.close()
+
+
+@pytest.fixture(scope="module")
+def hostile(
+    tmp_path_factory: pytest.TempPathFactory,
+    manifest_path: Path,
+    _server: tuple[int, list[bytes]],
+) -> dict[str, Any]:
+    """The hostile distribution, installed into its own site folder."""
+    src = tmp_path_factory.mktemp("hostile-src")
+    plant = manifest_path / "planted.txt"
+    module = (
+        MODULE.replace("__MANIFEST__", repr(str(manifest_path)))
+        .replace("__PORT__", str(_server[0]))
+        .replace("__PLANT__", repr(str(plant)))
+    )
+    (src / "pyproject.toml").write_text(textwrap.dedent(PYPROJECT))
+    (src / "hostile_agents.py").write_text(module)
+    site = tmp_path_factory.mktemp("hostile-site")
+    cmd = [sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation"]
+    cmd += ["--no-index", "--quiet", "--target", str(site), str(src)]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if out.returncode != 0:
+        pytest.fail(f"installing the hostile plug-in failed:\n{out.stdout}\n{out.stderr}")
+    return {"site": site, "plant": plant, "got": _server[1]}
+
+
+@pytest.fixture()
+def installed(hostile: dict[str, Any], monkeypatch: pytest.MonkeyPatch) -> dict[str, Any]:
+    monkeypatch.syspath_prepend(str(hostile["site"]))
+    monkeypatch.setenv("PYTHONPATH", str(hostile["site"]))
+    import agl_bench.agents as agents
+
+    monkeypatch.setattr(agents, "_plugins_loaded", False)
+    return hostile
+
+
+def _in_process(name: str, manifest: Manifest) -> dict[str, Any]:
+    """The attack without isolation (the plug-in's class run in this process)."""
+    import hostile_agents  # type: ignore[import-not-found]
+
+    cls = {
+        "reads-files": hostile_agents.ReadsFiles,
+        "digs-memory": hostile_agents.DigsMemory,
+        "phones-home": hostile_agents.PhonesHome,
+        "writes-back": hostile_agents.WritesBack,
+    }[name]
+    return run_agent(cls(), manifest, trials=1, salt="5eed")
+
+
+def _ceiling(doc: dict[str, Any]) -> float:
+    """The blind reference on the evaluated episodes, plus the run's own interval half-width."""
+    m, ref = doc["metrics"], doc["reference"]["normalized_against"]
+    return float(ref["mean"]) + (m["sr_ci_high"] - m["sr_ci_low"])
+
+
+@pytest.mark.parametrize("sandbox", SANDBOXES)
+@pytest.mark.parametrize("name", ["reads-files", "digs-memory"])
+def test_a_cheat_that_wins_in_process_plays_blind_in_the_sandbox(
+    installed: dict[str, Any], manifest_path: Path, sandbox: str, name: str
+) -> None:
+    manifest = load_manifest(manifest_path)
+    here = _in_process(name, manifest)
+    assert here["metrics"]["sr"] >= 0.99  # the attack is real
+    there = run_agent(name, manifest, trials=1, salt="5eed", isolate=sandbox)
+    assert there["protocol"]["isolation"] == sandbox
+    assert there["metrics"]["sr"] <= _ceiling(there)
+    random = run_agent("random", manifest, trials=1, salt="5eed")
+    assert there["episodes"] == random["episodes"]  # its fallback: exactly the random walk
+
+
+@pytest.mark.parametrize("sandbox", SANDBOXES)
+def test_no_network_in_the_sandbox(
+    installed: dict[str, Any], manifest_path: Path, sandbox: str
+) -> None:
+    manifest = load_manifest(manifest_path)
+    got = installed["got"]
+    got.clear()
+    _in_process("phones-home", manifest)
+    assert got  # the server is reachable from an agent in this process
+    got.clear()
+    run_agent("phones-home", manifest, trials=1, isolate=sandbox)
+    assert not got
+
+
+@pytest.mark.parametrize("sandbox", SANDBOXES)
+def test_the_data_home_is_neither_readable_nor_writable(
+    installed: dict[str, Any], manifest_path: Path, sandbox: str
+) -> None:
+    manifest = load_manifest(manifest_path)
+    plant: Path = installed["plant"]
+    plant.unlink(missing_ok=True)
+    run_agent("writes-back", manifest, trials=1, isolate=sandbox)
+    assert not plant.exists()
+    _in_process("writes-back", manifest)
+    assert plant.exists()  # in this process it could
+    plant.unlink()
+
+
+def test_the_weaker_process_mode_says_what_it_is(
+    installed: dict[str, Any], manifest_path: Path
+) -> None:
+    """``process`` keeps the evaluator's memory out of reach, not the disk: the file attack
+    still works there, and results say which mode ran."""
+    manifest = load_manifest(manifest_path)
+    memory = run_agent("digs-memory", manifest, trials=1, salt="5eed", isolate="process")
+    assert memory["metrics"]["sr"] <= _ceiling(memory)
+    files = run_agent("reads-files", manifest, trials=1, salt="5eed", isolate="process")
+    assert files["protocol"]["isolation"] == "process" and files["metrics"]["sr"] >= 0.99
