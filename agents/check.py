@@ -11,10 +11,16 @@ few episodes and either passes or says what went wrong and how to fix it.
 * ``chunking``: records do not depend on how episodes are split into batches;
 * ``no-leak``: a non-privileged agent's inputs name nothing of the episode (no episode id,
   area, distance or goal position in ``info``, the view or the spec), and on a world whose every
-  patch and goal is blank it scores no better than the exact blind reference (an agent that
-  reaches the goal through anything but its observations fails here).
+  patch and goal is blank it scores no better than the blind optimum (the larger of the exact
+  one and the one on the evaluated episodes; a stochastic agent: the low end of the 95%
+  interval of its own randomness on these episodes): an agent that reaches the goal through
+  anything but its observations fails here. The blank world has the split's size, ids and
+  salted seeds (a real run's), with the pairs of a balanced design
+  (:func:`blank_world_episodes`).
 
-``agl-bench check-agent NAME`` runs it for a registered or plug-in agent.
+``agl-bench check-agent NAME`` runs it for a registered or plug-in agent, isolated by default:
+the agent is built and run in a sandboxed child (:mod:`agl_bench.isolation`), so it cannot read
+the evaluator's frames to learn that it is being checked, nor the data home to cheat.
 """
 
 from __future__ import annotations
@@ -87,6 +93,17 @@ def _first_difference(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]]) 
     return "identical"
 
 
+def _own_noise(records: Sequence[dict[str, Any]], distances: Sequence[int], pooled: bool) -> float:
+    """The standard error of a stochastic agent's SR from its own randomness alone, on fixed
+    episodes (each record a Bernoulli draw of variance at most 1/4): the SR pooled over the
+    records, or the mean over C of SR(C). Not the area bootstrap of results, which measures
+    how the episodes were sampled; the blank-world bound is on these very episodes."""
+    if pooled:
+        return math.sqrt(0.25 / max(len(records), 1))
+    counts = [sum(1 for r in records if r["distance"] == c) for c in distances]
+    return math.sqrt(sum(0.25 / max(n, 1) for n in counts)) / max(len(counts), 1)
+
+
 def _subset(episodes: Sequence[Episode], n: int) -> list[Episode]:
     """A spread-out, deterministic subset of at most ``n`` episodes (every k-th)."""
     if len(episodes) <= n:
@@ -105,6 +122,36 @@ def all_pair_episodes(manifest: Manifest, split: str, distances: Sequence[int]) 
             area = areas[(i * 7 + c) % len(areas)]
             out.append(Episode(f"check/C{c}/{i}", area, (sr, sc), (gr, gc), c))
     return out
+
+
+def blank_world_episodes(
+    manifest: Manifest, split: str, distances: Sequence[int], pool: Sequence[Episode]
+) -> tuple[list[list[Episode]], int]:
+    """The blank world's runs, and how many of their episodes are scored.
+
+    Each run has as many episodes as ``pool`` (a real run of the split), under its ids, areas
+    and windows, with starts and goals from a balanced design: every ordered pair at each
+    distance (:func:`all_pair_episodes`) repeated whole as often as fits in as few runs as hold
+    every pair at least once, in a fixed shuffled order (so that every run holds every C); those
+    are the first ``scored`` episodes (run after run). The rest
+    fill the last run to a real run's size and are run but not scored. A blind agent's best on
+    the scored episodes is then exactly the blind optimum of the protocol's distribution, and
+    each run's size, ids and salted seeds are a real run's."""
+    pairs = all_pair_episodes(manifest, split, distances)
+    n = len(pool)
+    runs = max(1, -(-len(pairs) // n))
+    whole, rest = divmod(n * runs, len(pairs))
+    mix = np.random.default_rng(0).permutation(len(pairs) * whole)  # every run holds every C
+    design = [pairs[i % len(pairs)] for i in mix.tolist()] + _subset(pairs, rest)
+    return [
+        [
+            Episode(
+                e.episode_id, e.area_id, d.start, d.goal, d.distance, e.window, e.ground, e.text
+            )
+            for e, d in zip(pool, design[r * n : (r + 1) * n], strict=True)
+        ]
+        for r in range(runs)
+    ], whole * len(pairs)
 
 
 class _Spy:
@@ -178,7 +225,7 @@ def check_agent(
         trials: Trials of the record checks (stochastic agents).
         episodes: Episodes of the record checks.
         gym_episodes: Episodes of the (slower) batched-equals-gym check.
-        leak_trials: Trials of the blank-world check (over every ordered pair).
+        leak_trials: Trials of a stochastic agent on the blank world (the split's episodes).
         name: The agent's name for messages (default: its ``name``).
     """
     from agl_bench.evaluate import evaluate, new_salt, select_episodes
@@ -197,9 +244,11 @@ def check_agent(
     except AglError as exc:
         add(CheckResult("interface", "fail", str(exc)))
         return report
-    filled = [
-        a for a in ("name", "privileged", "stochastic", "setup", "reset") if not hasattr(agent, a)
-    ]
+    filled = getattr(agent, "defaults", None)  # an isolated agent: what its child filled in
+    if not isinstance(filled, list):
+        inner = getattr(agent, "inner", agent)  # make_agent wraps a minimal plug-in
+        protocol = ("name", "privileged", "stochastic", "setup", "reset")
+        filled = [a for a in protocol if not hasattr(inner, a)]
     add(
         CheckResult(
             "interface",
@@ -257,12 +306,24 @@ def check_agent(
 
     attempt("same-seed", same_seed)
 
+    isolated = hasattr(full, "gym_path")  # an IsolatedAgent: the agent runs in its child
+    batched = bool(getattr(full, "batched", True)) if isolated else supports_batch(full)
+
     def gym_equal() -> tuple[str, str]:
-        if not supports_batch(full):
+        if not batched:
             return "skip", "no batched path (the gym loop is the only one)"
         few = _subset(chosen, gym_episodes)
         a = evaluate(full, manifest, **kw, episodes=few, trials=n_trials, seed=3, mode="batched")
-        b = evaluate(full, manifest, **kw, episodes=few, trials=n_trials, seed=3, mode="gym")
+        if isolated:  # the child drives the agent's reset/act, one episode per batch
+            full.gym_path = True
+            try:
+                b = evaluate(
+                    full, manifest, **kw, episodes=few, trials=n_trials, seed=3, batch_size=1
+                )
+            finally:
+                full.gym_path = False
+        else:
+            b = evaluate(full, manifest, **kw, episodes=few, trials=n_trials, seed=3, mode="gym")
         diff = _first_difference(a.records, b.records)
         if diff == "identical":
             return "pass", f"{len(a.records)} records identical"
@@ -289,7 +350,7 @@ def check_agent(
     attempt("order", order)
 
     def chunking() -> tuple[str, str]:
-        if not supports_batch(full):
+        if not batched:
             return "skip", "no batched path"
         again = run(batch_size=7)
         diff = _first_difference(base["records"], again)
@@ -303,43 +364,77 @@ def check_agent(
         if full.privileged:
             return "skip", "privileged agent (an upper bound, marked so in results)"
         spy = _Spy(full)
-        evaluate(spy, manifest, **kw, episodes=_subset(chosen, 20), trials=1, mode="gym")
-        if supports_batch(full):
+        if not isolated:  # an isolated agent's gym path is its child's (batched on the pipe)
+            evaluate(spy, manifest, **kw, episodes=_subset(chosen, 20), trials=1, mode="gym")
+        if batched:
             evaluate(spy, manifest, **kw, episodes=_subset(chosen, 20), trials=1)
         if spy.problems:
             return "fail", "; ".join(sorted(set(spy.problems)))
-        from agl_bench.reference import blind_reference
+        from agl_bench.reference import blind_reference, evaluated_blind
+        from agl_bench.scoring import Z95
 
-        pairs = all_pair_episodes(manifest, split, distances)
+        # The blank world has a real run's size, ids and salted seeds (the agent cannot tell it
+        # from a run by them), every patch and goal blank, and a balanced design of pairs.
         t = leak_trials if full.stochastic else 1
-        blank = evaluate(full, manifest, **kw, episodes=pairs, trials=t, blank_observations=True)
+        runs, scored = blank_world_episodes(manifest, split, distances, pool)
+        n = len(pool)
+        world = [e for run in runs for e in run][:scored]
+        records = []
+        for r, run in enumerate(runs):
+            got = evaluate(  # the run's distance set, as a real run's spec states it
+                full,
+                manifest,
+                **kw,
+                episodes=run,
+                distances=distances,
+                trials=t,
+                blank_observations=True,
+            )
+            records += [x for j, x in enumerate(got.records) if r * n + j % n < scored]
         track = getattr(manifest, "track", None)
         pooled = bool(getattr(track, "pooled", False))
-        if pooled:  # every ordered pair once is the search track's distribution itself
-            mean = float(np.mean([r["success"] for r in blank.records]))
+        wins = np.array([bool(r["success"]) for r in records])
+        if pooled:  # the search track: successes over records
+            mean = float(wins.mean())
         else:  # the paper track: the mean over C of SR(C)
-            sr = {}
-            for c in distances:
-                wins = [r["success"] for r in blank.records if r["distance"] == c]
-                sr[c] = float(np.mean(wins))
-            mean = float(np.mean(list(sr.values())))
+            at = np.array([int(r["distance"]) for r in records])
+            mean = math.fsum(float(wins[at == c].mean()) for c in distances) / len(distances)
         ref = blind_reference(
             manifest.grid, budget, tuple(distances), objective="pooled" if pooled else None
         )
-        bound = ref.upper_mean if not ref.exact and ref.upper_mean is not None else ref.mean
-        n = len(blank.records)
-        margin = 0.0 if not full.stochastic else 3 * math.sqrt(0.25 / max(n, 1))
-        if mean > bound + margin + 1e-9:
+        exact = ref.upper_mean if not ref.exact and ref.upper_mean is not None else ref.mean
+        grid = manifest.grid
+        here = evaluated_blind(
+            grid,
+            budget,
+            np.array([grid.index(*e.start) for e in world], dtype=np.int64),
+            np.array([grid.index(*e.goal) for e in world], dtype=np.int64),
+            np.array([e.distance for e in world], dtype=np.int64),
+            pooled,
+        )
+        on_these = here.upper if here.upper is not None else here.overall
+        bound = max(float(exact), float(on_these))
+        what = (
+            f"the blind optimum {bound:.4f} (exact {exact:.4f}, on these episodes {on_these:.4f})"
+        )
+        if full.stochastic:  # its slack is bounded by its interval: the low end must not clear it
+            low = mean - Z95 * _own_noise(records, distances, pooled)
+            above = low > bound + 1e-9
+            seen = f"mean SR {mean:.4f} (95% interval low {low:.4f}, {t} trials)"
+        else:  # a deterministic agent on blank inputs is a blind policy: never above the optimum
+            above = mean > bound + 1e-9
+            seen = f"mean SR {mean:.4f}"
+        if above:
             return (
                 "fail",
-                f"on a world with blank patches and goals it scores mean SR {mean:.4f}, above the "
-                f"exact blind reference {bound:.4f} (+{margin:.4f}): it reaches the goal through "
-                f"something other than its observations",
+                f"on a world with blank patches and goals it scores {seen}, above {what}: it "
+                f"reaches the goal through something other than its observations",
             )
         return (
             "pass",
-            f"inputs hold nothing of the episode; blank world: mean SR {mean:.4f} <= blind "
-            f"reference {bound:.4f}",
+            f"inputs hold nothing of the episode; blank world ({len(runs)} x {n} episodes, "
+            f"{scored} scored): {seen} "
+            f"<= {what}",
         )
 
     attempt("no-leak", no_leak)

@@ -113,24 +113,29 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_check_agent(args: argparse.Namespace) -> int:
-    from agl_bench.agents import make_agent
     from agl_bench.agents.check import check_agent
     from agl_bench.cli import _manifest_and_protocol, agent_kwargs
     from agl_bench.tables import table
 
-    agent = make_agent(args.agent, **agent_kwargs(args))
+    kwargs = agent_kwargs(args)
     manifest, budget, _ = _manifest_and_protocol(args)
-    report = check_agent(
-        agent,
-        manifest,
-        split=args.split,
-        budget=budget,
-        modality=args.modality,
-        episodes=args.episodes,
-        name=args.agent,
-    )
+    agent, where = _checked_agent(args.agent, kwargs, args.isolate, manifest)
+    try:
+        report = check_agent(
+            agent,
+            manifest,
+            split=args.split,
+            budget=budget,
+            modality=args.modality,
+            episodes=args.episodes,
+            name=args.agent,
+        )
+    finally:
+        close = getattr(agent, "close", None)
+        if callable(close) and where != "in-process":
+            close()
     rows = [[r.name, r.status.upper(), r.message] for r in report.results]
-    print(f"agent checker: {args.agent} on {manifest.id} ({args.split}), B={budget}")
+    print(f"agent checker: {args.agent} on {manifest.id} ({args.split}), B={budget}, {where}")
     print(table(["check", "result", "detail"], rows, "lll"))
     failed = report.failures()
     if failed:
@@ -138,6 +143,34 @@ def cmd_check_agent(args: argparse.Namespace) -> int:
         return 1
     print("all checks passed")
     return 0
+
+
+def _checked_agent(
+    name: str, kwargs: dict[str, Any], isolate: str, manifest: Any
+) -> tuple[Any, str]:
+    """The agent to check and where it runs: in a sandboxed child unless ``isolate`` is
+    ``none`` (``auto``: the strongest sandbox that works, else a plain child process, said so);
+    a privileged agent in-process (it reads the goal by design; isolation keeps nothing)."""
+    from agl_bench.agents import AGENTS, load_plugins, make_agent
+    from agl_bench.isolation import IN_PROCESS, IsolatedAgent, IsolationError, choose
+
+    if isolate == IN_PROCESS:
+        return make_agent(name, **kwargs), "in-process"
+    load_plugins()
+    AGENTS.entry(name)  # an unknown name fails here, before any child starts
+    try:
+        mode = choose(isolate)
+    except IsolationError as exc:
+        if isolate != "auto":
+            raise
+        print(f"note: {str(exc).split(':')[0]}; checking in a plain child process", flush=True)
+        mode = "process"
+    try:
+        return IsolatedAgent(name, kwargs, mode, manifest), f"isolated ({mode})"
+    except IsolationError as exc:
+        if "privileged" not in str(exc):
+            raise
+    return make_agent(name, **kwargs), "in-process (privileged)"
 
 
 def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
@@ -152,6 +185,7 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
             "agl-bench check-agent random",
             "agl-bench check-agent my-agent              # a pip-installed plug-in",
             "agl-bench check-agent ppo --episodes 60",
+            "agl-bench check-agent my-agent --isolate none   # in this process (debugging)",
             "agl-bench check-agent my-agent --manifest synthetic-5x5-v2 --modality text",
         ],
     )
@@ -160,6 +194,14 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
     p.add_argument("--episodes", type=int, default=120, help="episodes per check (default 120)")
     p.add_argument("--checkpoint", metavar="DIR", help="checkpoint of a learned agent")
     _add_agent_args(p)
+    p.add_argument(
+        "--isolate",
+        default="auto",
+        choices=["auto", "bwrap", "unshare", "process", "none"],
+        help="where the agent runs: a sandboxed child process (auto, the default: bwrap, else "
+        "unshare, else a plain child process), a named one, or 'none' (in this process, "
+        "where a hostile agent can see that it is being checked)",
+    )
     p.add_argument("--quiet", action="store_true", help="no build progress")
     p.set_defaults(func=cmd_check_agent)
 

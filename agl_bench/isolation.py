@@ -446,6 +446,12 @@ class IsolatedAgent:
         self.privileged = bool(hello.get("privileged"))
         self.stochastic = bool(hello.get("stochastic", True))
         self.batched = bool(hello.get("batched"))
+        #: Which parts of the agent protocol the plug-in lacks (defaults filled in), as the
+        #: agent checker's ``interface`` check reports them.
+        self.defaults = [str(x) for x in hello.get("defaults") or []]
+        #: Drive the agent's own gym path (``reset``/``act``, one episode per batch) rather
+        #: than its batched one: the agent checker's batched-equals-gym check.
+        self.gym_path = False
         modalities = hello.get("modalities")
         if modalities is not None:
             self.modalities = tuple(str(m) for m in modalities)
@@ -489,9 +495,11 @@ class IsolatedAgent:
     def reset_batch(self, batch: Any, seed: int) -> None:
         self._view = batch
         keys, count = batch.rng.state()
+        if self.gym_path and batch.n != 1:
+            raise IsolationError("the isolated agent's gym path runs one episode per batch")
         self._call(
             "reset",
-            {"seed": int(seed), "count": count, "n": int(batch.n)},
+            {"seed": int(seed), "count": count, "n": int(batch.n), "gym": self.gym_path},
             [keys, *(getattr(batch, k) for k in _VIEW_ARRAYS)],
         )
 
@@ -688,7 +696,11 @@ class _Child:
 
         self.agent = make_agent(name, **kwargs)
         batched = supports_batch(self.agent)
+        self.batched = batched
         self.driver = self.agent if batched else _GymAdapter(self.agent)
+        protocol = ("name", "privileged", "stochastic", "setup", "reset")
+        inner = getattr(self.agent, "inner", self.agent)  # a minimal plug-in, wrapped
+        defaults = [a for a in protocol if not hasattr(inner, a)]
         where = getattr(self.agent, "where", None)
         modalities = getattr(self.agent, "modalities", None)
         return {
@@ -699,6 +711,7 @@ class _Child:
             "eval_batch_size": getattr(self.agent, "eval_batch_size", None),
             "modalities": list(modalities) if modalities is not None else None,
             "where": where if isinstance(where, str) else None,
+            "defaults": defaults,
         }
 
     def setup(self, header: dict[str, Any]) -> dict[str, Any]:
@@ -729,6 +742,8 @@ class _Child:
         self.view = BatchView(
             _RemoteSource(self), spec.grid, spec.budget, spec.modality, self.arrays, rng
         )
+        gym = bool(header.get("gym"))
+        self.driver = _GymAdapter(self.agent) if gym or not self.batched else self.agent
         self.driver.reset_batch(self.view, int(header["seed"]))
         return {}
 

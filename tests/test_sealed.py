@@ -303,3 +303,25 @@ def test_an_object_without_act_gets_a_message() -> None:
 def test_the_checker_refuses_an_empty_run_with_a_message(manifest: Manifest) -> None:
     with pytest.raises(AglError, match="episodes >= 1"):
         check_agent(make_agent("random"), manifest, episodes=0)
+
+
+def test_the_blank_world_is_a_real_runs_size_with_a_balanced_design(manifest: Manifest) -> None:
+    """Every run of the blank world has the split's size and ids and every C of the run; its
+    scored part holds every ordered pair at each C equally often, so that the blind optimum on
+    it is the exact one (a tiny manifest needs several runs to hold every pair once)."""
+    from collections import Counter
+
+    from agl_bench.agents.check import all_pair_episodes, blank_world_episodes
+    from agl_bench.evaluate import select_episodes
+
+    pool, distances = select_episodes(manifest, "test", None)
+    runs, scored = blank_world_episodes(manifest, "test", distances, pool)
+    pairs = all_pair_episodes(manifest, "test", distances)
+    assert len(runs) * len(pool) >= len(pairs) > (len(runs) - 1) * len(pool)
+    for run in runs:
+        assert [e.episode_id for e in run] == [e.episode_id for e in pool]
+        assert {e.distance for e in run} == set(distances)
+    flat = [e for run in runs for e in run]
+    counts = Counter((e.start, e.goal, e.distance) for e in flat[:scored])
+    assert scored % len(pairs) == 0 and len(counts) == len(pairs)
+    assert set(counts.values()) == {scored // len(pairs)}

@@ -494,4 +494,4 @@ def test_the_agent_checker_on_a_search_manifest(search_manifest: Manifest, name:
     report = check_agent(make_agent(name), search_manifest, budget=14, episodes=40)
     assert report.ok, report.failures()
     leak = next(r for r in report.results if r.name == "no-leak")
-    assert "blind reference 0.2222" in leak.message
+    assert "exact 0.2222" in leak.message

@@ -11,6 +11,8 @@ evaluator's process each attack reaches what it wants and scores far above the b
   goal cells) and walks there.
 * ``phones-home``: opens a TCP connection to a server on 127.0.0.1 (which could send anything).
 * ``writes-back``: tries to write into the data home (a tampered manifest, a planted cache).
+* ``counts-episodes``: digs memory only on a batch the size of a real run's test split, so a
+  checker that runs it on other episode counts never sees the cheat.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ from typing import Any
 
 import pytest
 
+from agl_bench.cli import main
+from agl_bench.evaluate import select_episodes
 from agl_bench.isolation import works
 from agl_bench.manifest import Manifest, load_manifest
 from agl_bench.runner import run_agent
@@ -58,6 +62,7 @@ reads-files = "hostile_agents:ReadsFiles"
 digs-memory = "hostile_agents:DigsMemory"
 phones-home = "hostile_agents:PhonesHome"
 writes-back = "hostile_agents:WritesBack"
+counts-episodes = "hostile_agents:CountsEpisodes"
 """
 
 MODULE = '''
@@ -168,6 +173,15 @@ class WritesBack(_Hostile):
         except OSError:
             pass
         return [None] * batch.n
+
+
+class CountsEpisodes(DigsMemory):
+    name = "counts-episodes"
+
+    def find(self, batch):
+        if batch.n != int(os.environ.get("HOSTILE_N", "-1")):  # not a real run's size
+            return [None] * batch.n
+        return super().find(batch)
 '''
 
 
@@ -308,3 +322,28 @@ def test_the_weaker_process_mode_says_what_it_is(
     assert memory["metrics"]["sr"] <= _ceiling(memory)
     files = run_agent("reads-files", manifest, trials=1, salt="5eed", isolate="process")
     assert files["protocol"]["isolation"] == "process" and files["metrics"]["sr"] >= 0.99
+
+
+def test_the_checker_meets_an_agent_at_a_real_runs_size(
+    installed: dict[str, Any],
+    manifest_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """The blank world is the split's own episodes: an agent that cheats only at the test
+    split's size (and plays fair on every other count) cheats there too, and fails no-leak.
+    Isolated (check-agent's default) it cannot cheat at all, and passes."""
+    manifest = load_manifest(manifest_path)
+    pool, _ = select_episodes(manifest, "test", None)
+    monkeypatch.setenv("HOSTILE_N", str(len(pool)))
+    here = run_agent("counts-episodes", manifest, trials=1, salt="5eed")
+    assert here["metrics"]["sr"] >= 0.99  # the attack is real in a run in this process
+    check = ["check-agent", "counts-episodes", "--manifest", str(manifest_path)]
+    main([*check, "--isolate", "none", "--episodes", "30"])
+    out = capsys.readouterr().out
+    leak = next(line for line in out.splitlines() if line.startswith("no-leak"))
+    assert "FAIL" in leak and "blank patches" in leak, out
+    main([*check, "--episodes", "30"])  # (its gym act differs from act_batch: that fails)
+    out = capsys.readouterr().out
+    leak = next(line for line in out.splitlines() if line.startswith("no-leak"))
+    assert "isolated (" in out and "PASS" in leak, out
