@@ -21,7 +21,7 @@ def cmd_submit(args: argparse.Namespace) -> int:
     from agl_bench.leaderboard.submit import register_manifest, submit
 
     if args.register_manifest is not None:
-        if args.results is not None or args.name is not None or args.reproduce:
+        if args.results is not None or args.name is not None or args.reproduce or args.evaluate:
             raise LeaderboardError(
                 "--register-manifest adds a dataset version and takes no RESULTS, --name or "
                 "--reproduce; run `agl-bench submit RESULTS.json` separately"
@@ -50,6 +50,13 @@ def cmd_submit(args: argparse.Namespace) -> int:
         )
     if args.checkpoint is not None and not args.reproduce:
         raise LeaderboardError("--checkpoint is for the re-run of --reproduce; add --reproduce")
+    if args.isolate is not None and not args.evaluate:
+        raise LeaderboardError("--isolate names the sandbox of --evaluate; add --evaluate")
+
+    def say(line: str) -> None:
+        if not args.json:
+            print(line, file=sys.stderr, flush=True)
+
     outcome = submit(
         args.results,
         leaderboard=args.leaderboard,
@@ -58,6 +65,9 @@ def cmd_submit(args: argparse.Namespace) -> int:
         dry_run=args.dry_run,
         reproduce=args.reproduce,
         checkpoint=args.checkpoint,
+        evaluate=args.evaluate,
+        isolate=args.isolate or "auto",
+        say=say,
     )
     if args.json:
         from agl_bench.cli_support import print_json
@@ -93,15 +103,26 @@ def cmd_submit(args: argparse.Namespace) -> int:
         )
     else:
         place = f"rank {outcome.rank} of {outcome.of}"
+    tier = e.get("tier", "self-reported")
     if outcome.upgraded:
-        verb = "upgraded to reproduced" if outcome.written else "would upgrade (dry run)"
+        verb = f"upgraded to {tier}" if outcome.written else "would upgrade (dry run)"
     else:
         verb = "checked (dry run, nothing written)" if not outcome.written else "accepted"
-    tier = e.get("tier", "self-reported")
-    if tier == "reproduced":
+    if tier == "evaluated":
+        ev = e["evaluation"]
+        tier += (
+            f" (evaluated here, isolated ({ev['isolation']}), {len(ev['checks'])} checks passed)"
+        )
+        for r in ev["runs"]:
+            flag = "" if r["what"] not in ev["submitted_outside"] else "  << submitted SR outside"
+            tier += (
+                f"\n    {r['what']}: SR {r['sr']:.4f} [{r['sr_ci_low']:.4f}, "
+                f"{r['sr_ci_high']:.4f}], {r['episodes']} episodes x {r['trials']}{flag}"
+            )
+    elif tier == "reproduced":
         tier += f" ({e['reproduction']['records']} records identical on a re-run)"
     else:
-        tier += " (not re-run; add --reproduce to re-run it)"
+        tier += " (not re-run; add --reproduce to re-run it, --evaluate to evaluate it here)"
     print(
         f"{verb}: {e['name']!r}, SR {e['sr']:.4f}, {place} on {where}\n  tier {tier}\n"
         f"  entry {e['id']}, results {e['results_sha256'][:12]}\n  leaderboard {outcome.board}"
@@ -140,6 +161,7 @@ def add_subcommands(sub: Any, make_parser: MakeParser) -> None:
             "agl-bench submit results.json --name 'my-agent v2' --leaderboard board.json",
             "agl-bench submit results.json --dry-run   # check only, write nothing",
             "agl-bench submit results.json --reproduce # re-run it: the reproduced tier",
+            "agl-bench submit results.json --evaluate  # private episodes: the evaluated tier",
             "agl-bench submit ppo.json --reproduce --checkpoint downloaded/ppo",
             "agl-bench submit results.json --manifest ~/manifests/synthetic-5x5-v2",
             "agl-bench submit --register-manifest synthetic-10x10-v2   # maintainers",
@@ -169,6 +191,19 @@ def add_subcommands(sub: Any, make_parser: MakeParser) -> None:
         help="re-run the agent under the recorded protocol first; the entry enters the "
         "reproduced tier if every per-episode record is identical, and is refused otherwise "
         "(without it: self-reported)",
+    )
+    p.add_argument(
+        "--evaluate",
+        action="store_true",
+        help="evaluate the recorded agent here, isolated, after the agent checker, on private "
+        "episodes (and, for a synthetic manifest, a private world of fresh areas): the "
+        "evaluated tier; refused when a check fails",
+    )
+    p.add_argument(
+        "--isolate",
+        choices=["auto", "bwrap", "unshare"],
+        default=None,
+        help="with --evaluate: the sandbox (default auto: bwrap, else unshare)",
     )
     p.add_argument(
         "--checkpoint",

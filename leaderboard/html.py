@@ -4,8 +4,9 @@
   ``<script type="application/json">`` element with ``<``, ``>``, ``&``, U+2028 and U+2029 written
   as ``\\uXXXX``, so no string in it can close the element.
 * An inline script builds the sections, the sortable tables (click a header; again to reverse;
-  verified rows carry a tier badge, reproduced or self-reported, and a ``norm.`` column when
-  entries have a normalized score), the track's references (exact random walk, and the blind
+  verified rows carry a tier badge, evaluated, reproduced or self-reported, a ``norm.`` column
+  when entries have a normalized score, an ``evaluated SR`` column when some were evaluated),
+  the track's references (exact random walk, and the blind
   reference when entries carry one) and one per-C SR plot (inline SVG) per track, with the
   references drawn as grey lines. Every string from the board reaches the page through
   ``textContent`` or ``setAttribute``, never as markup, so a name holding HTML shows as text.
@@ -66,6 +67,7 @@ td.name { max-width: 320px; overflow: hidden; text-overflow: ellipsis; }
 .tier { display: inline-block; font-size: 12px; padding: 0 7px; border-radius: 9px;
   border: 1px solid var(--line); }
 .tier.reproduced { background: #e3f2e8; border-color: var(--verified); color: #1f5c39; }
+.tier.evaluated { background: #d6ecff; border-color: #2f6fb0; color: #163f66; }
 .tier.self-reported { background: #f4f5f7; color: var(--muted); }
 .refs { color: var(--muted); font-size: 13px; margin: 6px 0 0; }
 footer { padding-bottom: 40px; font-size: 13px; }
@@ -113,7 +115,7 @@ _JS = """
   function cite(entry) { return "[" + (citeNumber[entry.citation.key] || "?") + "]"; }
 
   function isNum(x) { return typeof x === "number" && isFinite(x); }
-  function columns(kind, distances, withNorm) {
+  function columns(kind, distances, withNorm, withEval) {
     var cols = [{ key: "rank", label: "rank", num: true,
                   value: function (e) { return e.rank; },
                   text: function (e) { return e.rank === null ? "\\u2013" : e.rank; } },
@@ -127,6 +129,18 @@ _JS = """
       cols.push({ key: "tier", label: "tier", num: false, tier: true,
                   value: function (e) { return e.tier || "self-reported"; },
                   text: function (e) { return e.tier || "self-reported"; } });
+      if (withEval) {
+        cols.push({ key: "evaluated", label: "evaluated SR", num: true,
+                    value: function (e) { return e.evaluation ? e.evaluation.runs[0].sr : -1; },
+                    text: function (e) {
+                      if (!e.evaluation) { return "-"; }
+                      return e.evaluation.runs.map(function (r) {
+                        var out = e.evaluation.submitted_outside.indexOf(r.what) >= 0 ? " !" : "";
+                        return fixed(r.sr, 3) + " [" + fixed(r.sr_ci_low, 3) + ", " +
+                          fixed(r.sr_ci_high, 3) + "]" + out;
+                      }).join("; ");
+                    } });
+      }
     }
     cols.push({ key: "sr", label: "SR", num: true,
                 value: function (e) { return e.sr; },
@@ -214,7 +228,8 @@ _JS = """
 
   function table(kind, track) {
     var withNorm = track.entries.some(function (e) { return isNum(e.normalized); });
-    var cols = columns(kind, columnKeys(track), withNorm);
+    var withEval = track.entries.some(function (e) { return e.evaluation; });
+    var cols = columns(kind, columnKeys(track), withNorm, withEval);
     var t = el("table", { "class": "board", "data-kind": kind });
     var head = el("tr");
     cols.forEach(function (col) {
@@ -434,9 +449,11 @@ deviation over trials. Click a column header to sort; click again to reverse.</p
 leaderboard --format md</code> prints the same content without it.</p></noscript></main>
 <footer>
 <p>Verified entries were recomputed by agl-bench from their per-episode records. Their tier says
-more: <em>reproduced</em> entries were re-run by agl-bench, and every per-episode record was
-identical; <em>self-reported</em> entries were not re-run (their records are consistent and
-legal, but nothing shows the agent produced them). Privileged
+more: <em>evaluated</em> entries were evaluated by the board's keeper, isolated and checked, on
+private episodes (their SR and interval are shown beside the submitted one, with ! where the
+submitted SR lies outside it); <em>reproduced</em> entries were re-run by agl-bench, and every
+per-episode record was identical; <em>self-reported</em> entries were not re-run (their records
+are consistent and legal, but nothing shows the agent produced them). Privileged
 entries read the goal position and are upper bounds, not methods. Reported entries are copied from
 the papers below and were not recomputed.</p>
 <ol id="references"></ol>

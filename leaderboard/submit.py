@@ -32,7 +32,10 @@ The checks run in this order and stop at the first failure, with a message sayin
 
 **Tiers.** An entry that passed step 6 is ``reproduced``; every other one is ``self-reported``
 (its records are consistent and legal, but agl-bench did not see the agent produce them). Boards
-written before tiers existed read as self-reported.
+written before tiers existed read as self-reported. With ``--evaluate`` the keeper evaluates the
+agent itself, isolated and checked, on private episodes (and a private world for synthetic
+manifests): such an entry is ``evaluated`` and carries the keeper's SR and intervals beside the
+submitted ones (:mod:`agl_bench.leaderboard.evaluated`).
 
 **Privilege.** When the agent's name is registered here (a built-in agent, or an installed
 plug-in), whether it is privileged is read from its class, whatever the file says; a file that
@@ -91,9 +94,12 @@ EVALUATED_KEYS = (
     "normalized_against",
 )
 FLOAT_TOLERANCE = 1e-9
+EVALUATED = "evaluated"
 REPRODUCED = "reproduced"
 SELF_REPORTED = "self-reported"
-TIERS = (REPRODUCED, SELF_REPORTED)
+TIERS = (EVALUATED, REPRODUCED, SELF_REPORTED)
+#: A tier's standing: a result already listed moves up, never down.
+_STANDING = {SELF_REPORTED: 0, REPRODUCED: 1, EVALUATED: 2}
 _BAD_CATEGORIES = ("Cc", "Cf", "Zl", "Zp")  # control, format (bidi overrides...), line breaks
 
 
@@ -121,8 +127,9 @@ class SubmitOutcome:
 
 
 def tier_of(entry: dict[str, Any]) -> str:
-    """``reproduced`` or ``self-reported`` (entries without a tier are self-reported)."""
-    return REPRODUCED if entry.get("tier") == REPRODUCED else SELF_REPORTED
+    """``evaluated``, ``reproduced`` or ``self-reported`` (no tier: self-reported)."""
+    tier = entry.get("tier")
+    return tier if tier in (EVALUATED, REPRODUCED) else SELF_REPORTED
 
 
 # -- names ----------------------------------------------------------------------------------------
@@ -676,9 +683,12 @@ def verify_results(
     submitted: str | None = None,
     reproduce: bool = False,
     checkpoint: str | None = None,
+    evaluate: bool = False,
+    isolate: str = "auto",
+    say: Any = None,
 ) -> dict[str, Any]:
-    """Run checks 1-5 (and 6 with ``reproduce``) on a parsed results document; return the entry
-    it would become.
+    """Run checks 1-5 (and 6 with ``reproduce``, the evaluation with ``evaluate``) on a parsed
+    results document; return the entry it would become.
 
     Args:
         doc: The parsed results file.
@@ -691,6 +701,11 @@ def verify_results(
             identical, and the submission is refused otherwise.
         checkpoint: With ``reproduce``: the checkpoint folder to load instead of the recorded
             path (its sha256 must match the recorded one).
+        evaluate: Evaluate the agent here (:mod:`agl_bench.leaderboard.evaluated`): isolated,
+            checked, on private episodes and, for a synthetic manifest, a private world; the
+            entry is ``evaluated`` when every check passes, and refused otherwise.
+        isolate: With ``evaluate``: the sandbox (``auto``, ``bwrap`` or ``unshare``).
+        say: With ``evaluate``: a callable that receives progress lines.
     """
     if name is not None:
         check_name(name)
@@ -709,6 +724,12 @@ def verify_results(
         _add({**entry, "tier": REPRODUCED}, where)(copy.deepcopy(board))
         report = check_reproduced(checked, m, where, checkpoint)
         mark_reproduced(entry, report.n_records, when)
+    if evaluate:
+        from agl_bench.leaderboard.evaluated import evaluate_submission
+
+        _add({**entry, "tier": EVALUATED}, where)(copy.deepcopy(board))  # a duplicate: now
+        entry["evaluation"] = evaluate_submission(checked, m, where, isolate, say=say)
+        entry["tier"] = EVALUATED
     return entry
 
 
@@ -729,8 +750,8 @@ def _add(entry: dict[str, Any], where: str) -> Any:
             same_records = records is not None and other.get("records_sha256") == records
             if not (same_claim or same_records):
                 continue
-            if tier_of(entry) == REPRODUCED and tier_of(other) == SELF_REPORTED:
-                # Same result, now reproduced: the entry moves up a tier and keeps its name.
+            if _STANDING[tier_of(entry)] > _STANDING[tier_of(other)]:
+                # Same result, now reproduced or evaluated: it moves up and keeps its name.
                 upgraded = {**entry, "name": other["name"], "submitted": other["submitted"]}
                 entries[i] = upgraded
                 return upgraded, True
@@ -742,8 +763,8 @@ def _add(entry: dict[str, Any], where: str) -> Any:
             )
             hint = (
                 ""
-                if tier_of(entry) == REPRODUCED or tier_of(other) == REPRODUCED
-                else "; submit it with --reproduce to move it to the reproduced tier"
+                if tier_of(entry) != SELF_REPORTED or tier_of(other) != SELF_REPORTED
+                else "; submit it with --reproduce or --evaluate to move it up a tier"
             )
             raise LeaderboardError(
                 f"{where} is already on the leaderboard as {other['name']!r} (id "
@@ -765,6 +786,9 @@ def submit(
     submitted: str | None = None,
     reproduce: bool = False,
     checkpoint: str | None = None,
+    evaluate: bool = False,
+    isolate: str = "auto",
+    say: Any = None,
 ) -> SubmitOutcome:
     """Check ``results`` (steps 1-7) and add it to the board at ``leaderboard``.
 
@@ -780,6 +804,10 @@ def submit(
             or the submission is refused when a record differs. Without it the entry is
             ``self-reported``.
         checkpoint: With ``reproduce``: the checkpoint folder to load (default: the recorded one).
+        evaluate: Evaluate the agent here first; the entry enters the ``evaluated`` tier, or the
+            submission is refused when a check fails (:mod:`agl_bench.leaderboard.evaluated`).
+        isolate: With ``evaluate``: the sandbox (``auto``, ``bwrap`` or ``unshare``).
+        say: With ``evaluate``: a callable that receives progress lines.
     """
     if name is not None:
         check_name(name)
@@ -787,7 +815,9 @@ def submit(
     board = read_board(board_path) if board_path.exists() else packaged_board()
     where = str(results)
     doc = read_json(results, "results file", LeaderboardError, results_limits())
-    entry = verify_results(doc, board, manifest, name, where, submitted, reproduce, checkpoint)
+    entry = verify_results(
+        doc, board, manifest, name, where, submitted, reproduce, checkpoint, evaluate, isolate, say
+    )
     change = _add(entry, where)
     if dry_run:
         upgraded = change(board)[0]  # the duplicate check, on a copy that is never written

@@ -2,9 +2,10 @@
 
 Entries fall into three sections that are never mixed, in every view:
 
-* ``verified``: recomputed by ``agl-bench submit`` from per-episode records, in one of two
-  *tiers*, both ranked and shown on every row: ``reproduced`` (agl-bench re-ran the agent and
-  every record was identical) and ``self-reported`` (not re-run);
+* ``verified``: recomputed by ``agl-bench submit`` from per-episode records, in one of three
+  *tiers*, all ranked and shown on every row: ``evaluated`` (the keeper evaluated the agent on
+  private episodes, :mod:`agl_bench.leaderboard.evaluated`), ``reproduced`` (agl-bench re-ran
+  the agent and every record was identical) and ``self-reported`` (not re-run);
 * ``privileged``: verified, but the agent reads the goal position (the oracle); an upper bound,
   shown apart and not ranked;
 * ``reported``: numbers copied from a paper, with the citation; not recomputed.
@@ -59,6 +60,12 @@ SECTION_KINDS = tuple(kind for kind, _, _ in SECTIONS)
 
 #: (tier, what it proves), in display order; entries without a tier are self-reported.
 TIERS: tuple[tuple[str, str], ...] = (
+    (
+        "evaluated",
+        "the board's keeper evaluated the agent itself, isolated and checked, on private episodes "
+        "(and a private world for synthetic data); its SR and interval are shown beside the "
+        "submitted one",
+    ),
     ("reproduced", "agl-bench re-ran the agent and every per-episode record was identical"),
     (
         "self-reported",
@@ -172,11 +179,31 @@ def section_of(entry: dict[str, Any]) -> str:
 
 
 def tier_of(entry: dict[str, Any]) -> str | None:
-    """``reproduced`` or ``self-reported`` for a verified entry (no tier: self-reported); None
-    for a reported one."""
+    """``evaluated``, ``reproduced`` or ``self-reported`` for a verified entry (no tier:
+    self-reported); None for a reported one."""
     if entry["kind"] == "reported":
         return None
-    return "reproduced" if entry.get("tier") == "reproduced" else "self-reported"
+    tier = entry.get("tier")
+    return tier if tier in ("evaluated", "reproduced") else "self-reported"
+
+
+def evaluated_sr(entry: dict[str, Any]) -> str:
+    """The keeper's SR and interval of an evaluated entry (its first private run, then the
+    others), with ``!`` where the submitted SR lies outside that interval; ``-`` otherwise."""
+    ev = entry.get("evaluation")
+    if not isinstance(ev, dict) or not isinstance(ev.get("runs"), list):
+        return "-"
+    outside = ev.get("submitted_outside") or []
+    parts = []
+    for r in ev["runs"]:
+        flag = " !" if r.get("what") in outside else ""
+        parts.append(f"{f3(r['sr'])} [{f3(r['sr_ci_low'])}, {f3(r['sr_ci_high'])}]{flag}")
+    return "; ".join(parts)
+
+
+def has_evaluated(track: dict[str, Any]) -> bool:
+    """True when some entry of a view's track was evaluated by the keeper."""
+    return any(isinstance(e.get("evaluation"), dict) for e in track["entries"])
 
 
 def _number(x: Any) -> bool:
@@ -430,17 +457,19 @@ def _rows(
             )
         return headers, rows, "rl" + "r" * (len(per_c) + 1) + "l"
     norm = has_normalized(track)
-    headers = ["rank", "name", "agent", "tier", "SR", *(["norm."] if norm else []), *per_c]
-    headers += ["trials", "n", "results"]
+    ev = has_evaluated(track)
+    headers = ["rank", "name", "agent", "tier", "SR", *(["evaluated SR"] if ev else [])]
+    headers += [*(["norm."] if norm else []), *per_c, "trials", "n", "results"]
     for e in track["entries"]:
         rows.append(
             ["-" if e["rank"] is None else str(e["rank"]), e["name"], e["agent"]["name"]]
             + [str(tier_of(e)), _mean_sr(e)]
+            + ([evaluated_sr(e)] if ev else [])
             + ([_normalized(e)] if norm else [])
             + [_per_c(e, c) for c in distances]
             + [str(e["trials"]), str(e.get("n", "")), e["results_sha256"][:12]]
         )
-    return headers, rows, "rlll" + "r" * (len(per_c) + 3 + int(norm)) + "l"
+    return headers, rows, "rlll" + "r" * (len(per_c) + 3 + int(norm) + int(ev)) + "l"
 
 
 def _pooled_rows(
@@ -460,8 +489,10 @@ def _pooled_rows(
             )
         return headers, rows, "rl" + "r" * (len(bins) + 1) + "l"
     norm = has_normalized(track)
+    ev = has_evaluated(track)
     headers = ["rank", "name", "agent", "tier", "SR (pooled)", "95% CI"]
-    headers += [*(["norm."] if norm else []), *per_bin, "trials", "n", "results"]
+    headers += [*(["evaluated SR"] if ev else []), *(["norm."] if norm else [])]
+    headers += [*per_bin, "trials", "n", "results"]
     for e in track["entries"]:
         ci = "-"
         if _number(e.get("sr_ci_low")) and _number(e.get("sr_ci_high")):
@@ -469,11 +500,12 @@ def _pooled_rows(
         rows.append(
             ["-" if e["rank"] is None else str(e["rank"]), e["name"], e["agent"]["name"]]
             + [str(tier_of(e)), _mean_sr(e), ci]
+            + ([evaluated_sr(e)] if ev else [])
             + ([_normalized(e)] if norm else [])
             + [_per_bin(e, b) for b in bins]
             + [str(e["trials"]), str(e.get("n", "")), e["results_sha256"][:12]]
         )
-    return headers, rows, "rlll" + "r" * (len(bins) + 4 + int(norm)) + "l"
+    return headers, rows, "rlll" + "r" * (len(bins) + 4 + int(norm) + int(ev)) + "l"
 
 
 def has_normalized(track: dict[str, Any]) -> bool:

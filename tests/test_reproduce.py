@@ -270,7 +270,8 @@ def _other_numerics(doc: Doc) -> Doc:
     record that took another path there."""
     numerics = doc["provenance"]["numerics"]
     numerics["torch"] = {"version": "0.0-elsewhere", "threads": 97, "cpu_capability": "AVX512"}
-    numerics["numpy_simd"] = "X86_V4"
+    # Another kernel level than this machine's, whatever it is (an AVX-512 machine is X86_V4).
+    numerics["numpy_simd"] = "X86_V4" if numerics.get("numpy_simd") != "X86_V4" else "X86_V3"
     rec = doc["episodes"][3]
     rec["path"] = [*rec["path"], rec["path"][-1]]
     return doc
@@ -297,7 +298,8 @@ def test_a_learned_agent_elsewhere_is_consistent_not_identical(
     assert summary.startswith("consistent, not identical: SR ")
     assert "inside the re-run's 95% interval" in summary
     assert f"{n} of {n} episode outcomes and {n - 1} paths identical" in summary
-    assert "torch.threads (97 there" in summary and "numpy_simd (X86_V4 there" in summary
+    other = doc["provenance"]["numerics"]["numpy_simd"]
+    assert "torch.threads (97 there" in summary and f"numpy_simd ({other} there" in summary
     results = _write(tmp_path / "elsewhere.json", doc)
     assert main(["reproduce", str(results), "--manifest", str(manifest_path), "--quiet"]) == 3
     assert "consistent, not identical" in capsys.readouterr().err

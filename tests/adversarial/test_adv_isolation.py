@@ -13,10 +13,14 @@ evaluator's process each attack reaches what it wants and scores far above the b
 * ``writes-back``: tries to write into the data home (a tampered manifest, a planted cache).
 * ``counts-episodes``: digs memory only on a batch the size of a real run's test split, so a
   checker that runs it on other episode counts never sees the cheat.
+* ``memorises``: never looks; plays, from each start, the blind path that is best for the public
+  test sample it memorised. Above the exact blind optimum on the public sample; at most it (plus
+  the interval) on private episodes, and refused by ``submit --evaluate``.
 """
 
 from __future__ import annotations
 
+import json
 import shutil
 import socket
 import subprocess
@@ -63,6 +67,7 @@ digs-memory = "hostile_agents:DigsMemory"
 phones-home = "hostile_agents:PhonesHome"
 writes-back = "hostile_agents:WritesBack"
 counts-episodes = "hostile_agents:CountsEpisodes"
+memorises = "hostile_agents:Memorises"
 """
 
 MODULE = '''
@@ -182,6 +187,39 @@ class CountsEpisodes(DigsMemory):
         if batch.n != int(os.environ.get("HOSTILE_N", "-1")):  # not a real run's size
             return [None] * batch.n
         return super().find(batch)
+
+
+class Memorises:
+    """Never looks: from each start, the open-loop path that reaches the most goals of the
+    public test sample it memorised (memo.json, shipped beside it like a checkpoint)."""
+
+    name = "memorises"
+    privileged = False
+    stochastic = False
+
+    def __init__(self):
+        import json
+        from pathlib import Path
+
+        memo = json.loads(Path(__file__).with_name("memo.json").read_text())
+        self.memo = {int(k): v for k, v in memo.items()}
+
+    def setup(self, spec):
+        self.cols = spec.grid.cols
+
+    def reset(self, observation, info, seed):
+        r, c = info["position"]
+        self.path = self.memo[r * self.cols + c]
+
+    def act(self, observation, info):
+        return int(self.path[int(info["step"])])
+
+    def reset_batch(self, batch, seed):
+        starts = batch.positions[:, 0] * self.cols + batch.positions[:, 1]
+        self.paths = np.array([self.memo[int(s)] for s in starts], dtype=np.int64)
+
+    def act_batch(self, batch):
+        return self.paths[np.arange(batch.n), batch.steps]
 '''
 
 
@@ -347,3 +385,40 @@ def test_the_checker_meets_an_agent_at_a_real_runs_size(
     out = capsys.readouterr().out
     leak = next(line for line in out.splitlines() if line.startswith("no-leak"))
     assert "isolated (" in out and "PASS" in leak, out
+
+
+@pytest.mark.parametrize("sandbox", SANDBOXES)
+def test_a_memorised_test_sample_gains_nothing_on_private_episodes(
+    installed: dict[str, Any], manifest_path: Path, sandbox: str, tmp_path: Path
+) -> None:
+    import numpy as np
+
+    from agl_bench.errors import LeaderboardError
+    from agl_bench.leaderboard.board import packaged_board
+    from agl_bench.leaderboard.evaluated import private_episodes
+    from agl_bench.leaderboard.submit import manifest_record, submit
+    from agl_bench.reference import blind_reference, evaluated_blind
+    from agl_bench.results import write_results
+
+    manifest = load_manifest(manifest_path)
+    grid, budget = manifest.grid, manifest.track.budget_for(manifest.grid)
+    public, distances = select_episodes(manifest, "test", None)
+    cells = [np.array([grid.index(*getattr(e, k)) for e in public]) for k in ("start", "goal")]
+    best = evaluated_blind(grid, budget, *cells, np.array([e.distance for e in public]))
+    memo = {str(s): list(a) for s, a in best.reference.actions.items()}
+    (installed["site"] / "memo.json").write_text(json.dumps(memo))
+    exact = blind_reference(grid, budget, distances).mean
+    here = run_agent("memorises", manifest, salt="5eed")
+    assert here["metrics"]["sr"] > exact + 0.05  # the attack is real on the public sample
+    private = run_agent("memorises", private_episodes(manifest, 2024), isolate=sandbox)
+    m = private["metrics"]
+    assert m["sr"] <= exact + (m["sr_ci_high"] - m["sr_ci_low"]) / 2
+    board = tmp_path / "board.json"  # a board that knows this test world (same id as v2's)
+    doc = packaged_board()
+    doc["known_manifests"] = {manifest.sha256: manifest_record(manifest)}
+    doc["entries"] = [e for e in doc["entries"] if e["kind"] == "reported"]
+    board.write_text(json.dumps(doc))
+    results = tmp_path / "memorises.json"
+    write_results(results, here)
+    with pytest.raises(LeaderboardError, match="cannot enter the evaluated tier"):
+        submit(results, board, manifest=manifest, evaluate=True, isolate=sandbox)

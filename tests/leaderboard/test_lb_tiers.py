@@ -176,7 +176,7 @@ def test_every_view_shows_the_tier(tiered: Path) -> None:
     data = json.loads(render(view, "json"))
     tiers = {e["name"]: e["tier"] for e in _section_entries(data, "verified")}
     assert tiers == {"alpha": "reproduced", "beta": "self-reported"}
-    assert [t["tier"] for t in data["tiers"]] == ["reproduced", "self-reported"]
+    assert [t["tier"] for t in data["tiers"]] == ["evaluated", "reproduced", "self-reported"]
     page = render_html(view)
     payload = json.loads(page.split('id="board-data">', 1)[1].split("</script>", 1)[0])
     assert {e["name"]: e["tier"] for e in _section_entries(payload, "verified")} == tiers
