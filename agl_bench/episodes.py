@@ -7,6 +7,16 @@
 * Evaluation, search track (:func:`draw_search_episodes`): for each area, ``K`` ordered pairs
   ``(start, goal)`` with ``start != goal``, uniformly with replacement among all ordered pairs of
   distinct cells, from a stream derived from ``(protocol seed, area id, "search")`` alone.
+* Evaluation, a balanced design (``design = "balanced"``, :func:`draw_balanced_split`): the
+  split's ``(areas x K)`` slots of each C (search: of all the split) are filled with every
+  ordered pair at that C (search: every ordered pair of distinct cells) equally often, whole
+  copies first and then, when the slots are not a multiple of the pairs, a random subset of
+  distinct pairs without replacement, and shuffled over the areas. Each pair then appears
+  ``floor`` or ``ceil`` of ``slots / pairs`` times: exactly equally often when the slots are a
+  multiple (paper 5 x 5: 48 areas at K = 5; search 8 x 8: 4,032 slots, e.g. 504 areas at
+  K = 8). A public test sample then holds no prior beyond the track's: for every start cell, its
+  goals follow the track's conditional goal distribution, and the best blind policy for these
+  very episodes is the exact blind optimum (docs/protocol.md, "A balanced test design").
 * Training: the paper track's tasks are distance-uniform, first ``C`` uniformly among the
   distances that exist on the grid, then a pair uniformly among those at that ``C``; the search
   track's are its own distribution, ordered pairs of distinct cells uniform
@@ -33,6 +43,11 @@ SAMPLINGS = ("distance-uniform", "uniform-pairs")
 
 DEFAULT_K = 5
 DEFAULT_PROTOCOL_SEED = 0
+#: How a split's evaluation episodes are drawn: each area on its own (versions 1 and 2), or a
+#: balanced design over the split (:func:`draw_balanced_split`).
+INDEPENDENT = "independent"
+BALANCED = "balanced"
+DESIGNS = (INDEPENDENT, BALANCED)
 
 
 def stream(seed: int, *keys: object) -> np.random.Generator:
@@ -126,6 +141,88 @@ def draw_track_episodes(
     if track.episodes == "uniform-pairs":
         return draw_search_episodes(grid, area_id, split, k, seed)
     return draw_area_episodes(grid, area_id, split, distances, k, seed)
+
+
+def _balanced_order(n_pairs: int, slots: int, rng: np.random.Generator) -> np.ndarray:
+    """``slots`` pair indices in ``0 .. n_pairs - 1``: each pair ``slots // n_pairs`` times,
+    ``slots % n_pairs`` distinct pairs once more, in a random order."""
+    whole, rest = divmod(slots, n_pairs)
+    extra = rng.choice(n_pairs, size=rest, replace=False) if rest else np.empty(0, np.int64)
+    order = np.concatenate([np.tile(np.arange(n_pairs), whole), extra]).astype(np.int64)
+    return order[rng.permutation(len(order))]
+
+
+def draw_balanced_split(
+    track: Track,
+    grid: Grid,
+    area_ids: Sequence[str],
+    split: str,
+    distances: Sequence[int],
+    k: int = DEFAULT_K,
+    seed: int = DEFAULT_PROTOCOL_SEED,
+) -> list[Episode]:
+    """A split's evaluation episodes from a balanced design (see the module doc): the same ids,
+    counts and order per area as the independent draws (``k`` per area and C, in distance order;
+    search: ``k`` per area), from the stream of ``(seed, split, "balanced", C or "search")``."""
+    ids = list(area_ids)
+    if not ids:
+        return []
+    if len(set(ids)) != len(ids):
+        raise ProtocolError(
+            f"split {split!r} lists an area twice; a balanced design needs each once"
+        )
+    out: dict[str, list[Episode]] = {a: [] for a in ids}
+    if track.episodes == "uniform-pairs":
+        if grid.n_cells < 2:
+            raise ProtocolError("the search track needs a grid of at least two cells")
+        n_pairs = grid.n_cells * (grid.n_cells - 1)
+        order = _balanced_order(n_pairs, len(ids) * k, stream(seed, split, "balanced", "search"))
+        for slot, pick in enumerate(order.tolist()):
+            area, i = ids[slot // k], slot % k
+            start, goal = search_pair(grid, pick)
+            distance = Grid.manhattan(start, goal)
+            out[area].append(
+                Episode(f"{split}/{area}/C{distance}/{i}", area, start, goal, distance)
+            )
+        return [e for a in ids for e in out[a]]
+    for distance in distances:
+        pairs = grid.pairs_at(distance)
+        if len(pairs) == 0:
+            raise ProtocolError(f"no pair of the {grid.label()} grid lies at distance {distance}")
+        rng = stream(seed, split, "balanced", distance)
+        for slot, pick in enumerate(_balanced_order(len(pairs), len(ids) * k, rng).tolist()):
+            area, i = ids[slot // k], slot % k
+            sr, sc, gr, gc = (int(v) for v in pairs[pick])
+            out[area].append(
+                Episode(f"{split}/{area}/C{distance}/{i}", area, (sr, sc), (gr, gc), int(distance))
+            )
+    return [e for a in ids for e in out[a]]
+
+
+def pair_counts(episodes: Sequence[Episode], grid: Grid) -> dict[int | None, tuple[int, int, int]]:
+    """How evenly a list of episodes covers the pairs: per C (None: all ordered pairs of
+    distinct cells, the search track's), ``(pairs, fewest, most)`` appearances of a pair."""
+    from collections import Counter
+
+    out: dict[int | None, tuple[int, int, int]] = {}
+    by_c: dict[int, Counter[tuple[tuple[int, int], tuple[int, int]]]] = {}
+    for e in episodes:
+        by_c.setdefault(int(e.distance), Counter())[(e.start, e.goal)] += 1
+    for c, counts in sorted(by_c.items()):
+        n = len(grid.pairs_at(c))
+        values = [counts.get(p, 0) for p in _pairs_at(grid, c)]
+        out[c] = (n, min(values), max(values))
+    every: Counter[tuple[tuple[int, int], tuple[int, int]]] = Counter()
+    for counts in by_c.values():
+        every.update(counts)
+    n_all = grid.n_cells * (grid.n_cells - 1)
+    values = [every.get(search_pair(grid, i), 0) for i in range(n_all)]
+    out[None] = (n_all, min(values), max(values))
+    return out
+
+
+def _pairs_at(grid: Grid, c: int) -> list[tuple[tuple[int, int], tuple[int, int]]]:
+    return [((a, b), (g, h)) for a, b, g, h in grid.pairs_at(c).tolist()]
 
 
 class TaskSampler:

@@ -53,6 +53,7 @@ CLI_BOUNDS: Mapping[str, tuple[float, float]] = {
     "backoff": (0, 3600),
     "timeout": (0.001, 3600),
     "episodes": (1, 100_000),
+    "k": (1, 1000),
     "max_states": (0, 100_000_000),
     "steps": (1, 1_000_000_000),
     "eval_every": (0, 1_000_000_000),

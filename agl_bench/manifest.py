@@ -123,6 +123,12 @@ class Manifest:
         return track_from(self.doc.get("protocol"))
 
     @property
+    def design(self) -> str:
+        """How the evaluation episodes were drawn: ``independent`` (each area on its own) or
+        ``balanced`` (:func:`~agl_bench.episodes.draw_balanced_split`)."""
+        return str(self.doc.get("protocol", {}).get("design", "independent"))
+
+    @property
     def modalities(self) -> tuple[str, ...]:
         return tuple(self.doc.get("modalities", ("aerial",)))
 
@@ -583,6 +589,7 @@ class ManifestWriter:
         modalities: Iterable[str],
         builder: dict[str, Any],
         track: Track = PAPER,
+        design: str = "independent",
     ) -> None:
         if not re.fullmatch(r"[a-z][a-z0-9_.]*", dataset):
             raise ManifestError(f"dataset name {dataset!r} must be lower-case letters/digits")
@@ -617,6 +624,12 @@ class ManifestWriter:
         }
         if track.name != PAPER.name:
             self.doc["protocol"]["track"] = track.ref()
+        if design != "independent":  # older manifests keep their content hash
+            from agl_bench.episodes import DESIGNS
+
+            if design not in DESIGNS:
+                raise unknown("episode design", design, DESIGNS)
+            self.doc["protocol"]["design"] = design
         self._files: dict[str, str] = {}
         self._tmp: Path | None = None
 

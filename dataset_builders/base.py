@@ -54,11 +54,20 @@ from agl_bench.dataset_builders._run import (
     sigterm_as_exit,
     stream_results,
 )
-from agl_bench.episodes import DEFAULT_K, DEFAULT_PROTOCOL_SEED, draw_area_episodes
+from agl_bench.episodes import (
+    BALANCED,
+    DEFAULT_K,
+    DEFAULT_PROTOCOL_SEED,
+    DESIGNS,
+    INDEPENDENT,
+    draw_area_episodes,
+    draw_balanced_split,
+)
 from agl_bench.errors import AglError
 from agl_bench.manifest import ManifestWriter
 from agl_bench.protocol import Grid, default_distances
 from agl_bench.specs import Area, Episode
+from agl_bench.tracks import PAPER
 
 SPLIT_ORDER = ("train", "val", "test")
 SPLIT_FRACTIONS = (0.70, 0.15, 0.15)
@@ -188,6 +197,13 @@ class SceneBuilder:
     cell_px: int = option(300, help="cell size in px", scene=True)
     protocol_seed: int = option(DEFAULT_PROTOCOL_SEED, help="episode seed", group="manifest")
     k: int = option(DEFAULT_K, help=None)
+    design: str = option(
+        INDEPENDENT,
+        help="val/test episodes: each area on its own (independent) or every pair at each C "
+        "equally often over the split (balanced; docs/protocol.md)",
+        choices=DESIGNS,
+        group="manifest",
+    )
     version: int = option(1, help="manifest version", group="manifest")
     workers: int = option(
         default_factory=default_workers,
@@ -246,7 +262,10 @@ class SceneBuilder:
 
     def params(self) -> dict[str, Any]:
         """Options recorded in the manifest (everything that changes its content)."""
-        return recorded(self)
+        out = recorded(self)
+        if self.design == INDEPENDENT:  # manifests from before designs keep their hash
+            out.pop("design", None)
+        return out
 
     def policies(self) -> dict[str, Any]:
         """The documented rules this build applied, in words, for the manifest."""
@@ -286,9 +305,34 @@ class SceneBuilder:
     def episodes(self, grid: Grid, area: Area, scene: Scene) -> list[Episode]:
         """The fixed evaluation episodes of an area (not called for train)."""
         distances = default_distances(grid.rows)
-        return draw_area_episodes(
+        drawn = draw_area_episodes(
             grid, area.area_id, area.split, distances, self.k, self.protocol_seed
         )
+        return self.decorate(area, scene, drawn)
+
+    def decorate(self, area: Area, scene: Scene, episodes: list[Episode]) -> list[Episode]:
+        """What a dataset adds to an area's drawn episodes (windows, photos, texts); none."""
+        return episodes
+
+    def balanced(
+        self, grid: Grid, split: str, areas: list[Area], scenes: dict[str, Scene]
+    ) -> list[Episode]:
+        """A split's episodes from the balanced design, decorated per area."""
+        drawn = draw_balanced_split(
+            PAPER,
+            grid,
+            [a.area_id for a in areas],
+            split,
+            default_distances(grid.rows),
+            self.k,
+            self.protocol_seed,
+        )
+        by_area: dict[str, list[Episode]] = {}
+        for e in drawn:
+            by_area.setdefault(e.area_id, []).append(e)
+        return [
+            e for a in areas for e in self.decorate(a, scenes[a.scene], by_area.get(a.area_id, []))
+        ]
 
     # -- the loop ----------------------------------------------------------------------------------
     def writer(self, root: str | os.PathLike[str]) -> ManifestWriter:
@@ -308,6 +352,7 @@ class SceneBuilder:
                 "policies": self.policies(),
                 "agl_bench": __version__,
             },
+            design=self.design,
         )
 
     def build(self, root: str | os.PathLike[str], progress: bool = True) -> tuple[Path, bool]:
@@ -376,6 +421,8 @@ class SceneBuilder:
             skipped.sort(key=lambda s: (s.scene, s.reason))
             check_skips(self.dataset, skipped, self.strict, sum(len(a) for a in areas.values()))
             for split in SPLIT_ORDER:
+                if self.design == BALANCED and split != "train" and areas[split]:
+                    episodes[split] = self.balanced(grid, split, areas[split], scenes)
                 if areas[split]:
                     evaluation = episodes[split] if split != "train" else None
                     writer.add_split(split, areas[split], evaluation)

@@ -46,7 +46,6 @@ from agl_bench.dataset_builders.base import GOMAA_GEO_BIBTEX, Discovery, SceneBu
 from agl_bench.errors import AglError, DatasetFormatError, DatasetNotFoundError
 from agl_bench.io import sha256_file
 from agl_bench.manifest import ManifestWriter
-from agl_bench.protocol import Grid
 from agl_bench.specs import Area, Episode
 
 HUB_ID = "Gomaa-Geo/MM-GAG"
@@ -360,7 +359,7 @@ class MmgagBuilder(SceneBuilder):
             },
         )
 
-    def episodes(self, grid: Grid, area: Area, scene: Scene) -> list[Episode]:
+    def decorate(self, area: Area, scene: Scene, episodes: list[Episode]) -> list[Episode]:
         centre = PATCH_GRID // 2
         ground = f"ground/{area.area_id}{Path(scene.files['ground']).suffix.lower()}"
         return [
@@ -370,5 +369,5 @@ class MmgagBuilder(SceneBuilder):
                 ground=ground,
                 text=area.meta["caption"],
             )
-            for ep in super().episodes(grid, area, scene)
+            for ep in episodes
         ]

@@ -34,7 +34,16 @@ from agl_bench import __version__
 from agl_bench.dataset_builders._run import already_built, build_lock
 from agl_bench.dataset_builders.base import GOMAA_GEO_BIBTEX, add_common_arguments
 from agl_bench.datasets import SYNTHETIC_VERSION
-from agl_bench.episodes import DEFAULT_K, DEFAULT_PROTOCOL_SEED, draw_track_episodes, stream
+from agl_bench.episodes import (
+    BALANCED,
+    DEFAULT_K,
+    DEFAULT_PROTOCOL_SEED,
+    DESIGNS,
+    INDEPENDENT,
+    draw_balanced_split,
+    draw_track_episodes,
+    stream,
+)
 from agl_bench.errors import AglError, unknown
 from agl_bench.manifest import ManifestWriter
 from agl_bench.protocol import Grid
@@ -91,6 +100,10 @@ class SyntheticBuilder:
         track: ``paper`` or ``search``: which episodes, distance set and id.
         world: Synthetic world version, ``v1`` or ``v2`` (default: the track's, v1 for paper and
             v2 for search).
+        design: How the val and test episodes are drawn: ``independent`` (each area on its
+            own, versions 1 and 2) or ``balanced`` (every pair equally often over the split:
+            :func:`~agl_bench.episodes.draw_balanced_split`; exactly when the split's slots are
+            a multiple of the pairs, e.g. 48 paper areas, or 504 search areas at ``k = 8``).
     """
 
     grid: int = 0  # 0: the track's grid (5 for paper, 8 for search)
@@ -105,6 +118,7 @@ class SyntheticBuilder:
     workers: int = field(default_factory=lambda: min(4, os.cpu_count() or 1))
     track: str = PAPER.name
     world: str = ""  # "": the track's world
+    design: str = INDEPENDENT
 
     name: ClassVar[str] = "synthetic"
     summary: ClassVar[str] = "procedural aerial world, built offline (the default)"
@@ -119,6 +133,7 @@ class SyntheticBuilder:
         "agl-bench build synthetic --grid 10",
         "agl-bench build synthetic --track search          # synthetic-search-8x8-v2",
         "agl-bench build synthetic --areas 20,5,5 --out /tmp/manifests --version 2",
+        "agl-bench build synthetic --design balanced --areas 300,48,48 --version 3",
     )
 
     @classmethod
@@ -145,6 +160,20 @@ class SyntheticBuilder:
             "400,100,500)",
         )
         parser.add_argument("--cell-px", type=int, default=64, help="cell size in px (default 64)")
+        parser.add_argument(
+            "--design",
+            choices=DESIGNS,
+            default=INDEPENDENT,
+            help="val/test episodes: each area on its own (independent, the default) or every "
+            "pair equally often over the split (balanced: exact with 48 paper areas, or 504 "
+            "search areas and --k 8)",
+        )
+        parser.add_argument(
+            "--k",
+            type=int,
+            default=DEFAULT_K,
+            help=f"episodes per area and C (search: per area; default {DEFAULT_K})",
+        )
         parser.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
         parser.add_argument(
             "--workers", type=int, default=None, help="processes (default: cores, at most 4)"
@@ -169,6 +198,8 @@ class SyntheticBuilder:
             cell_px=args.cell_px,
             world_seed=args.seed,
             protocol_seed=args.protocol_seed,
+            design=args.design,
+            k=args.k,
             version=args.version,
             **({"workers": args.workers} if args.workers else {}),
             **counts,
@@ -180,6 +211,13 @@ class SyntheticBuilder:
             object.__setattr__(self, "world", track.world)
         if self.world not in WORLDS:
             raise unknown("world", self.world, WORLDS)
+        if self.design not in DESIGNS:
+            raise unknown("episode design", self.design, DESIGNS)
+        from agl_bench.limits import CLI_BOUNDS
+
+        low, high = CLI_BOUNDS["k"]
+        if not low <= self.k <= high:
+            raise AglError(f"--k must be {low}..{high} episodes per area, got k={self.k}")
         if not self.grid:
             object.__setattr__(self, "grid", track.grid.rows)
         search = track.episodes == "uniform-pairs"
@@ -191,6 +229,8 @@ class SyntheticBuilder:
     def params(self) -> dict[str, Any]:
         out = asdict(self)
         out.pop("workers")  # does not change the content
+        if self.design == INDEPENDENT:  # versions 1 and 2: the parameters (and hash) they had
+            out.pop("design")
         if self.track == PAPER.name and self.world == PAPER.world:
             # The paper track's v1 world: the parameters (and so the hash) of before tracks.
             out.pop("track")
@@ -236,6 +276,7 @@ class SyntheticBuilder:
             modalities=("aerial", "text"),
             builder={"name": "synthetic", "params": self.params(), "agl_bench": __version__},
             track=track,
+            design=self.design,
         )
         with build_lock(root, writer.id, wait=True):  # a concurrent first use: wait, reuse
             if already_built(writer):  # same options and code, every file intact: no rendering
@@ -279,6 +320,11 @@ class SyntheticBuilder:
                         )
                     )
             for split in SPLIT_ORDER:
+                if self.design == BALANCED and split != "train":
+                    ids = [a.area_id for a in areas[split]]
+                    episodes[split] = draw_balanced_split(
+                        track, grid, ids, split, distances, self.k, self.protocol_seed
+                    )
                 if areas[split]:
                     eps = episodes[split] if split != "train" else None
                     writer.add_split(split, areas[split], eps)

@@ -55,7 +55,7 @@ SECRET_BITS = 62
 def private_episodes(manifest: Manifest, seed: int, split: str = "test") -> Manifest:
     """``manifest`` with the episodes of ``split`` redrawn from ``seed`` (the same areas, the
     track's episode distribution, the manifest's ``k``); a separate object, nothing written."""
-    from agl_bench.episodes import DEFAULT_K, draw_track_episodes
+    from agl_bench.episodes import BALANCED, DEFAULT_K, draw_balanced_split, draw_track_episodes
 
     private = load_manifest(manifest.path)
     if private.sha256 != manifest.sha256:
@@ -66,14 +66,21 @@ def private_episodes(manifest: Manifest, seed: int, split: str = "test") -> Mani
     windows: dict[str, list[tuple[int, int]]] = {}
     for e in private.episodes(split):
         windows.setdefault(e.area_id, []).append(e.window)
-    drawn = []
-    for area in private.areas(split):
-        own = windows.get(area, [(0, 0)])
-        episodes = draw_track_episodes(
-            private.track, private.grid, area, split, private.distances, k, seed
-        )
-        # An area's window is where the agent's grid lies in it; any of its episodes' fits.
-        drawn += [replace(e, window=own[i % len(own)]) for i, e in enumerate(episodes)]
+    track, grid, distances = private.track, private.grid, private.distances
+    areas = list(private.areas(split))
+    if private.design == BALANCED:  # the manifest's own design, from the secret seed
+        fresh = draw_balanced_split(track, grid, areas, split, distances, k, seed)
+    else:
+        fresh = [
+            e for a in areas for e in draw_track_episodes(track, grid, a, split, distances, k, seed)
+        ]
+    # An area's window is where the agent's grid lies in it; any of its episodes' fits (for
+    # aerial goals: a text or photo goal fixes the goal's cell, see evaluate_submission).
+    drawn, seen = [], dict.fromkeys(areas, 0)
+    for e in fresh:
+        own = windows.get(e.area_id, [(0, 0)])
+        drawn.append(replace(e, window=own[seen[e.area_id] % len(own)]))
+        seen[e.area_id] += 1
     private._episode_cache[split] = tuple(drawn)
     return private
 
@@ -199,6 +206,12 @@ def evaluate_submission(
         raise LeaderboardError(
             f"{where}: ground-level goals are photos per episode; private episodes cannot be "
             f"drawn for them yet (evaluate an aerial or text run)"
+        )
+    if modality != "aerial" and any(e.window != (0, 0) for e in manifest.episodes("test")):
+        raise LeaderboardError(
+            f"{where}: manifest {manifest.id} places each episode's window around a fixed goal "
+            f"location, which a {modality} goal describes; private episodes can be drawn for "
+            f"its aerial goals only"
         )
     note(f"checking agent {name!r} in a sandbox ({mode})...")
     try:

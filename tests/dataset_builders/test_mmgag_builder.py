@@ -58,6 +58,22 @@ def test_window_puts_the_centre_on_the_goal(manifest_path: Path) -> None:
     assert window_for_goal((0, 0), 5) == (5, 5) and window_for_goal((4, 4), 5) == (1, 1)
 
 
+def test_a_balanced_design_keeps_the_window_on_the_goal(mmgag_data: Path, tmp_path: Path) -> None:
+    """A real builder's balanced design (every pair at each C as equally often as the split's
+    slots allow) still gets the dataset's own decoration: the window around the goal."""
+    path = build(mmgag_data, tmp_path, design="balanced", version=2)
+    m = load_manifest(path)
+    assert m.design == "balanced" and verify_manifest(path).ok
+    episodes = m.episodes("test")
+    assert Counter(e.distance for e in episodes) == {c: 5 * 3 for c in (4, 5, 6, 7, 8)}
+    for ep in episodes:
+        assert (ep.goal[0] + ep.window[0], ep.goal[1] + ep.window[1]) == (5, 5)
+        assert ep.ground == f"ground/{ep.area_id}.jpg" and ep.text
+    for c in (7, 8):  # 15 slots: 16 pairs at C = 7 appear at most once, 4 at C = 8 three or four
+        at_c = Counter((e.start, e.goal) for e in episodes if e.distance == c)
+        assert max(at_c.values()) - min(at_c.values()) <= 1
+
+
 @pytest.mark.parametrize("modality", ["aerial", "ground", "text"])
 def test_environment_serves_each_modality(manifest_path: Path, modality: str) -> None:
     m = load_manifest(manifest_path)
