@@ -439,3 +439,33 @@ def check_agent(
 
     attempt("no-leak", no_leak)
     return report
+
+
+def agent_for_check(
+    name: str, kwargs: dict[str, Any], isolate: str, manifest: Any
+) -> tuple[Any, str, str]:
+    """The agent to check, where it runs, and a note (or ""): in a sandboxed child unless
+    ``isolate`` is ``none`` (``auto``: the strongest sandbox that works, else a plain child
+    process, said in the note); a privileged agent in-process (it reads the goal by design, so
+    isolation keeps nothing from it). Close the agent (``close()``) when it is isolated."""
+    from agl_bench.agents import AGENTS, load_plugins, make_agent
+    from agl_bench.isolation import IN_PROCESS, IsolatedAgent, IsolationError, choose
+
+    if isolate == IN_PROCESS:
+        return make_agent(name, **kwargs), "in-process", ""
+    load_plugins()
+    AGENTS.entry(name)  # an unknown name fails here, before any child starts
+    note = ""
+    try:
+        mode = choose(isolate)
+    except IsolationError as exc:
+        if isolate != "auto":
+            raise
+        note = f"{str(exc).split(':')[0]}; checking in a plain child process"
+        mode = "process"
+    try:
+        return IsolatedAgent(name, kwargs, mode, manifest), f"isolated ({mode})", note
+    except IsolationError as exc:
+        if "privileged" not in str(exc):
+            raise
+    return make_agent(name, **kwargs), "in-process (privileged)", note

@@ -113,13 +113,15 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_check_agent(args: argparse.Namespace) -> int:
-    from agl_bench.agents.check import check_agent
+    from agl_bench.agents.check import agent_for_check, check_agent
     from agl_bench.cli import _manifest_and_protocol, agent_kwargs
     from agl_bench.tables import table
 
     kwargs = agent_kwargs(args)
     manifest, budget, _ = _manifest_and_protocol(args)
-    agent, where = _checked_agent(args.agent, kwargs, args.isolate, manifest)
+    agent, where, note = agent_for_check(args.agent, kwargs, args.isolate, manifest)
+    if note:
+        print(f"note: {note}", flush=True)
     try:
         report = check_agent(
             agent,
@@ -132,7 +134,7 @@ def cmd_check_agent(args: argparse.Namespace) -> int:
         )
     finally:
         close = getattr(agent, "close", None)
-        if callable(close) and where != "in-process":
+        if callable(close) and where.startswith("isolated"):
             close()
     rows = [[r.name, r.status.upper(), r.message] for r in report.results]
     print(f"agent checker: {args.agent} on {manifest.id} ({args.split}), B={budget}, {where}")
@@ -143,34 +145,6 @@ def cmd_check_agent(args: argparse.Namespace) -> int:
         return 1
     print("all checks passed")
     return 0
-
-
-def _checked_agent(
-    name: str, kwargs: dict[str, Any], isolate: str, manifest: Any
-) -> tuple[Any, str]:
-    """The agent to check and where it runs: in a sandboxed child unless ``isolate`` is
-    ``none`` (``auto``: the strongest sandbox that works, else a plain child process, said so);
-    a privileged agent in-process (it reads the goal by design; isolation keeps nothing)."""
-    from agl_bench.agents import AGENTS, load_plugins, make_agent
-    from agl_bench.isolation import IN_PROCESS, IsolatedAgent, IsolationError, choose
-
-    if isolate == IN_PROCESS:
-        return make_agent(name, **kwargs), "in-process"
-    load_plugins()
-    AGENTS.entry(name)  # an unknown name fails here, before any child starts
-    try:
-        mode = choose(isolate)
-    except IsolationError as exc:
-        if isolate != "auto":
-            raise
-        print(f"note: {str(exc).split(':')[0]}; checking in a plain child process", flush=True)
-        mode = "process"
-    try:
-        return IsolatedAgent(name, kwargs, mode, manifest), f"isolated ({mode})"
-    except IsolationError as exc:
-        if "privileged" not in str(exc):
-            raise
-    return make_agent(name, **kwargs), "in-process (privileged)"
 
 
 def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:

@@ -19,6 +19,7 @@ checks them step by step against the environment), without rendering pixels.
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from collections.abc import Callable
@@ -506,6 +507,46 @@ def base_config(job: TrainJob, encoder: Any, model: dict[str, Any]) -> Checkpoin
     )
 
 
+#: What a training run writes into its ``--out`` folder (and nothing else).
+TRAIN_FILES = frozenset(
+    {"config.json", "model.safetensors", "train_log.csv", "logs", "last", "gasp"}
+)
+
+
+def check_train_out(out: Path, agent: str) -> None:
+    """Refuse an ``--out`` folder that holds anything but a training run of ``agent``: a link,
+    a file, a foreign entry (a user's file, another tool's output), or a checkpoint whose
+    ``config.json`` names another agent (or is not a checkpoint's). A run of the same agent
+    there is resumed or replaced as ``--no-resume`` says."""
+    if out.is_symlink():
+        raise TrainingError(f"--out {out} is a symbolic link; give the folder itself")
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise TrainingError(f"--out {out} is a file; give a folder for the checkpoint")
+    entries = sorted(p.name for p in out.iterdir())
+    foreign = [n for n in entries if n not in TRAIN_FILES]
+    if foreign:
+        raise TrainingError(
+            f"--out {out} holds {foreign[0]!r}, which a training run does not write; train into "
+            f"a new or empty folder (nothing there was changed)"
+        )
+    config = out / "config.json"
+    if config.exists():
+        try:
+            stated = json.loads(config.read_text(encoding="utf-8")).get("agent")
+        except (OSError, ValueError, AttributeError):
+            stated = None
+        if stated != agent:
+            what = (
+                f"a checkpoint of agent {stated!r}" if isinstance(stated, str) else "a config.json"
+            )
+            raise TrainingError(
+                f"--out {out} holds {what} that this {agent!r} run would overwrite; train into "
+                f"a new or empty folder (nothing there was changed)"
+            )
+
+
 def train_agent(job: TrainJob) -> dict[str, Any]:
     """Run the trainer registered for ``job.agent``; returns its training record."""
     if job.agent not in TRAINERS:
@@ -526,6 +567,7 @@ def train_agent(job: TrainJob) -> dict[str, Any]:
         import torch
 
         torch.set_num_threads(job.threads)  # once per run; agents never set it
+    check_train_out(job.out, job.agent)
     job.out.mkdir(parents=True, exist_ok=True)
     trainer = TRAINERS.get(job.agent)
     return dict(trainer(job))

@@ -231,14 +231,20 @@ def _manifest_and_protocol(args: argparse.Namespace) -> tuple[Any, int, tuple[in
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from agl_bench.cli_support import claimed_output
+
+    out = args.out or "results.json"
+    with claimed_output(out, args.force):  # before the agent is built or anything evaluated
+        return _run_command(args, out)
+
+
+def _run_command(args: argparse.Namespace, out: str) -> int:
     from agl_bench.agents import make_agent
     from agl_bench.distributed.commands import check_backend_args
     from agl_bench.results import write_results
     from agl_bench.runner import run_agent
     from agl_bench.tables import header_line, results_table, trials_line
 
-    out = args.out or "results.json"
-    refuse_overwrite(out, args.force)  # before the agent is built or anything evaluated
     check_backend_args(args)
     kwargs = agent_kwargs(args)
     isolate = args.isolate
@@ -389,8 +395,14 @@ def _load_run(path: str, manifest_spec: str | None) -> tuple[dict[str, Any], Any
 
 def cmd_render(args: argparse.Namespace) -> int:
     from agl_bench.areas import AreaStore
+    from agl_bench.protocol import path_problem
     from agl_bench.render import save_episode_png
 
+    out = Path(args.out)
+    if out.is_symlink():
+        raise AglError(f"--out {out} is a symbolic link; give the file itself")
+    if out.suffix.lower() not in (".png", ".svg", ".pdf"):
+        raise AglError(f"--out {out} must end in .png, .svg or .pdf (the picture's format)")
     doc, manifest = _load_run(args.results, args.manifest)
     matches = [
         r for r in doc["episodes"] if r["episode_id"] == args.episode and r["trial"] == args.trial
@@ -405,6 +417,19 @@ def cmd_render(args: argparse.Namespace) -> int:
         )
     record = matches[0]
     episode = manifest.episode(doc["dataset"]["split"], record["episode_id"])
+    budget = doc.get("protocol", {}).get("budget")
+    path = record.get("path")
+    if not isinstance(budget, int) or isinstance(budget, bool) or not isinstance(path, list):
+        raise AglError(
+            f"{args.results}: episode {args.episode!r} has no path list or the file no integer "
+            f"protocol.budget; render pictures what `agl-bench run` wrote"
+        )
+    problem = path_problem(manifest.grid, path, episode.start, episode.goal, budget)
+    if problem is not None:
+        raise AglError(
+            f"{args.results}: episode {args.episode!r} (trial {args.trial}) is not a legal "
+            f"episode: {problem}; render draws only what an agent could have done"
+        )
     store = AreaStore(manifest)
     title = f"{doc['agent']['name']} on {manifest.id} (trial {args.trial})"
     cells = store.area(episode.area_id).cells
@@ -667,6 +692,15 @@ def cmd_agents(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
+    from agl_bench.cli_support import claimed_output
+
+    if not args.out:
+        return _sweep_command(args)
+    with claimed_output(args.out, args.force):
+        return _sweep_command(args)
+
+
+def _sweep_command(args: argparse.Namespace) -> int:
     from agl_bench.agents import make_agent
     from agl_bench.compare import sweep_document
     from agl_bench.distributed.commands import check_backend_args

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import difflib
 import json
+import os
 import sys
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager, suppress
@@ -105,6 +106,11 @@ def refuse_overwrite(path: str | Path, force: bool, flag: str = "--out") -> None
     A device such as ``/dev/null`` is no results file and is always written to.
     """
     target = Path(path)
+    if target.is_symlink():
+        raise AglError(
+            f"{flag} {target} is a symbolic link; give the file itself (agl-bench never writes "
+            f"through a link, which would replace the file it points to)"
+        )
     if target.is_dir():
         raise AglError(f"{flag} {target} is a folder; give a file name such as results.json")
     if target.is_file() and not force:
@@ -112,6 +118,44 @@ def refuse_overwrite(path: str | Path, force: bool, flag: str = "--out") -> None
             f"{target} exists; pass --force to overwrite it, or {flag} with another file name "
             "(nothing was evaluated)"
         )
+
+
+@contextmanager
+def claimed_output(path: str | Path, force: bool, flag: str = "--out") -> Iterator[None]:
+    """Hold ``path`` for one command: :func:`refuse_overwrite`, then an exclusive lock
+    (``flock`` on ``.<name>.lock`` beside it, released when the process ends, even by kill -9),
+    then the check again under the lock. A second command with the same ``--out`` meanwhile is
+    refused at once instead of both passing the check and the later replacing the other."""
+    refuse_overwrite(path, force, flag)
+    target = Path(path)
+    if target.exists() and not target.is_file():  # /dev/null and friends: nothing to claim
+        yield
+        return
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    lock = target.parent / f".{target.name}.lock"
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(lock, os.O_CREAT | os.O_RDWR, 0o644)
+    except OSError as exc:
+        raise AglError(f"cannot claim {flag} {target} ({exc.strerror}: {lock})") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise AglError(
+                f"another agl-bench command is writing {target} now (it holds {lock}); wait for "
+                f"it to finish, or give {flag} another file name (nothing was evaluated)"
+            ) from None
+        refuse_overwrite(path, force, flag)  # it may have been written while we waited
+        yield
+    finally:
+        with suppress(OSError):
+            lock.unlink()
+        os.close(fd)
 
 
 class LazySubParsersAction(argparse._SubParsersAction):

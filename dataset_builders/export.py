@@ -54,6 +54,8 @@ ROWS_PER_WRITE = 8  # rows buffered before Arrow writes them: keeps memory flat 
 SPLIT_NAMES = {"train": "train", "val": "validation", "test": "test"}
 SPLIT_ORDER = ("train", "validation", "test")
 CARD_FILE = "README.md"
+#: Written into every export: ``--overwrite`` replaces only a folder that holds it.
+EXPORT_MARKER = ".agl-bench-export.json"
 
 
 @dataclass(frozen=True)
@@ -216,10 +218,7 @@ def export_manifest(
     datasets = require("datasets", HF_INSTALL, "exporting to Hugging Face datasets")
     m = manifest if isinstance(manifest, Manifest) else load_manifest(manifest)
     target = Path(to).expanduser()
-    if target.exists() and not target.is_dir():
-        raise AglError(f"--to {target} is a file; give a folder for the export")
-    if target.exists() and any(target.iterdir()) and not overwrite:
-        raise AglError(f"--to {target} exists and is not empty; pass --overwrite or another folder")
+    check_export_target(target, m, overwrite)
     if not progress:
         datasets.disable_progress_bars()
     meta = dataset_meta(m)
@@ -321,10 +320,50 @@ def export_manifest(
         shutil.copyfile(m.path / MANIFEST_FILE, staged / "agl_manifest.json")
         card = dataset_card(m, meta, written, meta_note, patches)
         (staged / CARD_FILE).write_text(card, encoding="utf-8")
-        if target.exists():
-            shutil.rmtree(target)
-        shutil.move(str(staged), str(target))
+        marker = {"agl_bench_export": 1, "manifest_id": m.id, "manifest_sha256": m.sha256}
+        (staged / EXPORT_MARKER).write_text(json.dumps(marker) + "\n", encoding="utf-8")
+        check_export_target(target, m, overwrite)  # again: the folder may have changed meanwhile
+        if target.exists():  # the old export moves aside first: a crash leaves one of the two
+            old = Path(tmp) / "previous"
+            target.rename(old)
+        staged.rename(target)
     return {config: datasets.load_from_disk(str(target / config)) for config in written}
+
+
+def check_export_target(target: Path, m: Manifest, overwrite: bool) -> None:
+    """Refuse an export folder that would lose data: a link, a file, the working directory or
+    a folder holding it, the manifest's folder, a folder inside it or holding it, and (with
+    ``overwrite``) any non-empty folder that an earlier export did not write (no
+    :data:`EXPORT_MARKER`); without ``overwrite``, any non-empty folder."""
+    if target.is_symlink():
+        raise AglError(f"--to {target} is a symbolic link; give the folder itself")
+    real = target.resolve()
+    here = Path.cwd().resolve()
+    home = Path(m.path).resolve()
+    if real == here or real in here.parents:
+        raise AglError(
+            f"--to {target} is the working directory (or holds it); export into a new folder "
+            f"such as --to {target / 'export'}"
+        )
+    if real == home or real in home.parents or home in real.parents:
+        raise AglError(
+            f"--to {target} is the manifest's folder {home}, lies in it or holds it; export "
+            f"anywhere outside it"
+        )
+    if not target.exists():
+        return
+    if not target.is_dir():
+        raise AglError(f"--to {target} is a file; give a folder for the export")
+    if not any(target.iterdir()):
+        return
+    if not overwrite:
+        raise AglError(f"--to {target} exists and is not empty; pass --overwrite or another folder")
+    if not (target / EXPORT_MARKER).is_file():
+        raise AglError(
+            f"--to {target} holds files that an agl-bench export did not write (no "
+            f"{EXPORT_MARKER}); --overwrite replaces only an earlier export: give a new or empty "
+            f"folder"
+        )
 
 
 def _description(m: Manifest, config: str) -> str:
@@ -473,7 +512,12 @@ def push_to_hub(local: str | Path, repo_id: str, private: bool = False) -> str:
     try:
         api = HfApi()
         api.create_repo(repo_id, repo_type="dataset", private=private, exist_ok=True)
-        api.upload_folder(repo_id=repo_id, folder_path=str(folder), repo_type="dataset")
+        api.upload_folder(
+            repo_id=repo_id,
+            folder_path=str(folder),
+            repo_type="dataset",
+            ignore_patterns=[EXPORT_MARKER],  # local bookkeeping, not part of the dataset
+        )
     except Exception as exc:  # offline, no token, refused: the hub has many error types
         raise AglError(
             f"cannot push to the hub repository {repo_id!r} ({type(exc).__name__}: {exc}); check "

@@ -140,6 +140,11 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
     text = render(view, args.format)
     if args.out:
         out = Path(args.out)
+        if out.is_symlink():
+            raise LeaderboardError(
+                f"--out {out} is a symbolic link; give the file itself (agl-bench never writes "
+                f"through a link, which would replace the file it points to)"
+            )
         if out.is_dir():
             raise LeaderboardError(f"--out {out} is a folder; give a file such as board.html")
         atomic_write_text(out, text)

@@ -23,6 +23,8 @@ The checks run in this order and stop at the first failure, with a message sayin
    goal, and its ``success``, ``steps`` and ``final_distance`` follow from the path and budget;
 6. **reproduction** (only with ``--reproduce``): :func:`agl_bench.reproduce.reproduce` re-runs
    the recorded agent under the recorded protocol; every per-episode record must be identical;
+   then the agent checker runs on it, in this process as the re-run did, and every check must
+   pass;
 7. **duplicate**: no entry of the board has the same results hash
    (:func:`agl_bench.results.results_hash`) or the same records hash
    (:func:`agl_bench.results.records_hash`: the canonical records, which leave out the seeds,
@@ -663,6 +665,52 @@ def check_reproduced(
     return report
 
 
+def run_checks(
+    doc: dict[str, Any], manifest: Manifest, where: str, checkpoint: str | None = None
+) -> str:
+    """The agent checker on the recorded agent, in this process as the re-run was (a reproduced
+    entry must keep the benchmark's rules, not only repeat its records; a check in a sandbox
+    would not see what an in-process re-run lets an agent reach); what ran, or a
+    :class:`LeaderboardError` naming the first failed check."""
+    from agl_bench.agents import AGENTS
+    from agl_bench.agents.check import agent_for_check, check_agent
+    from agl_bench.reproduce import check_installed
+
+    name, kwargs = check_installed(doc["agent"], where)
+    if checkpoint is not None:
+        argument = getattr(AGENTS.get(name), "checkpoint_argument", "checkpoint")
+        kwargs = {**kwargs, argument: str(checkpoint)}
+    protocol = doc["protocol"]
+    try:
+        agent, ran, _ = agent_for_check(name, kwargs, "none", manifest)
+    except AglError as exc:
+        raise LeaderboardError(
+            f"{where}: the agent checker could not build {name!r}: {exc}"
+        ) from None
+    try:
+        report = check_agent(
+            agent,
+            manifest,
+            split=str(doc["dataset"]["split"]),
+            budget=int(protocol["budget"]),
+            modality=str(protocol["modality"]),
+            name=name,
+        )
+    finally:
+        close = getattr(agent, "close", None)
+        if callable(close) and ran.startswith("isolated"):
+            close()
+    failed = report.failures()
+    if failed:
+        raise LeaderboardError(
+            f"{where}: agent {name!r} fails the agent checker ({failed[0].name}: "
+            f"{failed[0].message}); a reproduced entry must keep the benchmark's rules "
+            f"(`agl-bench check-agent {name}` shows every check)"
+        )
+    passed = sum(1 for r in report.results if r.status == "pass")
+    return f"{passed} checks passed, {ran}"
+
+
 def mark_reproduced(entry: dict[str, Any], n_records: int, when: str) -> dict[str, Any]:
     """Put ``entry`` in the reproduced tier (in place) and return it."""
     entry["tier"] = REPRODUCED
@@ -723,7 +771,9 @@ def verify_results(
         # A duplicate fails before the long re-run (a self-reported one would be upgraded).
         _add({**entry, "tier": REPRODUCED}, where)(copy.deepcopy(board))
         report = check_reproduced(checked, m, where, checkpoint)
+        checks = run_checks(checked, m, where, checkpoint)
         mark_reproduced(entry, report.n_records, when)
+        entry["reproduction"]["checks"] = checks
     if evaluate:
         from agl_bench.leaderboard.evaluated import evaluate_submission
 

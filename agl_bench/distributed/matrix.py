@@ -16,8 +16,10 @@ Cells run as Ray tasks (``backend="ray"``) or one after another in this process 
 either way each finished cell is written at once as ``OUT/<cell id>.json`` (a results file, the
 one ``agl-bench run`` writes for that cell) and recorded in ``OUT/index.json``. A second run over
 the same folder keeps every cell whose file is complete and valid (its agent, manifest hash,
-protocol and seeds are the cell's, it holds every episode of every trial exactly once, its
-metrics re-score from its records, and its hash is the one the index recorded) and runs the rest.
+protocol and seeds are the cell's, it holds every episode of every trial exactly once, each
+record is a legal episode whose success and steps follow from its path, its metrics re-score
+from its records, and its hash is the one the index recorded: a missing or broken index keeps
+nothing) and runs the rest.
 """
 
 from __future__ import annotations
@@ -338,6 +340,23 @@ def check_cell(doc: dict[str, Any], cell: Cell, manifest: Manifest) -> str | Non
     got_keys = [(r.get("episode_id"), r.get("trial")) for r in records]
     if len(got_keys) != len(want_keys) or set(got_keys) != want_keys:
         return f"{len(got_keys)} episode records, not the {len(want_keys)} of the cell"
+    from agl_bench.protocol import path_problem
+
+    by_id = {e.episode_id: e for e in episodes}
+    for r in records:  # every record a legal episode of the manifest (no teleport, no detour)
+        e = by_id[r["episode_id"]]
+        path = r.get("path")
+        problem = (
+            path_problem(manifest.grid, path, e.start, e.goal, cell.budget)
+            if isinstance(path, list)
+            else "it has no path"
+        )
+        if problem is not None:
+            return f"episode {e.episode_id} trial {r.get('trial')}: {problem}"
+        final = manifest.grid.coords(int(path[-1]))
+        if r.get("success") is not (final == tuple(e.goal)) or r.get("steps") != len(path) - 1:
+            where = f"episode {e.episode_id} trial {r.get('trial')}"
+            return f"{where}: its success and steps do not follow from its path"
     try:
         if rescore(doc) != doc.get("metrics"):
             return "its metrics do not re-score from its records"
@@ -444,7 +463,9 @@ def run_matrix(
             continue
         problem = check_cell(doc, cell, manifests[cell.manifest_path])
         recorded = index.get(cell.id, {}).get("results_sha256")
-        if problem is None and recorded is not None and recorded != results_hash(doc):
+        if problem is None and recorded is None:  # a missing or broken index vouches for nothing
+            problem = "index.json does not record it (missing, broken or from another run)"
+        if problem is None and recorded != results_hash(doc):
             problem = "its hash is not the one index.json recorded"
         if problem is not None:
             notes[cell.id] = problem

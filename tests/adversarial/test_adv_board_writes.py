@@ -70,9 +70,11 @@ def test_two_links_to_one_board_share_its_lock(world: World, tmp_path: Path) -> 
 
 
 @pytest.mark.parametrize("command", ["leaderboard", "run"])
-def test_out_through_a_symlink_writes_the_target(
+def test_out_through_a_symlink_is_refused_and_its_target_kept(
     command: str, world: World, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    """An ``--out`` that is a link is refused (second hardening round: a picture written through
+    a link had replaced the text file it pointed to); the board file itself may be a link."""
     target = tmp_path / "real" / "out.file"
     target.parent.mkdir()
     target.write_text("old", encoding="utf-8")
@@ -82,12 +84,8 @@ def test_out_through_a_symlink_writes_the_target(
         ran = cli(capsys, "leaderboard", "--format", "html", "--out", link)
     else:
         ran = run_cli(capsys, world, link)
-    verdict = accepted(ran)
-    if verdict == "clean" and not link.is_symlink():
-        verdict = "wrong: the link was replaced by a file"
-    elif verdict == "clean" and target.read_text(encoding="utf-8") == "old":
-        verdict = "wrong: the target was not written"
-    assert verdict == "clean", verdict
+    assert ran.rc == 1 and "symbolic link" in ran.err
+    assert link.is_symlink() and target.read_text(encoding="utf-8") == "old"
 
 
 # -- modes ----------------------------------------------------------------------------------------

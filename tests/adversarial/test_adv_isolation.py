@@ -394,9 +394,8 @@ def test_a_memorised_test_sample_gains_nothing_on_private_episodes(
     import numpy as np
 
     from agl_bench.errors import LeaderboardError
-    from agl_bench.leaderboard.board import packaged_board
     from agl_bench.leaderboard.evaluated import private_episodes
-    from agl_bench.leaderboard.submit import manifest_record, submit
+    from agl_bench.leaderboard.submit import submit
     from agl_bench.reference import blind_reference, evaluated_blind
     from agl_bench.results import write_results
 
@@ -413,12 +412,46 @@ def test_a_memorised_test_sample_gains_nothing_on_private_episodes(
     private = run_agent("memorises", private_episodes(manifest, 2024), isolate=sandbox)
     m = private["metrics"]
     assert m["sr"] <= exact + (m["sr_ci_high"] - m["sr_ci_low"]) / 2
-    board = tmp_path / "board.json"  # a board that knows this test world (same id as v2's)
-    doc = packaged_board()
-    doc["known_manifests"] = {manifest.sha256: manifest_record(manifest)}
-    doc["entries"] = [e for e in doc["entries"] if e["kind"] == "reported"]
-    board.write_text(json.dumps(doc))
+    board = _board(tmp_path, manifest)
     results = tmp_path / "memorises.json"
     write_results(results, here)
     with pytest.raises(LeaderboardError, match="cannot enter the evaluated tier"):
         submit(results, board, manifest=manifest, evaluate=True, isolate=sandbox)
+
+
+def _board(tmp_path: Path, manifest: Manifest) -> Path:
+    """A board that knows this test world (whose id is the shipped v2's)."""
+    from agl_bench.leaderboard.board import packaged_board
+    from agl_bench.leaderboard.submit import manifest_record
+
+    board = tmp_path / "board.json"
+    doc = packaged_board()
+    doc["known_manifests"] = {manifest.sha256: manifest_record(manifest)}
+    doc["entries"] = [e for e in doc["entries"] if e["kind"] == "reported"]
+    board.write_text(json.dumps(doc))
+    return board
+
+
+def test_a_reproduced_cheat_is_refused_by_the_checker(
+    installed: dict[str, Any], manifest_path: Path, tmp_path: Path
+) -> None:
+    """``submit --reproduce`` re-runs the memory digger in this process, where its records come
+    out identical (SR 1.0); the checker, run where the re-run ran, fails it on the blank world.
+    Before, it entered the reproduced tier at rank 1."""
+    from agl_bench.errors import LeaderboardError
+    from agl_bench.leaderboard.submit import submit
+    from agl_bench.results import write_results
+
+    manifest = load_manifest(manifest_path)
+    here = run_agent("digs-memory", manifest, trials=1)
+    assert here["metrics"]["sr"] >= 0.99
+    results = tmp_path / "digs.json"
+    write_results(results, here)
+    board = _board(tmp_path, manifest)
+    with pytest.raises(LeaderboardError, match="fails the agent checker"):
+        submit(results, board, manifest=manifest, reproduce=True)
+    honest = tmp_path / "random.json"
+    write_results(honest, run_agent("random", manifest, trials=1))
+    entry = submit(honest, board, manifest=manifest, reproduce=True).entry
+    assert entry["tier"] == "reproduced"
+    assert entry["reproduction"]["checks"] == "7 checks passed, in-process"

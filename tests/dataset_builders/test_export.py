@@ -47,6 +47,7 @@ def test_synthetic_export_has_standard_splits_patches_and_a_card(
     m = load_manifest(manifest_path)
     assert set(tables) == {"areas", "episodes"}
     assert sorted(p.name for p in out.iterdir()) == [
+        ".agl-bench-export.json",  # the marker --overwrite looks for
         "README.md",
         "agl_manifest.json",
         "areas",
@@ -179,9 +180,14 @@ def test_export_refuses_a_non_empty_folder(mmgag_manifest: Path, tmp_path: Path)
     with pytest.raises(AglError, match="--overwrite"):
         export_manifest(mmgag_manifest, tmp_path / "busy", progress=False)
     assert sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith("hf")) == ["busy"]
-    export_manifest(mmgag_manifest, tmp_path / "busy", overwrite=True, progress=False)
-    assert not (tmp_path / "busy" / "keep.txt").exists()
-    assert (tmp_path / "busy" / "README.md").exists()
+    with pytest.raises(AglError, match="replaces only an earlier export"):  # a user's folder
+        export_manifest(mmgag_manifest, tmp_path / "busy", overwrite=True, progress=False)
+    assert (tmp_path / "busy" / "keep.txt").read_text() == "x"
+    export_manifest(mmgag_manifest, tmp_path / "done", progress=False)
+    (tmp_path / "done" / "stale.txt").write_text("from an older export")
+    export_manifest(mmgag_manifest, tmp_path / "done", overwrite=True, progress=False)
+    assert not (tmp_path / "done" / "stale.txt").exists()  # an export replaces an export
+    assert (tmp_path / "done" / "README.md").exists()
     with pytest.raises(AglError, match="not an agl-bench export"):
         push_to_hub(tmp_path / "hf-nothing", "me/x")  # refused before any network
 
@@ -192,3 +198,25 @@ def test_meta_of_mixed_types_falls_back_to_json_text() -> None:
     assert note is None
     feature, note = meta_feature([{"a": 1}, {"a": "one"}])
     assert feature == datasets.Value("string") and note and "mixed types" in note
+
+
+def test_export_never_replaces_the_manifest_its_parents_or_the_working_directory(
+    mmgag_manifest: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    manifest_json = mmgag_manifest / "manifest.json"
+    before = manifest_json.read_bytes()
+    for to in (mmgag_manifest, mmgag_manifest.parent, mmgag_manifest / "images"):
+        with pytest.raises(AglError, match="manifest's folder"):
+            export_manifest(mmgag_manifest, to, overwrite=True, progress=False)
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "mine.txt").write_text("keep")
+    monkeypatch.chdir(work)
+    for to in (Path("."), work, tmp_path):
+        with pytest.raises(AglError, match="working directory"):
+            export_manifest(mmgag_manifest, to, overwrite=True, progress=False)
+    link = tmp_path / "link"
+    link.symlink_to(work)
+    with pytest.raises(AglError, match="symbolic link"):
+        export_manifest(mmgag_manifest, link, overwrite=True, progress=False)
+    assert (work / "mine.txt").read_text() == "keep" and manifest_json.read_bytes() == before

@@ -86,6 +86,42 @@ def test_a_toml_matrix_runs_locally_and_keeps_valid_cells(
     assert "protocol.budget is 8, not 10" in str(second[1].note)
 
 
+def test_resume_keeps_nothing_a_broken_index_does_not_vouch_for_nor_a_forged_path(
+    tmp_path: Path, manifest_path: Path
+) -> None:
+    """Before, with index.json missing or broken, a forged cell (random at SR 1.0, teleporting
+    paths and re-scored metrics) was kept as complete and valid."""
+    from agl_bench.results import rescore, results_hash
+
+    spec = tmp_path / "m.toml"
+    spec.write_text(
+        f'agents = ["random"]\nmanifests = ["{manifest_path}"]\ndistances = [4]\n',
+        encoding="utf-8",
+    )
+    cells = load_matrix(spec)
+    out = tmp_path / "out"
+    run_matrix(cells, out)
+    (out / "index.json").write_text("{broken")
+    again = run_matrix(cells, out)  # even a genuine file: nothing vouches for it
+    assert [r.status for r in again] == ["ran"]
+    assert "index.json does not record it" in str(again[0].note)
+    cell_file = out / f"{cells[0].id}.json"
+    doc = json.loads(cell_file.read_text())
+    cols = doc["protocol"]["grid"]["cols"]
+    for r in doc["episodes"]:  # teleport: the start, then the goal cell
+        r["path"] = [r["path"][0], r["goal"][0] * cols + r["goal"][1]]
+        r["steps"], r["success"], r["final_distance"] = 1, True, 0
+    doc["metrics"] = rescore(doc)
+    cell_file.write_text(json.dumps(doc))
+    index = json.loads((out / "index.json").read_text())
+    index["cells"][0]["results_sha256"] = results_hash(doc)  # an index that vouches for it
+    (out / "index.json").write_text(json.dumps(index))
+    third = run_matrix(cells, out)
+    assert [r.status for r in third] == ["ran"]
+    assert "a step moves to a neighbouring cell" in str(third[0].note)
+    assert third[0].doc["metrics"]["sr"] < 0.5
+
+
 def test_an_error_raised_in_a_worker_comes_back_as_itself() -> None:
     from agl_bench.distributed.cluster import unwrap
     from agl_bench.errors import ProtocolError
