@@ -39,7 +39,7 @@ import numpy as np
 
 from agl_bench.agents.base import Agent, EpisodeRandom, TaskSpec
 from agl_bench.errors import CheckpointError
-from agl_bench.io import atomic_write_json
+from agl_bench.io import atomic_write_bytes, atomic_write_json
 from agl_bench.limits import MAX_JSON_DEPTH, json_depth
 
 CHECKPOINT_FORMAT = "agl-bench-agent-checkpoint"
@@ -270,13 +270,14 @@ def read_config(folder: str | Path) -> CheckpointConfig:
 
 def save_weights(folder: Path, state: dict[str, Any], config: CheckpointConfig) -> None:
     """Write ``model.safetensors`` (atomically) and ``config.json``."""
-    from safetensors.torch import save_file
+    from safetensors.torch import save
 
     folder.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().cpu().contiguous() for k, v in state.items()}
-    tmp = folder / ".model.safetensors.tmp"
-    save_file(tensors, str(tmp), metadata={"format": CHECKPOINT_FORMAT, "agent": config.agent})
-    tmp.replace(folder / "model.safetensors")
+    data = save(tensors, metadata={"format": CHECKPOINT_FORMAT, "agent": config.agent})
+    # Through agl-bench's own atomic write: the file gets the mode the umask gives (0644 under
+    # umask 022), where safetensors' save_file created it 0600.
+    atomic_write_bytes(folder / "model.safetensors", data)
     atomic_write_json(folder / "config.json", config.to_json())
 
 

@@ -276,6 +276,27 @@ def _finite_float(text: str) -> float:
     return value
 
 
+def check_regular_file(
+    path: str | os.PathLike[str], what: str = "file", error: type[AglError] = AglError
+) -> None:
+    """Refuse a path that exists and is not a regular file (a FIFO, a socket, a device, a
+    folder): opening a FIFO blocks until someone writes to it, so a read would hang forever.
+    A missing path is left to the reader's own message."""
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise error(f"cannot read {what} {path}: {exc.strerror}") from None
+    if stat.S_ISDIR(mode):
+        raise error(f"{what} {path} is a folder; give the file")
+    if not stat.S_ISREG(mode):
+        raise error(
+            f"{what} {path} is not a regular file (a pipe, socket or device); agl-bench reads "
+            f"{what}s from ordinary files only"
+        )
+
+
 def read_json(
     path: str | os.PathLike[str],
     what: str = "JSON file",
@@ -289,6 +310,7 @@ def read_json(
     refused before it is parsed, and the parsed document must keep within the other limits.
     """
     p = Path(path)
+    check_regular_file(p, what, error)
     try:
         with open(p, "rb") as handle:
             raw = handle.read() if limits is None else handle.read(limits.max_bytes + 1)

@@ -219,7 +219,10 @@ class Manifest:
         return self._episode_cache[split]
 
     def _read_jsonl(self, relpath: str) -> Iterator[dict[str, Any]]:
+        from agl_bench.io import check_regular_file
+
         path = self.file(relpath)
+        check_regular_file(path, "manifest record file", ManifestError)
         try:
             data = path.read_bytes()
         except FileNotFoundError:
@@ -702,6 +705,9 @@ class ManifestWriter:
                 f"new {self.doc['sha256']}); versions are immutable: pass --version "
                 f"{self.doc['version'] + 1} or remove the old folder"
             )
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(self.tmp, 0o777 & ~umask)  # mkdtemp made it 0700: a folder gets what mkdir gives
         os.replace(self.tmp, self.target)
         self._tmp = None
         return self.target, True

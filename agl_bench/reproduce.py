@@ -110,6 +110,9 @@ class ReproduceReport:
         float_agent: The agent is a learned one (it loads a checkpoint): its records may depend
             on kernels and thread counts; an agent that does not is expected to give identical
             records on every machine, so a difference is never "consistent" for it.
+        edited: With identical records, the first value of the file's ``metrics``,
+            ``reference`` or recomputable ``protocol`` that is not what those records give
+            (``(key, stated, recomputed)``); None when every one agrees.
     """
 
     agent: str
@@ -127,18 +130,22 @@ class ReproduceReport:
     numerics: dict[str, tuple[Any, Any]] = field(default_factory=dict)
     same_episodes: bool = False
     float_agent: bool = False
+    edited: tuple[str, Any, Any] | None = None
 
     @property
     def ok(self) -> bool:
-        """True when every record of the re-run is identical to the results file's."""
-        return self.difference is None
+        """True when every record of the re-run is identical to the results file's, and so is
+        every number the file derives from them."""
+        return self.difference is None and self.edited is None
 
     @property
     def consistent(self) -> bool:
         """Not identical, but the same episodes, and the results file's mean SR inside the
         re-run's interval: what honest runs of a learned agent give on another machine, thread
         count or kernel level (docs/protocol.md, "Reproducibility")."""
-        if self.ok or not self.same_episodes or not self.float_agent or not self.numerics:
+        if self.difference is None or not self.same_episodes or not self.float_agent:
+            return False
+        if not self.numerics:
             return False
         if self.rerun_interval is None or self.stated_sr is None:
             return False
@@ -148,6 +155,13 @@ class ReproduceReport:
     def summary(self) -> str:
         if self.ok:
             return f"reproduced: {self.n_records} records identical"
+        if self.difference is None and self.edited is not None:
+            key, stated, here = self.edited
+            return (
+                f"not reproduced: the {self.n_records} records are identical, but the file's "
+                f"{key} is {_short(stated)} where they give {_short(here)}: the file was edited "
+                f"after the run"
+            )
         total = max(self.n_records, self.n_rerun)
         where = (
             "; the floats here differ from the run's in "
@@ -524,6 +538,7 @@ def reproduce(
     )
     stated_sr, _ = _sr_and_interval(doc)
     rerun_sr, interval = _sr_and_interval(dict(rerun))
+    edited = _edited(doc, dict(rerun)) if difference is None else None
     notes: list[str] = []
     prov = doc.get("provenance") if isinstance(doc.get("provenance"), dict) else {}
     stated_version = (prov or {}).get("agl_bench_version")
@@ -547,4 +562,27 @@ def reproduce(
         numerics=numerics_differences(
             (prov or {}).get("numerics"), (rerun.get("provenance") or {}).get("numerics")
         ),
+        edited=edited,
     )
+
+
+#: Protocol keys a re-run recomputes (the salt and seeds are passed back; isolation may differ).
+_PROTOCOL_KEYS = ("budget", "distances", "modality", "trials", "seeds", "track", "grid")
+
+
+def _edited(doc: dict[str, Any], rerun: dict[str, Any]) -> tuple[str, Any, Any] | None:
+    """The first value that the results file states in ``metrics``, ``reference`` or the
+    recomputable part of ``protocol`` and that differs from the re-run's (keys that only one
+    side has are left out: another agl-bench version may write more or fewer)."""
+    for block in ("metrics", "reference", "protocol"):
+        stated, here = doc.get(block), rerun.get(block)
+        if block == "protocol":
+            stated = {k: v for k, v in (stated or {}).items() if k in _PROTOCOL_KEYS}
+            here = {k: v for k, v in (here or {}).items() if k in _PROTOCOL_KEYS}
+        if stated is not None and not isinstance(stated, dict):
+            return block, stated, here
+        left, right = _flatten(stated), _flatten(here)
+        for key in sorted(set(left) & set(right)):
+            if left[key] != right[key]:
+                return f"{block}.{key}", left[key], right[key]
+    return None

@@ -329,3 +329,34 @@ def test_a_forged_interval_does_not_make_a_run_consistent(manifest_path: Path) -
     doc["metrics"].update(sr=1.0, sr_ci_low=0.0, sr_ci_high=1.0)
     report = reproduce(doc, load_manifest(manifest_path))
     assert not report.consistent and report.summary().startswith("not reproduced")
+
+
+@pytest.mark.parametrize(
+    ("block", "key", "value"),
+    [
+        ("metrics", "sr", 0.99),
+        ("metrics", "sr_ci_high", 1.0),
+        ("reference", "blind_sr_mean", 0.5),
+    ],
+)
+def test_identical_records_with_an_edited_number_are_not_reproduced(
+    doc: Doc,
+    manifest: Manifest,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    block: str,
+    key: str,
+    value: float,
+) -> None:
+    """Before, a file whose metrics or reference were edited after the run still read
+    "reproduced: N records identical": only the records were compared."""
+    if key not in doc[block]:
+        pytest.skip(f"{block} has no {key} here")
+    doc[block][key] = value
+    report = reproduce(doc, manifest)
+    assert not report.ok and not report.consistent and report.difference is None
+    assert report.edited is not None and report.edited[0] == f"{block}.{key}"
+    assert "records are identical, but the file's" in report.summary()
+    results = _write(tmp_path / "edited.json", doc)
+    assert main(["reproduce", str(results), "--manifest", str(manifest.path), "--quiet"]) == 1
+    assert "was edited after the run" in capsys.readouterr().err

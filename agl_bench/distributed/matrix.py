@@ -125,7 +125,10 @@ def _kind_name(kind: type | tuple[type, ...]) -> str:
 
 def read_matrix_file(path: str | Path) -> dict[str, Any]:
     """The raw table of a ``.toml`` or ``.json`` matrix file."""
+    from agl_bench.io import check_regular_file
+
     p = Path(path)
+    check_regular_file(p, "matrix file")
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:

@@ -115,12 +115,13 @@ def test_a_board_past_the_size_limit_is_refused_before_it_is_parsed(
 def test_a_board_that_never_ends_is_refused_at_the_limit(
     capsys: pytest.CaptureFixture[str], monkeypatch: Any
 ) -> None:
-    """``--leaderboard /dev/zero`` is read up to the limit, not until memory runs out."""
+    """``--leaderboard /dev/zero`` is not read until memory runs out: a device is refused before
+    it is opened (as a FIFO is, which would block); a regular file is read up to the limit."""
     import agl_bench.leaderboard.board
 
     if not Path("/dev/zero").exists():
         pytest.skip("no /dev/zero on this system")
     monkeypatch.setattr(agl_bench.leaderboard.board, "BOARD_MAX_BYTES", MIB, raising=False)
     ran = cli(capsys, "leaderboard", "--leaderboard", "/dev/zero")
-    verdict = refused(ran, r"/dev/zero is larger than 1 MiB")
+    verdict = refused(ran, r"/dev/zero is not a regular file")
     assert verdict == "clean", verdict

@@ -117,3 +117,70 @@ def test_train_out_refuses_a_folder_that_holds_anything_but_its_own_run(
     check_train_out(theirs, "ppo")  # its own run: resumed or replaced as --no-resume says
     check_train_out(tmp_path / "new", "dit")
     assert json.loads((user / "config.json").read_text()) == {"my": "settings"}
+
+
+@pytest.mark.parametrize("what", ["manifest", "results", "matrix", "board"])
+def test_a_fifo_in_place_of_a_file_is_refused_not_waited_on(
+    what: str, manifest_path: Path, tmp_path: Path, one_run: tuple[Path, dict[str, Any]]
+) -> None:
+    """Before, a FIFO in place of a manifest.json, a matrix file, a results file or a board hung
+    `matrix`, `run`, `reproduce` and `leaderboard` forever (open() waits for a writer)."""
+    import shutil
+    import subprocess
+    import sys
+
+    fifo = tmp_path / "fifo"
+    if what == "manifest":
+        folder = tmp_path / "m"
+        shutil.copytree(manifest_path, folder)
+        (folder / "manifest.json").unlink()
+        fifo = folder / "manifest.json"
+        args = ["run", "--agent", "random", "--manifest", str(folder), "--out", "new.json"]
+    elif what == "results":
+        args = ["reproduce", str(fifo), "--manifest", str(manifest_path)]
+    elif what == "matrix":
+        args = ["matrix", str(fifo), "--dry-run"]
+    else:
+        args = ["leaderboard", "--leaderboard", str(fifo)]
+    os.mkfifo(fifo)
+    code = "import sys; from agl_bench.cli import main; sys.exit(main(sys.argv[1:]))"
+    done = subprocess.run(
+        [sys.executable, "-c", code, *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+        check=False,
+    )
+    assert done.returncode == 1, done.stderr
+    assert "not a regular file" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_a_manifest_folder_and_a_checkpoint_get_the_modes_the_umask_gives(tmp_path: Path) -> None:
+    """Before, the manifest folder was created 0700 and model.safetensors 0600 under umask 022."""
+    import stat
+
+    import torch
+
+    from agl_bench.agents.checkpoint import CheckpointConfig, save_weights
+    from agl_bench.dataset_builders.synthetic import SyntheticBuilder
+
+    old = os.umask(0o022)
+    try:
+        path, _ = SyntheticBuilder(grid=5, n_train=1, n_val=1, n_test=1, cell_px=16).build(
+            tmp_path, progress=False
+        )
+        assert stat.S_IMODE(path.stat().st_mode) == 0o755
+        config = CheckpointConfig.from_json(_shipped_config(), Path("config.json"))
+        save_weights(tmp_path / "ckpt", {"w": torch.zeros(2)}, config)
+        weights = tmp_path / "ckpt" / "model.safetensors"
+        assert stat.S_IMODE(weights.stat().st_mode) == 0o644
+    finally:
+        os.umask(old)
+
+
+def _shipped_config() -> dict[str, Any]:
+    import agl_bench
+
+    root = Path(agl_bench.__file__).resolve().parent.parent / "agents" / "checkpoints" / "ppo"
+    return dict(json.loads((root / "config.json").read_text()))
