@@ -255,6 +255,16 @@ def check_installed(
     install = f"pip install '{package['name']}=={stated_version}'"
     load_plugins()
     if name not in AGENTS:
+        if origin == BUILT_IN and stated_version == __version__:
+            from agl_bench.errors import closest
+
+            built_in = [e.name for e in AGENTS.entries() if e.origin == BUILT_IN]
+            raise AglError(
+                f"{where}: agent.name {name!r} is no built-in agent of {package['name']} "
+                f"{stated_version}, the version installed here, so the file cannot have come "
+                f"from it as it is (was the name edited?).{closest(name, built_in)} The built-in "
+                f"agents: {', '.join(sorted(built_in))}"
+            )
         if origin == BUILT_IN:
             raise AglError(
                 f"{where}: agent {name!r} is a built-in agent of {package['name']} "

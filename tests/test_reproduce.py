@@ -360,3 +360,14 @@ def test_identical_records_with_an_edited_number_are_not_reproduced(
     results = _write(tmp_path / "edited.json", doc)
     assert main(["reproduce", str(results), "--manifest", str(manifest.path), "--quiet"]) == 1
     assert "was edited after the run" in capsys.readouterr().err
+
+
+def test_a_renamed_built_in_agent_is_named_as_such(doc: Doc, manifest: Manifest) -> None:
+    """Before: "a built-in agent of agl-bench 0.1.0, but not of the agl-bench 0.1.0 installed
+    here; pip install 'agl-bench==0.1.0'", advice that cannot help."""
+    doc["agent"]["name"] = doc["agent"]["registry_name"] = "randon"
+    with pytest.raises(AglError) as caught:
+        reproduce(doc, manifest)
+    message = str(caught.value)
+    assert "no built-in agent of agl-bench" in message and "was the name edited?" in message
+    assert "Did you mean 'random'?" in message and "pip install" not in message

@@ -116,6 +116,25 @@ def _list(raw: dict[str, Any], key: str, where: str, kind: type | tuple[type, ..
     return value
 
 
+#: The most cells one matrix may plan (agents x manifests x budgets x seeds).
+MAX_CELLS = 10_000
+
+
+def _bounded(where: str, key: str, value: Any, bound: str) -> int:
+    """``value`` as an int within the command line's bound for ``bound`` (a whole number,
+    not a bool), else a message naming the key, the value and the allowed range."""
+    from agl_bench.limits import CLI_BOUNDS
+
+    low, high = CLI_BOUNDS[bound]
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise _fail(
+            where,
+            f"{key!r} holds {value!r}; it must be a whole number in {int(low)}..{int(high)} "
+            f"(the same bound as the command line's --{bound.replace('_', '-')})",
+        )
+    return int(value)
+
+
 def _kind_name(kind: type | tuple[type, ...]) -> str:
     kinds = kind if isinstance(kind, tuple) else (kind,)
     return " or ".join(
@@ -174,7 +193,24 @@ def matrix_cells(raw: dict[str, Any], where: str = "matrix", quiet: bool = True)
     tracks = _list(raw, "tracks", where, str) if "tracks" in raw else None
     for t in tracks or ():
         get_track(t)
-    grid = Grid.square(int(raw["grid"])) if raw.get("grid") is not None else None
+    grid = (
+        Grid.square(_bounded(where, "grid", raw["grid"], "grid"))
+        if raw.get("grid") is not None
+        else None
+    )
+    budgets_raw = raw.get("budgets", ["default"])
+    seeds_raw = raw.get("seeds", [0])
+    sizes = [
+        len(v) if isinstance(v, list) else 1
+        for v in (agents, raw.get("manifests", tracks or ["paper"]), budgets_raw, seeds_raw)
+    ]
+    planned = sizes[0] * sizes[1] * sizes[2] * sizes[3]
+    if planned > MAX_CELLS:
+        raise _fail(
+            where,
+            f"the matrix plans {planned:,} cells (agents x manifests x budgets x seeds), more "
+            f"than the {MAX_CELLS:,} one matrix may hold; split it into several files",
+        )
     manifests: list[Manifest] = []
     if "manifests" in raw:
         for spec in _list(raw, "manifests", where, str):
@@ -198,7 +234,11 @@ def matrix_cells(raw: dict[str, Any], where: str = "matrix", quiet: bool = True)
     for b in budgets:
         if isinstance(b, str) and b != "default":
             raise _fail(where, f"'budgets' holds {b!r}; use integers or \"default\"")
+        if not isinstance(b, str):
+            _bounded(where, "budgets", b, "budget")
     seeds = _list(raw, "seeds", where, int) if "seeds" in raw else [0]
+    for seed in seeds:
+        _bounded(where, "seeds", seed, "seed")
     split = str(raw.get("split", "test"))
     distances_raw = raw.get("distances")
     distances: tuple[int, ...] | None = None
@@ -210,8 +250,10 @@ def matrix_cells(raw: dict[str, Any], where: str = "matrix", quiet: bool = True)
         else:
             raise _fail(where, f"'distances' must be like \"4-8\" or [4, 5], got {distances_raw!r}")
     trials = raw.get("trials")
-    if trials is not None and (not isinstance(trials, int) or trials < 1):
-        raise _fail(where, f"'trials' must be an integer >= 1, got {trials!r}")
+    if trials is not None:
+        trials = _bounded(where, "trials", trials, "trials")
+    for c in distances or ():
+        _bounded(where, "distances", c, "distance")
     salt = raw.get("salt")
     if salt is not None:
         from agl_bench.evaluate import check_salt

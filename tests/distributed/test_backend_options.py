@@ -6,6 +6,7 @@ import json
 import socket
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -153,3 +154,26 @@ def test_the_local_backend_runs_an_agent_object_that_is_callable(manifest: Manif
     assert doc["agent"]["name"] == "random" and doc["episodes"]
     factory = run_agent(RandomAgent, manifest, trials=1, salt="ab12")  # a class: a factory
     assert factory["episodes"] == doc["episodes"]
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        ({"grid": 5.5}, r"'grid' holds 5\.5; it must be a whole number in 2\.\.32"),
+        ({"budgets": [257]}, r"'budgets' holds 257; it must be a whole number in 1\.\.256"),
+        ({"seeds": [-1]}, r"'seeds' holds -1"),
+        ({"seeds": [2**40]}, r"'seeds' holds 1099511627776"),
+        ({"trials": 101}, r"'trials' holds 101; it must be a whole number in 1\.\.100"),
+        ({"seeds": list(range(5000)), "budgets": [4, 5, 6]}, r"plans 15,000 cells"),
+    ],
+)
+def test_a_matrix_keeps_the_command_lines_bounds(
+    tmp_path: Path, manifest_path: Path, extra: dict[str, Any], message: str
+) -> None:
+    """Before, a matrix took grid 5.5, budget 257, negative and 2^40 seeds, 101 trials and a
+    5M-cell plan that `run` refuses."""
+    from agl_bench.distributed.matrix import matrix_cells
+
+    raw = {"agents": ["random"], "manifests": [str(manifest_path)], **extra}
+    with pytest.raises(AglError, match=message):
+        matrix_cells(raw, "m.json")
