@@ -449,7 +449,13 @@ def agent_for_check(
     process, said in the note); a privileged agent in-process (it reads the goal by design, so
     isolation keeps nothing from it). Close the agent (``close()``) when it is isolated."""
     from agl_bench.agents import AGENTS, load_plugins, make_agent
-    from agl_bench.isolation import IN_PROCESS, IsolatedAgent, IsolationError, choose
+    from agl_bench.isolation import (
+        IN_PROCESS,
+        IsolatedAgent,
+        IsolationError,
+        PrivilegedAgentError,
+        choose,
+    )
 
     if isolate == IN_PROCESS:
         return make_agent(name, **kwargs), "in-process", ""
@@ -465,7 +471,5 @@ def agent_for_check(
         mode = "process"
     try:
         return IsolatedAgent(name, kwargs, mode, manifest), f"isolated ({mode})", note
-    except IsolationError as exc:
-        if "privileged" not in str(exc):
-            raise
-    return make_agent(name, **kwargs), "in-process (privileged)", note
+    except PrivilegedAgentError:
+        return make_agent(name, **kwargs), "in-process (privileged)", note

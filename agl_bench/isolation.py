@@ -75,6 +75,10 @@ class IsolationError(AglError):
     """The isolated agent could not be started, or failed, or broke the protocol."""
 
 
+class PrivilegedAgentError(IsolationError):
+    """A privileged agent was asked to run isolated: it reads the goal by design."""
+
+
 # == Wire format =================================================================================
 
 
@@ -461,7 +465,7 @@ class IsolatedAgent:
             self.where = where
         if self.privileged:
             self.close()
-            raise IsolationError(
+            raise PrivilegedAgentError(
                 f"agent {self.name!r} is privileged (it reads the goal's position): isolation "
                 "has nothing to keep from it; run it without --isolate"
             )

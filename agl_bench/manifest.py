@@ -151,6 +151,14 @@ class Manifest:
         """The split's fixed evaluation episodes, in file order."""
         return list(self._episodes(split))
 
+    def with_episodes(self, split: str, episodes: Iterable[Episode]) -> Manifest:
+        """This manifest with ``episodes`` in place of ``split``'s fixed ones (the evaluated
+        tier's private episodes): the same areas, files and hash; nothing is written."""
+        self.check_split(split)
+        other = Manifest(self.path, self.doc, self.resolve_paths)
+        other._episode_cache[split] = tuple(episodes)
+        return other
+
     def all_areas(self) -> dict[str, Area]:
         out: dict[str, Area] = {}
         for split in self.splits:

@@ -296,6 +296,20 @@ def check_installed(
     return name, kwargs
 
 
+def recorded_agent(
+    agent: dict[str, Any], checkpoint: str | None = None, where: str = "results file"
+) -> tuple[str, dict[str, Any]]:
+    """:func:`check_installed`, with ``checkpoint`` (a folder to load instead of the recorded
+    one) put under the argument that names what the agent loads."""
+    from agl_bench.agents import AGENTS
+
+    name, kwargs = check_installed(agent, where)
+    if checkpoint is not None:
+        argument = getattr(AGENTS.get(name), "checkpoint_argument", "checkpoint")
+        kwargs = {**kwargs, argument: str(checkpoint)}
+    return name, kwargs
+
+
 def check_checkpoint(agent_doc: dict[str, Any], agent: Any, where: str = "results file") -> None:
     """The checkpoint the rebuilt agent loaded has the recorded sha256 (learned agents)."""
     learned, folder = loaded_checkpoint(agent)
@@ -530,10 +544,8 @@ def reproduce(
     if not isinstance(records, list):
         raise ResultsError(f"{where} has no 'episodes' list")
     m = resolve_manifest_for(doc, manifest, where)
-    name, kwargs = check_installed(agent_doc, where)
+    name, kwargs = recorded_agent(agent_doc, checkpoint, where)
     target = AGENTS.get(name)
-    if checkpoint is not None:  # the argument that names what the agent loads
-        kwargs = {**kwargs, getattr(target, "checkpoint_argument", "checkpoint"): str(checkpoint)}
     settings = _protocol(doc, where)
     check_recorded = getattr(target, "check_recorded", None)
     if callable(check_recorded):  # files the agent would load, checked before it opens them

@@ -57,11 +57,7 @@ def private_episodes(manifest: Manifest, seed: int, split: str = "test") -> Mani
     track's episode distribution, the manifest's ``k``); a separate object, nothing written."""
     from agl_bench.episodes import BALANCED, DEFAULT_K, draw_balanced_split, draw_track_episodes
 
-    private = load_manifest(manifest.path)
-    if private.sha256 != manifest.sha256:
-        raise LeaderboardError(
-            f"manifest {manifest.path} changed while evaluating (sha256 {private.sha256[:12]})"
-        )
+    private = manifest
     k = int(private.doc.get("protocol", {}).get("k", DEFAULT_K))
     windows: dict[str, list[tuple[int, int]]] = {}
     for e in private.episodes(split):
@@ -81,8 +77,7 @@ def private_episodes(manifest: Manifest, seed: int, split: str = "test") -> Mani
         own = windows.get(e.area_id, [(0, 0)])
         drawn.append(replace(e, window=own[seen[e.area_id] % len(own)]))
         seen[e.area_id] += 1
-    private._episode_cache[split] = tuple(drawn)
-    return private
+    return manifest.with_episodes(split, drawn)
 
 
 def private_world(

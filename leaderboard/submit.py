@@ -672,14 +672,10 @@ def run_checks(
     entry must keep the benchmark's rules, not only repeat its records; a check in a sandbox
     would not see what an in-process re-run lets an agent reach); what ran, or a
     :class:`LeaderboardError` naming the first failed check."""
-    from agl_bench.agents import AGENTS
     from agl_bench.agents.check import agent_for_check, check_agent
-    from agl_bench.reproduce import check_installed
+    from agl_bench.reproduce import recorded_agent
 
-    name, kwargs = check_installed(doc["agent"], where)
-    if checkpoint is not None:
-        argument = getattr(AGENTS.get(name), "checkpoint_argument", "checkpoint")
-        kwargs = {**kwargs, argument: str(checkpoint)}
+    name, kwargs = recorded_agent(doc["agent"], checkpoint, where)
     protocol = doc["protocol"]
     try:
         agent, ran, _ = agent_for_check(name, kwargs, "none", manifest)

@@ -385,23 +385,22 @@ def check_cell(doc: dict[str, Any], cell: Cell, manifest: Manifest) -> str | Non
     got_keys = [(r.get("episode_id"), r.get("trial")) for r in records]
     if len(got_keys) != len(want_keys) or set(got_keys) != want_keys:
         return f"{len(got_keys)} episode records, not the {len(want_keys)} of the cell"
-    from agl_bench.protocol import path_problem
+    from agl_bench.errors import LeaderboardError
+    from agl_bench.leaderboard.submit import check_trajectories
 
     by_id = {e.episode_id: e for e in episodes}
-    for r in records:  # every record a legal episode of the manifest (no teleport, no detour)
+    for r in records:  # the manifest's start and goal, then the board's own trajectory check
         e = by_id[r["episode_id"]]
-        path = r.get("path")
-        problem = (
-            path_problem(manifest.grid, path, e.start, e.goal, cell.budget)
-            if isinstance(path, list)
-            else "it has no path"
-        )
-        if problem is not None:
-            return f"episode {e.episode_id} trial {r.get('trial')}: {problem}"
-        final = manifest.grid.coords(int(path[-1]))
-        if r.get("success") is not (final == tuple(e.goal)) or r.get("steps") != len(path) - 1:
-            where = f"episode {e.episode_id} trial {r.get('trial')}"
-            return f"{where}: its success and steps do not follow from its path"
+        if r.get("start") != list(e.start) or r.get("goal") != list(e.goal):
+            return (
+                f"episode {e.episode_id} trial {r.get('trial')}: not the manifest's start and goal"
+            )
+    try:
+        check_trajectories(doc, "the cell's file")
+    except LeaderboardError as exc:
+        return str(exc)
+    except (KeyError, TypeError, ValueError) as exc:
+        return f"its records are malformed ({type(exc).__name__}: {exc})"
     try:
         if rescore(doc) != doc.get("metrics"):
             return "its metrics do not re-score from its records"
