@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import textwrap
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -52,3 +56,25 @@ def manifest10_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
         root, progress=False
     )
     return path
+
+
+@pytest.fixture(scope="session")
+def install_plugin(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> Callable[[str, dict[str, str]], Path]:
+    """Install a tiny distribution for real (pip, offline) into its own site folder; returns the
+    folder, to put on ``sys.path`` / ``PYTHONPATH``. ``files``: name -> text (dedented)."""
+
+    def install(name: str, files: dict[str, str]) -> Path:
+        src = tmp_path_factory.mktemp(f"{name}-src")
+        for filename, text in files.items():
+            (src / filename).write_text(textwrap.dedent(text))
+        site = tmp_path_factory.mktemp(f"{name}-site")
+        pip = [sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation"]
+        pip += ["--no-index", "--quiet", "--target", str(site), str(src)]
+        out = subprocess.run(pip, capture_output=True, text=True, check=False)
+        if out.returncode != 0:
+            pytest.fail(f"installing the plug-in {name} failed:\n{out.stdout}\n{out.stderr}")
+        return site
+
+    return install

@@ -9,7 +9,6 @@ import os
 import shutil
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -225,18 +224,9 @@ class Zigzag:
 
 
 def test_a_plugin_run_reproduces_and_names_its_distribution(
-    tmp_path: Path, manifest_path: Path, _data_home: Path
+    tmp_path: Path, manifest_path: Path, _data_home: Path, install_plugin: Any
 ) -> None:
-    src = tmp_path / "src"
-    src.mkdir()
-    (src / "pyproject.toml").write_text(textwrap.dedent(PYPROJECT))
-    (src / "zigzag_agent.py").write_text(textwrap.dedent(MODULE))
-    site = tmp_path / "site"
-    pip = [sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation"]
-    pip += ["--no-index", "--quiet", "--target", str(site), str(src)]
-    out = subprocess.run(pip, capture_output=True, text=True, check=False)
-    if out.returncode != 0:
-        pytest.fail(f"installing the plug-in failed:\n{out.stdout}\n{out.stderr}")
+    site = install_plugin("zigzag", {"pyproject.toml": PYPROJECT, "zigzag_agent.py": MODULE})
     env = dict(os.environ, PYTHONPATH=str(site), AGL_BENCH_HOME=str(_data_home))
     exe = shutil.which("agl-bench")
     cmd = [exe] if exe else [sys.executable, "-m", "agl_bench.cli"]

@@ -23,9 +23,6 @@ from __future__ import annotations
 import json
 import shutil
 import socket
-import subprocess
-import sys
-import textwrap
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -255,26 +252,18 @@ def _server() -> Iterator[tuple[int, list[bytes]]]:
 
 @pytest.fixture(scope="module")
 def hostile(
-    tmp_path_factory: pytest.TempPathFactory,
+    install_plugin: Any,
     manifest_path: Path,
     _server: tuple[int, list[bytes]],
 ) -> dict[str, Any]:
     """The hostile distribution, installed into its own site folder."""
-    src = tmp_path_factory.mktemp("hostile-src")
     plant = manifest_path / "planted.txt"
     module = (
         MODULE.replace("__MANIFEST__", repr(str(manifest_path)))
         .replace("__PORT__", str(_server[0]))
         .replace("__PLANT__", repr(str(plant)))
     )
-    (src / "pyproject.toml").write_text(textwrap.dedent(PYPROJECT))
-    (src / "hostile_agents.py").write_text(module)
-    site = tmp_path_factory.mktemp("hostile-site")
-    cmd = [sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation"]
-    cmd += ["--no-index", "--quiet", "--target", str(site), str(src)]
-    out = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if out.returncode != 0:
-        pytest.fail(f"installing the hostile plug-in failed:\n{out.stdout}\n{out.stderr}")
+    site = install_plugin("hostile", {"pyproject.toml": PYPROJECT, "hostile_agents.py": module})
     return {"site": site, "plant": plant, "got": _server[1]}
 
 
