@@ -115,9 +115,12 @@ def cmd_submit(args: argparse.Namespace) -> int:
         )
         for r in ev["runs"]:
             flag = "" if r["what"] not in ev["submitted_outside"] else "  << submitted SR outside"
+            ref = f", blind {r['blind']:.4f}" if isinstance(r.get("blind"), float) else ""
+            if isinstance(r.get("normalized"), float):
+                ref += f", normalized {r['normalized']:.4f}"
             tier += (
                 f"\n    {r['what']}: SR {r['sr']:.4f} [{r['sr_ci_low']:.4f}, "
-                f"{r['sr_ci_high']:.4f}], {r['episodes']} episodes x {r['trials']}{flag}"
+                f"{r['sr_ci_high']:.4f}]{ref}, {r['episodes']} episodes x {r['trials']}{flag}"
             )
     elif tier == "reproduced":
         tier += f" ({e['reproduction']['records']} records identical on a re-run)"

@@ -101,3 +101,24 @@ def test_evaluate_refuses_what_it_cannot_evaluate(
     path = write_json(tmp_path / "r.json", docs["random0"])
     assert main(["submit", str(path), "--isolate", "bwrap", "--leaderboard", str(board)]) == 1
     assert "add --evaluate" in capsys.readouterr().err
+
+
+@needs_sandbox
+def test_the_submit_line_shows_each_private_sr_beside_its_blind_reference(
+    tmp_path: Path,
+    board: Path,
+    lb_manifest: Manifest,
+    docs: dict[str, Doc],
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    path = write_json(tmp_path / "r.json", docs["random0"])
+    args = ["submit", str(path), "--evaluate", "--dry-run", "--leaderboard", str(board)]
+    assert main([*args, "--manifest", str(lb_manifest.path)]) == 0
+    lines = [
+        line.strip()
+        for line in capsys.readouterr().out.splitlines()
+        if line.strip().startswith(("private episodes", "a private world"))
+    ]
+    assert len(lines) == 2
+    for line in lines:
+        assert ", blind 0." in line and ", normalized " in line, line
