@@ -108,6 +108,8 @@ def _subset(episodes: Sequence[Episode], n: int) -> list[Episode]:
     """A spread-out, deterministic subset of at most ``n`` episodes (every k-th)."""
     if len(episodes) <= n:
         return list(episodes)
+    if n <= 0:  # e.g. a run whose size divides the pairs exactly: nothing left to fill
+        return []
     step = len(episodes) / n
     return [episodes[int(i * step)] for i in range(n)]
 
@@ -334,9 +336,15 @@ def check_agent(
     def order() -> tuple[str, str]:
         shuffled = list(chosen)
         np.random.default_rng(0).shuffle(shuffled)
-        # Put the episode the agent solved fastest first, as a reviewer would: agents that read
-        # one episode's state for the whole batch go wrong as soon as that episode ends.
-        solved = [r for r in base["records"] if r["success"]]
+        # Put first an episode that ends at another step than the first one did, the fastest
+        # solved if it can, as a reviewer would: agents that read one episode's state for the
+        # whole batch go wrong as soon as that episode ends, so a first episode that ends when
+        # the old first one did (a tie in steps) would hide it.
+        first_steps = {
+            r["steps"] for r in base["records"] if r["episode_id"] == chosen[0].episode_id
+        }
+        other = [r for r in base["records"] if r["steps"] not in first_steps]
+        solved = [r for r in other if r["success"]] or other
         if solved:
             fastest = min(solved, key=lambda r: (r["steps"], r["episode_id"]))["episode_id"]
             shuffled.sort(key=lambda e: e.episode_id != fastest)

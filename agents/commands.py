@@ -160,7 +160,7 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
             "agl-bench check-agent my-agent              # a pip-installed plug-in",
             "agl-bench check-agent ppo --episodes 60",
             "agl-bench check-agent my-agent --isolate none   # in this process (debugging)",
-            "agl-bench check-agent my-agent --manifest synthetic-5x5-v2 --modality text",
+            "agl-bench check-agent my-agent --manifest synthetic-5x5-v3 --modality text",
         ],
     )
     p.add_argument("agent", help="agent name (see `agl-bench agents`)")
@@ -186,11 +186,11 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
         [
             "agl-bench train --agent ppo                      # default world, default steps",
             "agl-bench train --agent airloc --steps 100000 --seed 0 --out ckpt/airloc",
-            "agl-bench train --agent dit --manifest synthetic-5x5-v2 --steps 160",
+            "agl-bench train --agent dit --manifest synthetic-5x5-v3 --steps 160",
             "agl-bench train --agent gomaa                    # GASP, then the planner",
             "agl-bench train --agent gomaa --stage gasp --out ckpt/gomaa",
             "agl-bench train --agent gomaa --device cuda      # same commands on a GPU",
-            "agl-bench train --agent belief --manifest synthetic-search-8x8-v2 --options "
+            "agl-bench train --agent belief --manifest synthetic-search-8x8-v3 --options "
             "'{\"beam\": 8}'",
             "agl-bench run --agent ppo --checkpoint ckpt/ppo  # evaluate what was trained",
             "agl-bench train --agent ppo --out ckpt/ppo       # again: resumes from ckpt/ppo/last",

@@ -27,7 +27,7 @@ Example::
     from agl_bench.agents.sb3 import SB3Agent
 
     model = MaskablePPO.load("my_model.zip")
-    results = agl_bench.evaluate(SB3Agent(model), manifest="synthetic-5x5-v2")
+    results = agl_bench.evaluate(SB3Agent(model), manifest="synthetic-5x5-v3")
 
 From the command line (the registered agent ``sb3``)::
 

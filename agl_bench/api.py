@@ -5,7 +5,7 @@ Everything here is also exported from ``agl_bench`` itself (loaded on first use,
 
     import agl_bench
 
-    results = agl_bench.evaluate("random", manifest="synthetic-5x5-v2", split="test")
+    results = agl_bench.evaluate("random", manifest="synthetic-5x5-v3", split="test")
     results.sr, results.per_distance        # mean SR, SR per C
     print(results.table())                  # the table `agl-bench run` prints
     results.write("random.json")            # the results file `agl-bench run` writes
@@ -196,7 +196,7 @@ def evaluate(
     Args:
         agent: A registered agent name (``"random"``, ``"ppo"``, a plug-in), an agent object,
             or a stable-baselines3 / sb3-contrib model or policy.
-        manifest: A manifest folder, id (``synthetic-5x5-v2``) or loaded manifest; None: the
+        manifest: A manifest folder, id (``synthetic-5x5-v3``) or loaded manifest; None: the
             default synthetic world of ``track`` (built on first use).
         split: The split to evaluate (``test`` or ``val``).
         budget: Step budget B (default: the track's for the manifest's grid).

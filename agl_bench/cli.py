@@ -849,9 +849,9 @@ def build_parser() -> argparse.ArgumentParser:
         "verify",
         "recompute a manifest's hashes and name the first file that differs",
         [
-            "agl-bench verify synthetic-5x5-v2",
-            "agl-bench verify ~/.agl-bench/manifests/synthetic-5x5-v2",
-            "agl-bench verify synthetic-5x5-v2 --json",
+            "agl-bench verify synthetic-5x5-v3",
+            "agl-bench verify ~/.agl-bench/manifests/synthetic-5x5-v3",
+            "agl-bench verify synthetic-5x5-v3 --json",
         ],
     )
     p.add_argument("manifest", metavar="PATH|ID", help="manifest folder or id")
@@ -884,7 +884,7 @@ def build_parser() -> argparse.ArgumentParser:
             "agl-bench run --agent oracle --distances 4-8 --out oracle.json",
             "agl-bench run --agent random --grid 10 --budget 20 --trials 5",
             "agl-bench run --agent random --modality text --split val",
-            "agl-bench run --agent random --track search   # synthetic-search-8x8-v2, B=14",
+            "agl-bench run --agent random --track search   # synthetic-search-8x8-v3, B=14",
             "agl-bench run --agent random --force          # overwrite results.json",
             'agl-bench run --agent sb3 --agent-args \'{"path": "my_ppo.zip"}\'',
             "agl-bench run --agent gomaa --backend ray     # sharded by area, same results file",
@@ -960,7 +960,7 @@ def build_parser() -> argparse.ArgumentParser:
         "another machine; 1 otherwise)",
         [
             "agl-bench reproduce results.json",
-            "agl-bench reproduce results.json --manifest ~/manifests/synthetic-5x5-v2",
+            "agl-bench reproduce results.json --manifest ~/manifests/synthetic-5x5-v3",
             "agl-bench reproduce ppo.json --checkpoint downloaded/ppo   # same sha256 required",
             "agl-bench reproduce results.json --out rerun.json --quiet",
         ],

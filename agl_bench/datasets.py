@@ -2,9 +2,11 @@
 
 Manifests are kept under ``$AGL_BENCH_HOME/manifests`` (default ``~/.agl-bench/manifests``).
 ``--manifest`` accepts a folder, a ``manifest.json``, or a manifest id such as
-``synthetic-5x5-v2``. With no ``--manifest``, commands use the embedded synthetic world for the
+``synthetic-5x5-v3``. With no ``--manifest``, commands use the embedded synthetic world for the
 grid (and track) asked for, and build it on first use; so do the default ids
-(``synthetic-5x5-v2``, ``synthetic-10x10-v2``, ``synthetic-search-8x8-v2``, any square grid).
+(``synthetic-5x5-v3``, ``synthetic-10x10-v3``, ``synthetic-search-8x8-v3``, any square grid) and
+the earlier portable version 2 of each (``synthetic-5x5-v2``: the same areas, each area's
+episodes drawn on its own).
 """
 
 from __future__ import annotations
@@ -35,7 +37,11 @@ DATASETS.add("mmgag", "agl_bench.dataset_builders.mmgag:MmgagBuilder", "MM-GAG g
 DEFAULT_DATASET = "synthetic"
 #: Version of the default synthetic manifests. 2: the world's bytes are the same on every CPU
 #: (``agl_bench.worlds._portable``); version 1's depended on the SIMD kernels of the machine.
-SYNTHETIC_VERSION = 2
+#: 3: val and test come from the balanced design (every pair equally often over the split), so
+#: the public test sample holds no prior beyond the track's (docs/protocol.md).
+SYNTHETIC_VERSION = 3
+#: Earlier default versions still built on first use by id (same bytes on every CPU).
+SYNTHETIC_VERSIONS = (2, 3)
 
 
 def data_home() -> Path:
@@ -47,20 +53,24 @@ def manifests_dir() -> Path:
     return data_home() / "manifests"
 
 
-def default_manifest_path(grid: Grid, track: Track = PAPER) -> Path:
-    return manifests_dir() / manifest_id(DEFAULT_DATASET, grid, SYNTHETIC_VERSION, track.name)
+def default_manifest_path(
+    grid: Grid, track: Track = PAPER, version: int = SYNTHETIC_VERSION
+) -> Path:
+    return manifests_dir() / manifest_id(DEFAULT_DATASET, grid, version, track.name)
 
 
-def default_builder(grid: Grid, track: Track = PAPER) -> Any:
+def default_builder(grid: Grid, track: Track = PAPER, version: int = SYNTHETIC_VERSION) -> Any:
     """The builder of the default synthetic manifest of ``grid`` and ``track``."""
     from agl_bench.dataset_builders.synthetic import SyntheticBuilder
 
-    return SyntheticBuilder(grid=grid.rows, track=track.name)
+    return SyntheticBuilder(grid=grid.rows, track=track.name, version=version)
 
 
-def ensure_default_manifest(grid: Grid, quiet: bool = False, track: Track = PAPER) -> Path:
+def ensure_default_manifest(
+    grid: Grid, quiet: bool = False, track: Track = PAPER, version: int = SYNTHETIC_VERSION
+) -> Path:
     """The synthetic manifest for ``grid`` and ``track``, built on first use."""
-    path = default_manifest_path(grid, track)
+    path = default_manifest_path(grid, track, version)
     if not (path / "manifest.json").exists():
         if not quiet:
             what = "" if track.name == PAPER.name else f" ({track.name} track)"
@@ -70,7 +80,7 @@ def ensure_default_manifest(grid: Grid, quiet: bool = False, track: Track = PAPE
                 f"(once; `agl-bench build{flag}` does the same)...",
                 file=sys.stderr,
             )
-        default_builder(grid, track).build(manifests_dir(), progress=not quiet)
+        default_builder(grid, track, version).build(manifests_dir(), progress=not quiet)
     return path
 
 
@@ -131,16 +141,19 @@ def resolve_manifest(
         if candidate.exists():
             return load_manifest(candidate)
         # The default synthetic manifests (any square grid, any track) are built on first use,
-        # by id: synthetic-5x5-v2 (paper), synthetic-search-8x8-v2 (search).
+        # by id: synthetic-5x5-v3 (paper), synthetic-search-8x8-v3 (search), and their v2.
         others = "|".join(re.escape(t) for t in sorted(TRACKS) if t != PAPER.name)
+        versions = "|".join(str(v) for v in SYNTHETIC_VERSIONS)
         match = re.fullmatch(
-            rf"{DEFAULT_DATASET}-(?:(?P<track>{others})-)?(?P<n>\d+)x(?P=n)-v{SYNTHETIC_VERSION}",
+            rf"{DEFAULT_DATASET}-(?:(?P<track>{others})-)?(?P<n>\d+)x(?P=n)-v(?P<v>{versions})",
             spec,
         )
         if match:
             default_grid = Grid.square(int(match.group("n")))
             default_track = TRACKS[match.group("track") or PAPER.name]
-            path = ensure_default_manifest(default_grid, quiet=quiet, track=default_track)
+            path = ensure_default_manifest(
+                default_grid, quiet=quiet, track=default_track, version=int(match.group("v"))
+            )
             manifest = load_manifest(path)
             warn_if_stale(manifest)
             return manifest
@@ -155,10 +168,11 @@ def no_manifest(spec: str) -> ManifestError:
     old = re.fullmatch(rf"({DEFAULT_DATASET}-(?:[a-z]+-)?(\d+)x\2)-v1", spec)
     if old and SYNTHETIC_VERSION > 1:
         hint = (
-            f"{spec} was the default world of agl-bench releases before manifest version "
-            f"{SYNTHETIC_VERSION}, whose bytes depended on the CPU that built it; this release "
-            f"builds {old.group(1)}-v{SYNTHETIC_VERSION} (the same world up to a few pixels, "
-            f"the same bytes on every CPU): use that id"
+            f"{spec} was the default world of agl-bench releases before manifest version 2, "
+            f"whose bytes depended on the CPU that built it; this release builds "
+            f"{old.group(1)}-v{SYNTHETIC_VERSION} (the same world up to a few pixels, the same "
+            f"bytes on every CPU, balanced test episodes) and {old.group(1)}-v2 (its episodes "
+            f"drawn as v1's were): use one of those ids"
         )
     return ManifestError(
         f"no manifest at {spec!r}: not a folder, and no manifest of that id in {root} "

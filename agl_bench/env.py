@@ -59,10 +59,10 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
 
     Args:
         manifest: A manifest folder (``~`` expanded), a manifest id such as
-            ``synthetic-5x5-v2`` (as ``--manifest`` takes it: under ``$AGL_BENCH_HOME/manifests``,
+            ``synthetic-5x5-v3`` (as ``--manifest`` takes it: under ``$AGL_BENCH_HOME/manifests``,
             the default synthetic ids built on first use), a loaded
             :class:`~agl_bench.manifest.Manifest`, or None: the command line's default manifest
-            (``synthetic-5x5-v2``, built on first use).
+            (``synthetic-5x5-v3``, built on first use).
         split: ``train``, ``val`` or ``test``.
         budget: Step budget B (default: the manifest's track's budget for its grid: 10 on the
             paper track's 5 x 5, 14 on the search track's 8 x 8).

@@ -51,7 +51,7 @@ ID_RE = re.compile(r"^(?:(?P<namespace>[\w.-]+)/)?(?P<name>[\w.-]+?)(?:-v(?P<ver
 
 def manifest_id(dataset: str, grid: Grid, version: int, track: str | None = None) -> str:
     """``<dataset>-<rows>x<cols>-v<version>``, the folder name of a manifest; for a track other
-    than the paper's, ``<dataset>-<track>-<rows>x<cols>-v<version>`` (``synthetic-search-8x8-v2``).
+    than the paper's, ``<dataset>-<track>-<rows>x<cols>-v<version>`` (``synthetic-search-8x8-v3``).
     """
     if track is None or track == PAPER.name:
         return f"{dataset}-{grid.label()}-v{version}"
@@ -63,7 +63,7 @@ def parse_id(text: str) -> tuple[str | None, str, int | None]:
     match = ID_RE.match(text)
     if not match:
         raise ManifestError(
-            f"{text!r} is not a manifest id; ids look like synthetic-5x5-v2 (name-vN)"
+            f"{text!r} is not a manifest id; ids look like synthetic-5x5-v3 (name-vN)"
         )
     version = match.group("version")
     return match.group("namespace"), match.group("name"), int(version) if version else None

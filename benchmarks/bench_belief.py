@@ -1,6 +1,6 @@
 """Belief-search evaluation throughput on the search track, beside GOMAA-Geo and blind.
 
-Runs, on the test split of ``synthetic-search-8x8-v2`` (2,500 episodes, B = 14), one trial per
+Runs, on the test split of ``synthetic-search-8x8-v3`` (4,032 episodes, B = 14), one trial per
 round and agent, interleaved so that every agent sees the same machine load:
 
 * ``belief`` (its shipped search-track checkpoint: the likelihood network, the posterior and the
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=3, help="timed rounds (default 3)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
-    parser.add_argument("--manifest", default="synthetic-search-8x8-v2")
+    parser.add_argument("--manifest", default="synthetic-search-8x8-v3")
     parser.add_argument("--json", help="also write the numbers here")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)

@@ -1,8 +1,8 @@
 """What isolated evaluation costs: in-process against ``--isolate``, side by side.
 
 For each agent of ``--agents`` (default random, gomaa, belief: their shipped checkpoints) on the
-test split of a default world (``--track paper``: synthetic-5x5-v2, 1,250 episodes, B = 10;
-``--track search``: synthetic-search-8x8-v2, 2,500 episodes, B = 14), one trial per round, the
+test split of a default world (``--track paper``: synthetic-5x5-v3, 1,200 episodes, B = 10;
+``--track search``: synthetic-search-8x8-v3, 4,032 episodes, B = 14), one trial per round, the
 same salt for every run, interleaved round by round so that each setting sees the same load:
 
 * ``in-process``: ``evaluate(agent)`` on the agent built here;

@@ -16,7 +16,7 @@ Every Ray result is checked against the local one (the same records; the same ca
 median of ``--rounds`` rounds is reported for run and matrix, one round for embed. Usage::
 
     python benchmarks/bench_ray.py
-    python benchmarks/bench_ray.py --manifest synthetic-5x5-v2 --rounds 3 --json ray.json
+    python benchmarks/bench_ray.py --manifest synthetic-5x5-v3 --rounds 3 --json ray.json
 """
 
 from __future__ import annotations
@@ -140,7 +140,7 @@ def bench_matrix(manifest: Any, rounds: int) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--manifest", default=None, help="manifest (default: synthetic-5x5-v2)")
+    parser.add_argument("--manifest", default=None, help="manifest (default: synthetic-5x5-v3)")
     parser.add_argument("--agents", nargs="+", default=["gomaa:auto", "random:gym"])
     parser.add_argument("--trials", type=int, default=5)
     parser.add_argument("--splits", nargs="+", default=["test"])

@@ -9,7 +9,7 @@ folder (nothing is written to the data home).
 
     python benchmarks/bench_train_threads.py                      # 2,048 steps at 1 and 2 threads
     python benchmarks/bench_train_threads.py --threads 1,2,4,8 --steps 8192
-    python benchmarks/bench_train_threads.py --manifest synthetic-5x5-v2
+    python benchmarks/bench_train_threads.py --manifest synthetic-5x5-v3
 """
 
 from __future__ import annotations

@@ -198,13 +198,16 @@ class SceneBuilder:
     protocol_seed: int = option(DEFAULT_PROTOCOL_SEED, help="episode seed", group="manifest")
     k: int = option(DEFAULT_K, help=None)
     design: str = option(
-        INDEPENDENT,
-        help="val/test episodes: each area on its own (independent) or every pair at each C "
-        "equally often over the split (balanced; docs/protocol.md)",
+        BALANCED,
+        help="val/test episodes: every pair at each C equally often over the split (balanced, "
+        "the default since manifest version 2; docs/protocol.md) or each area on its own "
+        "(independent, as version 1 drew them)",
         choices=DESIGNS,
         group="manifest",
     )
-    version: int = option(1, help="manifest version", group="manifest")
+    #: 2 since the balanced design (version 1: each area's episodes drawn on its own; rebuild it
+    #: with ``--design independent --version 1``).
+    version: int = option(2, help="manifest version", group="manifest")
     workers: int = option(
         default_factory=default_workers,
         help="processes decoding scenes (default: one per core, at most 4)",

@@ -110,7 +110,7 @@ def add_subcommands(sub: Any, make_parser: Callable[..., argparse.ArgumentParser
         "export a manifest as a Hugging Face dataset (configs areas / episodes, splits train / "
         "validation / test, a dataset card), optionally pushed",
         [
-            "agl-bench export synthetic-5x5-v2 --to ~/exports/synthetic",
+            "agl-bench export synthetic-5x5-v3 --to ~/exports/synthetic",
             "agl-bench export masa-5x5-v2 --to ~/exports/masa --no-patches",
             "agl-bench export ~/.agl-bench/manifests/mmgag-5x5-v1 --to out --push-to-hub me/mmgag",
         ],

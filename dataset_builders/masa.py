@@ -276,8 +276,9 @@ class MasaBuilder(SceneBuilder):
     )
     quality: int = option(95, help="JPEG quality", scene=True)
     #: 2 since the stable splits (version 1 drew the paper split by a permutation of the scenes
-    #: found, which moved when one was skipped or restored).
-    version: int = option(2, help="manifest version", group="manifest")
+    #: found, which moved when one was skipped or restored); 3 since the balanced design
+    #: (version 2 is ``--design independent --version 2``).
+    version: int = option(3, help="manifest version", group="manifest")
 
     name: ClassVar[str] = "masa"
     summary: ClassVar[str] = "Massachusetts Buildings GeoTIFF scenes (needs --source)"
@@ -297,7 +298,7 @@ class MasaBuilder(SceneBuilder):
         "agl-bench download masa --to ~/data/masa",
         "agl-bench build masa --source ~/data/masa",
         "agl-bench build masa --source ~/data/masa --split-policy official --workers 4",
-        "agl-bench build masa --source ~/data/archive --grid 10 --cell-px 150 --version 3",
+        "agl-bench build masa --source ~/data/archive --grid 10 --cell-px 150 --version 4",
     )
     derive = staticmethod(derive_scene)
 

@@ -6,11 +6,17 @@ released with agl-bench (MIT). Citation: cite agl-bench.
 
 Tracks (``docs/protocol.md``, "Tracks"):
 
-* ``paper`` (default): world v1; 300 / 50 / 50 areas for train / val / test on 5 x 5
-  (100 / 50 / 50 on 10 x 10); K = 5 episodes per area and C; on 5 x 5 the distance set is 4..8,
-  on 10 x 10 it is 12..16. Id ``synthetic-5x5-v2``.
-* ``search``: world v2, 8 x 8; 400 / 100 / 500 areas; K = 5 episodes per area, ordered pairs of
-  distinct cells uniform; the distance set is every C (1..14). Id ``synthetic-search-8x8-v2``.
+* ``paper`` (default): world v1; 300 / 48 / 48 areas for train / val / test on 5 x 5
+  (100 / 48 / 48 on 10 x 10); K = 5 episodes per area and C; on 5 x 5 the distance set is 4..8,
+  on 10 x 10 it is 12..16. Id ``synthetic-5x5-v3``.
+* ``search``: world v2, 8 x 8; 400 / 504 / 504 areas; K = 8 episodes per area, ordered pairs of
+  distinct cells; the distance set is every C (1..14). Id ``synthetic-search-8x8-v3``.
+
+Version 3 (the default) draws val and test from the balanced design
+(:func:`~agl_bench.episodes.draw_balanced_split`): on 5 x 5, 48 areas x K = 5 hold every pair at
+each C equally often; on 8 x 8, 504 areas x K = 8 = 4,032 slots hold every ordered pair of
+distinct cells exactly once. ``--version 2`` (or 1) rebuilds the earlier manifests, byte for byte:
+each area's episodes drawn on their own, 300 / 50 / 50 and 400 / 100 / 500 areas at K = 5.
 
 Cells of 64 px, protocol seed 0.
 """
@@ -52,6 +58,11 @@ from agl_bench.tracks import PAPER, TRACKS, Track, get_track
 from agl_bench.worlds.synthetic import generate_area
 
 SPLIT_ORDER = ("train", "val", "test")
+#: The first synthetic manifest version whose val and test episodes are balanced by default.
+BALANCED_SINCE = 3
+#: Episodes per area on the search track from version 3: 504 areas x 8 = 4,032 slots, every
+#: ordered pair of distinct cells of the 8 x 8 grid once.
+SEARCH_K_V3 = 8
 WORLDS = ("v1", "v2")
 
 
@@ -89,12 +100,14 @@ class SyntheticBuilder:
             paper track's grids; any >= 2 works).
         n_train: Training areas (paper: default 300 on 5 x 5; 100 on other grids, which serve
             the grid-generalisation evaluation of models trained on 5 x 5; search: 400).
-        n_val: Validation areas (paper 50, search 100).
-        n_test: Test areas (paper 50, search 500).
+        n_val: Validation areas (version 3: paper 48, search 504; versions 1-2: paper 50,
+            search 100).
+        n_test: Test areas (version 3: paper 48, search 504; versions 1-2: 50 and 500).
         cell_px: Cell size in pixels.
         world_seed: Seed of the world generator.
         protocol_seed: Seed of the episode streams (per (area, C) or per area and track).
-        k: Episodes per area and distance (paper) or per area (search).
+        k: Episodes per area and distance (paper) or per area (search); 0: the default (5;
+            version 3 search: 8).
         version: Manifest version.
         workers: Processes rendering areas (1 = in this process).
         track: ``paper`` or ``search``: which episodes, distance set and id.
@@ -103,7 +116,8 @@ class SyntheticBuilder:
         design: How the val and test episodes are drawn: ``independent`` (each area on its
             own, versions 1 and 2) or ``balanced`` (every pair equally often over the split:
             :func:`~agl_bench.episodes.draw_balanced_split`; exactly when the split's slots are
-            a multiple of the pairs, e.g. 48 paper areas, or 504 search areas at ``k = 8``).
+            a multiple of the pairs, e.g. 48 paper areas, or 504 search areas at ``k = 8``);
+            "": the version's (balanced from version 3).
     """
 
     grid: int = 0  # 0: the track's grid (5 for paper, 8 for search)
@@ -113,12 +127,12 @@ class SyntheticBuilder:
     cell_px: int = 64
     world_seed: int = 0
     protocol_seed: int = DEFAULT_PROTOCOL_SEED
-    k: int = DEFAULT_K
+    k: int = 0  # 0: the default for the track and version
     version: int = SYNTHETIC_VERSION
     workers: int = field(default_factory=lambda: min(4, os.cpu_count() or 1))
     track: str = PAPER.name
     world: str = ""  # "": the track's world
-    design: str = INDEPENDENT
+    design: str = ""  # "": the version's (balanced from version 3)
 
     name: ClassVar[str] = "synthetic"
     summary: ClassVar[str] = "procedural aerial world, built offline (the default)"
@@ -131,9 +145,9 @@ class SyntheticBuilder:
     examples: ClassVar[tuple[str, ...]] = (
         "agl-bench build synthetic",
         "agl-bench build synthetic --grid 10",
-        "agl-bench build synthetic --track search          # synthetic-search-8x8-v2",
-        "agl-bench build synthetic --areas 20,5,5 --out /tmp/manifests --version 2",
-        "agl-bench build synthetic --design balanced --areas 300,48,48 --version 3",
+        "agl-bench build synthetic --track search          # synthetic-search-8x8-v3",
+        "agl-bench build synthetic --areas 20,5,5 --out /tmp/manifests --version 4",
+        "agl-bench build synthetic --version 2             # the earlier synthetic-5x5-v2",
     )
 
     @classmethod
@@ -156,23 +170,24 @@ class SyntheticBuilder:
         )
         parser.add_argument(
             "--areas",
-            help="TRAIN,VAL,TEST area counts (paper: 300,50,50; 100,50,50 if not 5x5; search: "
-            "400,100,500)",
+            help="TRAIN,VAL,TEST area counts (paper: 300,48,48; 100,48,48 if not 5x5; search: "
+            "400,504,504; versions 1-2: 300,50,50 and 400,100,500)",
         )
         parser.add_argument("--cell-px", type=int, default=64, help="cell size in px (default 64)")
         parser.add_argument(
             "--design",
             choices=DESIGNS,
-            default=INDEPENDENT,
-            help="val/test episodes: each area on its own (independent, the default) or every "
-            "pair equally often over the split (balanced: exact with 48 paper areas, or 504 "
-            "search areas and --k 8)",
+            default="",
+            help="val/test episodes: every pair equally often over the split (balanced, the "
+            "default from version 3: exact with 48 paper areas, or 504 search areas at K 8) or "
+            "each area on its own (independent, versions 1 and 2)",
         )
         parser.add_argument(
             "--k",
             type=int,
-            default=DEFAULT_K,
-            help=f"episodes per area and C (search: per area; default {DEFAULT_K})",
+            default=None,
+            help=f"episodes per area and C (search: per area; default {DEFAULT_K}, search "
+            f"version 3: {SEARCH_K_V3})",
         )
         parser.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
         parser.add_argument(
@@ -198,8 +213,8 @@ class SyntheticBuilder:
             cell_px=args.cell_px,
             world_seed=args.seed,
             protocol_seed=args.protocol_seed,
-            design=args.design,
-            k=args.k,
+            design=args.design or "",
+            k=-1 if args.k == 0 else (args.k or 0),  # an explicit 0 is refused, not defaulted
             version=args.version,
             **({"workers": args.workers} if args.workers else {}),
             **counts,
@@ -211,8 +226,15 @@ class SyntheticBuilder:
             object.__setattr__(self, "world", track.world)
         if self.world not in WORLDS:
             raise unknown("world", self.world, WORLDS)
+        balanced_default = self.version >= BALANCED_SINCE
+        if not self.design:
+            object.__setattr__(self, "design", BALANCED if balanced_default else INDEPENDENT)
         if self.design not in DESIGNS:
             raise unknown("episode design", self.design, DESIGNS)
+        search = track.episodes == "uniform-pairs"
+        if not self.k:
+            k = SEARCH_K_V3 if search and balanced_default else DEFAULT_K
+            object.__setattr__(self, "k", k)
         from agl_bench.limits import CLI_BOUNDS
 
         low, high = CLI_BOUNDS["k"]
@@ -220,8 +242,11 @@ class SyntheticBuilder:
             raise AglError(f"--k must be {low}..{high} episodes per area, got k={self.k}")
         if not self.grid:
             object.__setattr__(self, "grid", track.grid.rows)
-        search = track.episodes == "uniform-pairs"
-        defaults = (400, 100, 500) if search else (300 if self.grid == 5 else 100, 50, 50)
+        n_train = 400 if search else (300 if self.grid == 5 else 100)
+        if balanced_default:  # every pair exactly equally often in val and test
+            defaults = (n_train, 504, 504) if search else (n_train, 48, 48)
+        else:
+            defaults = (n_train, 100, 500) if search else (n_train, 50, 50)
         for name, value in zip(("n_train", "n_val", "n_test"), defaults, strict=True):
             if getattr(self, name) == -1:
                 object.__setattr__(self, name, value)

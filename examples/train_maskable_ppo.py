@@ -13,11 +13,11 @@ The whole path of an RL user, with public APIs only:
 5. ``agl_bench.plot`` beside the Random agent and the exact references.
 
 By default it builds a small synthetic world (12 / 4 / 6 areas, 5 x 5) so that it runs in
-about a minute on two CPU cores; pass ``--manifest synthetic-5x5-v2 --steps 200000`` for a real
+about a minute on two CPU cores; pass ``--manifest synthetic-5x5-v3 --steps 200000`` for a real
 run. A few thousand steps do not make a good agent: the point is the path, not the score.
 
     python examples/train_maskable_ppo.py --out example-run
-    python examples/train_maskable_ppo.py --out ppo-run --manifest synthetic-5x5-v2 --steps 200000
+    python examples/train_maskable_ppo.py --out ppo-run --manifest synthetic-5x5-v3 --steps 200000
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 #: The small world's manifest version: one the released worlds do not use, so a fresh board can
-#: register it beside the packaged synthetic-5x5-v2.
+#: register it beside the packaged synthetic-5x5-v3.
 EXAMPLE_VERSION = 100
 
 

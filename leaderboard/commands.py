@@ -171,8 +171,8 @@ def add_subcommands(sub: Any, make_parser: MakeParser) -> None:
             "agl-bench submit results.json --reproduce # re-run it: the reproduced tier",
             "agl-bench submit results.json --evaluate  # private episodes: the evaluated tier",
             "agl-bench submit ppo.json --reproduce --checkpoint downloaded/ppo",
-            "agl-bench submit results.json --manifest ~/manifests/synthetic-5x5-v2",
-            "agl-bench submit --register-manifest synthetic-10x10-v2   # maintainers",
+            "agl-bench submit results.json --manifest ~/manifests/synthetic-5x5-v3",
+            "agl-bench submit --register-manifest synthetic-10x10-v3   # maintainers",
             "agl-bench submit results.json --dry-run --json   # one JSON object",
         ],
     )
@@ -252,7 +252,7 @@ def add_subcommands(sub: Any, make_parser: MakeParser) -> None:
         "packaged board)",
     )
     p.add_argument(
-        "--dataset", help="only this dataset or manifest id (e.g. masa, synthetic-5x5-v2)"
+        "--dataset", help="only this dataset or manifest id (e.g. masa, synthetic-5x5-v3)"
     )
     p.add_argument("--modality", help="only this goal modality: aerial, ground or text")
     p.add_argument(

@@ -7,6 +7,8 @@ dataset versions: the default synthetic manifests, built here in the data home. 
     python -m agl_bench.leaderboard.defaults --check    # exit 1 if it is out of date
 
 after the synthetic world or the reported rows change. The board keeps no verified entries.
+Earlier default versions the packaged board already knows (``synthetic-5x5-v2``) stay known, so
+results on them can still be submitted; they are listed beside the current ones.
 """
 
 from __future__ import annotations
@@ -24,7 +26,9 @@ from agl_bench.leaderboard.schema import LEADERBOARD_SCHEMA_VERSION
 from agl_bench.leaderboard.submit import manifest_record
 from agl_bench.manifest import Manifest
 
-DEFAULT_MANIFESTS = ("synthetic-5x5-v2", "synthetic-10x10-v2", "synthetic-search-8x8-v2")
+DEFAULT_MANIFESTS = ("synthetic-5x5-v3", "synthetic-10x10-v3", "synthetic-search-8x8-v3")
+#: Earlier default versions kept known (results on them stay submittable).
+EARLIER_MANIFESTS = ("synthetic-5x5-v2", "synthetic-10x10-v2", "synthetic-search-8x8-v2")
 TITLE = "agl-bench leaderboard"
 
 
@@ -48,7 +52,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from agl_bench.datasets import resolve_manifest
 
-    manifests = [resolve_manifest(spec) for spec in DEFAULT_MANIFESTS]
+    manifests = [resolve_manifest(spec) for spec in (*DEFAULT_MANIFESTS, *EARLIER_MANIFESTS)]
     data = serialise(default_board(manifests))
     if args.check:
         target = Path(args.out)

@@ -2,8 +2,8 @@
 
 Writes, into ``--out`` (default ``docs/results``):
 
-* ``belief_tables.md``: per track (the search track, synthetic-search-8x8-v2, B = 14; the paper
-  track, synthetic-5x5-v2, B = 10) a table of random, blind, GOMAA-Geo, ``belief`` and its three
+* ``belief_tables.md``: per track (the search track, synthetic-search-8x8-v3, B = 14; the paper
+  track, synthetic-5x5-v3, B = 10) a table of random, blind, GOMAA-Geo, ``belief`` and its three
   ablations, with SR per bin of C (search) or per C (paper), the overall SR and the normalized
   score ``(SR - blind) / (1 - blind)``, all with 95 % area-cluster bootstrap intervals; text goals
   against aerial ones (zero-shot: the likelihood is trained with aerial goals only); and the
@@ -36,8 +36,8 @@ AGENTS = [
     "belief-greedy",
 ]
 TRACKS = {
-    "search": ("synthetic-search-8x8-v2", 14),
-    "paper": ("synthetic-5x5-v2", 10),
+    "search": ("synthetic-search-8x8-v3", 14),
+    "paper": ("synthetic-5x5-v3", 10),
 }
 
 

@@ -1,7 +1,7 @@
 """Build the default synthetic worlds under several numpy kernel levels; compare their hashes.
 
-Each setting builds the three default manifests (``synthetic-5x5-v2``, ``synthetic-10x10-v2``,
-``synthetic-search-8x8-v2``) from scratch in its own process and temporary data home, with
+Each setting builds the three default manifests (``synthetic-5x5-v3``, ``synthetic-10x10-v3``,
+``synthetic-search-8x8-v3``) from scratch in its own process and temporary data home, with
 ``NPY_DISABLE_CPU_FEATURES`` set (numpy reads it once, at import), and every sha256 must equal
 the one the packaged leaderboard knows. A level numpy cannot disable here (the baseline of its
 build) is reported and skipped. About 5 minutes a setting on 2 cores.

@@ -3,8 +3,8 @@
 Trains the position probe (``agl_bench.worlds.probe``: logistic regression on colour statistics
 or on an encoder's cached vectors) on the train split's cells and scores the test split's::
 
-    python scripts/position_probe.py --manifest synthetic-5x5-v2
-    python scripts/position_probe.py --manifest synthetic-search-8x8-v2 --features encoder
+    python scripts/position_probe.py --manifest synthetic-5x5-v3
+    python scripts/position_probe.py --manifest synthetic-search-8x8-v3 --features encoder
 
 It prints top-1 against chance and the mean Manhattan error against the best constant guess.
 """

@@ -1,4 +1,4 @@
-"""Tables of every agent on the search track (synthetic-search-8x8-v2, world v2, B = 14).
+"""Tables of every agent on the search track (synthetic-search-8x8-v3, world v2, B = 14).
 
 Writes, into ``--out`` (default ``docs/results``):
 
@@ -29,7 +29,7 @@ from typing import Any
 MAIN = ["random", "blind", "ppo", "airloc", "dit", "gomaa", "oracle"]
 ABLATIONS = ["gomaa", "mask-gomaa", "gomaa-goalblind", "llm-geo", "gomaa-sparse", "gomaa-nohistory"]
 BASELINES = ["ppo", "airloc", "dit"]
-MANIFEST = "synthetic-search-8x8-v2"
+MANIFEST = "synthetic-search-8x8-v3"
 
 
 def run(agent: str, manifest: Any, trials: int, **kw: Any) -> dict[str, Any] | None:
@@ -172,7 +172,7 @@ def plot(path: Path, results: dict[str, Any], bins: list[str], refs: dict[str, A
     ax.set_xticks(x, [f"C {b}" for b in bins])
     ax.set_ylim(0, 1.02)
     ax.set_ylabel("success ratio (95 % CI)")
-    ax.set_title("search track: synthetic-search-8x8-v2 test, B = 14")
+    ax.set_title("search track: synthetic-search-8x8-v3 test, B = 14")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
@@ -203,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     refs = next(m["reference"] for m in main_r.values() if m is not None)
     bins = list(refs["bins"])
     md = [
-        "# The search track: every agent on synthetic-search-8x8-v2",
+        "# The search track: every agent on synthetic-search-8x8-v3",
         "",
         f"Manifest `{manifest.id}` (sha256 `{manifest.sha256[:12]}`, world v2), test split (500 "
         f"areas x 5 episodes, goals uniform over the area), B = 14, {args.trials} trials for "

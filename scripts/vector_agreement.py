@@ -10,7 +10,7 @@ the float16 vectors with the first setting's, row by row and element by element,
 
 Usage::
 
-    python scripts/vector_agreement.py --manifest synthetic-5x5-v2 --split test
+    python scripts/vector_agreement.py --manifest synthetic-5x5-v3 --split test
     python scripts/vector_agreement.py --agents gomaa,belief --out agreement.json
 """
 
@@ -92,7 +92,7 @@ def _compare(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--manifest", default="synthetic-5x5-v2")
+    parser.add_argument("--manifest", default="synthetic-5x5-v3")
     parser.add_argument("--split", default="test")
     parser.add_argument("--agents", default="", help="comma-separated agents to run on each")
     parser.add_argument("--out", help="write the comparison here (JSON)")

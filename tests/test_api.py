@@ -24,10 +24,10 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture()
 def default_home(_data_home: Path, manifest_path: Path) -> Path:
-    """A data home whose default manifest (synthetic-5x5-v2) is the small test manifest."""
+    """A data home whose default manifest (synthetic-5x5-v3) is the small test manifest."""
     manifests = _data_home / "manifests"
     manifests.mkdir(parents=True, exist_ok=True)
-    (manifests / "synthetic-5x5-v2").symlink_to(manifest_path, target_is_directory=True)
+    (manifests / "synthetic-5x5-v3").symlink_to(manifest_path, target_is_directory=True)
     return _data_home
 
 
@@ -45,7 +45,7 @@ def test_the_readme_env_snippet_runs_as_written(default_home: Path) -> None:
     namespace: dict[str, object] = {}
     exec(compile(code, "README.md", "exec"), namespace)
     env = namespace["env"]
-    assert env.unwrapped.manifest.id == "synthetic-5x5-v2"  # type: ignore[attr-defined]
+    assert env.unwrapped.manifest.id == "synthetic-5x5-v3"  # type: ignore[attr-defined]
     assert env.unwrapped.budget == 10  # type: ignore[attr-defined]
 
 
@@ -79,7 +79,7 @@ def test_the_readme_training_snippet_runs(
 def test_the_env_takes_ids_home_paths_and_no_manifest(
     default_home: Path, manifest_path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    by_id = gym.make(agl_bench.ENV_ID, manifest="synthetic-5x5-v2").unwrapped
+    by_id = gym.make(agl_bench.ENV_ID, manifest="synthetic-5x5-v3").unwrapped
     default = gym.make(agl_bench.ENV_ID).unwrapped
     monkeypatch.setenv("HOME", str(tmp_path))
     (tmp_path / "m").symlink_to(manifest_path, target_is_directory=True)
@@ -105,7 +105,7 @@ def test_action_masks_is_the_info_mask(manifest_path: Path) -> None:
 
 
 def test_verify_takes_an_id(default_home: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["verify", "synthetic-5x5-v2"]) == 0
+    assert main(["verify", "synthetic-5x5-v3"]) == 0
     assert capsys.readouterr().out.startswith("OK: ")
     assert main(["verify", "synthetic-9x9-v1"]) == 1
     assert "no manifest at 'synthetic-9x9-v1'" in capsys.readouterr().err
@@ -174,7 +174,7 @@ def test_reference_matches_the_exact_values() -> None:
 
 
 def test_submit_to_a_fresh_board(tmp_path: Path) -> None:
-    path, _ = SyntheticBuilder(grid=5, n_train=1, n_val=1, n_test=2, cell_px=16, version=3).build(
+    path, _ = SyntheticBuilder(grid=5, n_train=1, n_val=1, n_test=2, cell_px=16, version=9).build(
         tmp_path / "m", progress=False
     )
     board = tmp_path / "board.json"

@@ -92,7 +92,7 @@ def test_the_design_keeps_the_ids_and_counts_of_independent_draws() -> None:
 
 def test_a_balanced_synthetic_build(tmp_path: Path) -> None:
     builder = SyntheticBuilder(
-        grid=5, n_train=1, n_val=1, n_test=48, cell_px=16, version=3, design="balanced"
+        grid=5, n_train=1, n_val=1, n_test=48, cell_px=16, version=9, design="balanced"
     )
     path, _ = builder.build(tmp_path, progress=False)
     m = load_manifest(path)
@@ -107,7 +107,8 @@ def test_a_balanced_synthetic_build(tmp_path: Path) -> None:
     assert private != m.episodes("test")
     counts = pair_counts(private, m.grid)
     assert all(low == high for c, (_, low, high) in counts.items() if c is not None)
-    plain = SyntheticBuilder(grid=5, n_train=1, n_val=1, n_test=2, cell_px=16)
+    plain = SyntheticBuilder(grid=5, n_train=1, n_val=1, n_test=2, cell_px=16, version=2)
     assert "design" not in plain.params()  # versions 1 and 2 keep their parameters and hash
+    assert SyntheticBuilder(grid=5, n_train=1, n_val=1, n_test=2).design == "balanced"  # v3
     with pytest.raises(AglError, match="episode design"):
         SyntheticBuilder(design="stratified")

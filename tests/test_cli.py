@@ -24,8 +24,8 @@ def test_end_to_end_on_the_default_dataset(
     capsys: pytest.CaptureFixture[str], tmp_path: Path, _data_home: Path
 ) -> None:
     code, out, _ = run(capsys, "build", "--areas", "3,2,3", "--cell-px", "24", "--quiet")
-    assert code == 0 and "synthetic-5x5-v2: built" in out
-    assert (_data_home / "manifests" / "synthetic-5x5-v2" / "manifest.json").exists()
+    assert code == 0 and "synthetic-5x5-v3: built" in out
+    assert (_data_home / "manifests" / "synthetic-5x5-v3" / "manifest.json").exists()
 
     results = tmp_path / "random.json"
     code, out, _ = run(capsys, "run", "--agent", "random", "--out", str(results), "--quiet")
@@ -197,17 +197,18 @@ def test_a_stale_default_manifest_is_flagged(
     from agl_bench import datasets
 
     assert run(capsys, "build", "--areas", "2,1,1", "--cell-px", "16", "--quiet")[0] == 0
-    monkeypatch.setattr(datasets, "reference_hashes", lambda: {"synthetic-5x5-v2": "0" * 64})
+    monkeypatch.setattr(datasets, "reference_hashes", lambda: {"synthetic-5x5-v3": "0" * 64})
     datasets._warned.clear()
     code, _, err = run(capsys, "run", "--agent", "oracle", "--quiet", "--out", os.devnull)
-    assert code == 0 and "is not the synthetic-5x5-v2 this release builds" in err
+    assert code == 0 and "is not the synthetic-5x5-v3 this release builds" in err
 
 
 def test_the_shipped_reference_hashes_name_the_default_manifests() -> None:
     from agl_bench.datasets import reference_hashes
 
     hashes = reference_hashes()
-    assert set(hashes) >= {"synthetic-5x5-v2", "synthetic-10x10-v2"}
+    assert set(hashes) >= {"synthetic-5x5-v3", "synthetic-10x10-v3", "synthetic-search-8x8-v3"}
+    assert set(hashes) >= {"synthetic-5x5-v2", "synthetic-search-8x8-v2"}  # still submittable
     assert all(len(h) == 64 for h in hashes.values())
 
 
@@ -225,10 +226,10 @@ def test_default_ids_build_on_first_use_and_other_ids_do_not(
     from agl_bench.errors import ManifestError
 
     assert run(capsys, "build", "--areas", "1,1,1", "--cell-px", "16", "--quiet")[0] == 0
-    assert resolve_manifest("synthetic-5x5-v2", quiet=True).id == "synthetic-5x5-v2"
-    for other in ("synthetic-foo-v1", "synthetic-5x6-v1", "synthetic-5x5-v3"):
+    assert resolve_manifest("synthetic-5x5-v3", quiet=True).id == "synthetic-5x5-v3"
+    for other in ("synthetic-foo-v1", "synthetic-5x6-v1", "synthetic-5x5-v4"):
         with pytest.raises(ManifestError, match="no manifest at"):
             resolve_manifest(other, quiet=True)
-    # The first release's default id names its successor.
-    with pytest.raises(ManifestError, match=r"synthetic-5x5-v2 .*same bytes on every CPU"):
+    # The first release's default id names its successors.
+    with pytest.raises(ManifestError, match=r"synthetic-5x5-v3 .*same bytes on every CPU"):
         resolve_manifest("synthetic-5x5-v1", quiet=True)

@@ -39,7 +39,8 @@ def test_manifest_json_has_the_protocol_keys(manifest_path: Path) -> None:
     doc = json.loads((manifest_path / "manifest.json").read_text())
     for key in ("schema_version", "dataset", "version", "grid", "splits", "sha256"):
         assert key in doc
-    assert doc["dataset"] == "synthetic" and doc["version"] == 2
+    assert doc["dataset"] == "synthetic" and doc["version"] == 3
+    assert doc["protocol"]["design"] == "balanced"
     assert doc["grid"] == {"rows": 5, "cols": 5}
     assert doc["protocol"]["distances"] == [4, 5, 6, 7, 8]
     assert set(doc["splits"]) == {"train", "val", "test"}
@@ -56,12 +57,12 @@ def test_rebuilding_the_same_version_is_a_no_op(tmp_path: Path) -> None:
 def test_a_version_is_immutable(tmp_path: Path) -> None:
     path, _ = SyntheticBuilder(**TINY).build(tmp_path, progress=False)
     before = _tree(path)
-    with pytest.raises(ManifestExistsError, match="--version 3"):
+    with pytest.raises(ManifestExistsError, match="--version 4"):
         SyntheticBuilder(**TINY, world_seed=7).build(tmp_path, progress=False)
     assert _tree(path) == before
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]
-    bumped, created = SyntheticBuilder(**TINY, world_seed=7, version=3).build(tmp_path, False)
-    assert created and bumped.name == "synthetic-5x5-v3"
+    bumped, created = SyntheticBuilder(**TINY, world_seed=7, version=4).build(tmp_path, False)
+    assert created and bumped.name == "synthetic-5x5-v4"
 
 
 def test_an_interrupted_build_leaves_nothing(
@@ -165,10 +166,19 @@ def test_episode_streams_depend_on_area_and_distance_only() -> None:
 
 
 def test_adding_areas_does_not_change_the_others(tmp_path: Path) -> None:
-    small, _ = SyntheticBuilder(**{**TINY, "n_test": 2}).build(tmp_path / "s", progress=False)
-    large, _ = SyntheticBuilder(**{**TINY, "n_test": 3}).build(tmp_path / "l", progress=False)
+    """Independent draws (versions 1-2): an area's episodes depend on its id alone. A balanced
+    design spreads every pair over the whole split, so there another area count is another
+    design (the areas themselves stay: the world numbers them train first)."""
+    old = {**TINY, "version": 2}
+    small, _ = SyntheticBuilder(**{**old, "n_test": 2}).build(tmp_path / "s", progress=False)
+    large, _ = SyntheticBuilder(**{**old, "n_test": 3}).build(tmp_path / "l", progress=False)
     a, b = load_manifest(small).episodes("test"), load_manifest(large).episodes("test")
     assert a == b[: len(a)]
+    small, _ = SyntheticBuilder(**{**TINY, "n_test": 2}).build(tmp_path / "bs", progress=False)
+    large, _ = SyntheticBuilder(**{**TINY, "n_test": 3}).build(tmp_path / "bl", progress=False)
+    ms, ml = load_manifest(small), load_manifest(large)
+    assert list(ms.areas("test")) == list(ml.areas("test"))[:2]
+    assert ms.episodes("test") != ml.episodes("test")[: len(ms.episodes("test"))]
 
 
 def test_splits_are_by_scene(manifest_path: Path) -> None:

@@ -204,15 +204,20 @@ def test_the_checker_catches_a_step_counter_bug_like_the_old_dit(manifest: Manif
         def act_batch(self, batch: BatchView) -> np.ndarray:
             t = int(np.asarray(batch.steps)[0])
             mask = np.asarray(batch.action_mask)
-            prefer = np.array([DOWN, RIGHT, UP, LEFT])[t % 4]
+            prefer = np.array([DOWN, RIGHT, UP, LEFT])[(t // 2) % 4]
             return np.where(mask[:, prefer], prefer, mask.argmax(axis=1))
 
         def act(self, observation: dict[str, Any], info: dict[str, Any]) -> int:
             t = int(observation["step"])
-            prefer = (DOWN, RIGHT, UP, LEFT)[t % 4]
+            prefer = (DOWN, RIGHT, UP, LEFT)[(t // 2) % 4]
             mask = np.asarray(info["action_mask"])
             return prefer if mask[prefer] else int(mask.argmax())
 
+    # Its walk (two steps each way round a 3 x 3 square) solves some C = 4 episodes, so its
+    # first episode can end while others go on: the bug then shows. (A walk that solves
+    # nothing never lets the first episode end, and then reading its step is harmless.)
+    solved = evaluate(FirstStep(), manifest, budget=10, mode="gym").records
+    assert any(r["success"] for r in solved)
     report = check_agent(FirstStep(), manifest, budget=10, episodes=80, gym_episodes=40)
     status = {r.name: r.status for r in report.results}
     assert status["order"] == "fail" or status["batched-equals-gym"] == "fail"

@@ -54,7 +54,7 @@ def test_two_files_give_one_comparison_table(files: dict[str, Path], capsys) -> 
     blind = _lines(out, "blind (exact)")[0].split()
     assert blind[2:8] == ["0.4833", "0.6000", "0.9000", "1.0000", "1.0000", "0.7967"]
     assert "[privileged]: the agent reads state" in out and "95% CI:" in out
-    assert "synthetic-5x5-v2" in out and "B=10, aerial goals, C=4-8" in out
+    assert "synthetic-5x5-v3" in out and "B=10, aerial goals, C=4-8" in out
     assert "provenance" not in out  # the single-file view is not repeated per file
 
 

@@ -6,6 +6,7 @@ import itertools
 import json
 from fractions import Fraction
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -115,8 +116,10 @@ def test_search_episodes_are_deterministic_and_independent_of_other_areas() -> N
 
 
 def test_builds_share_the_episodes_of_shared_areas(tmp_path: Path) -> None:
-    a, _ = SyntheticBuilder(track="search", **SEARCH_SMALL).build(tmp_path / "a", progress=False)
-    more = {**SEARCH_SMALL, "n_test": 6}
+    """Independent draws (version 2); a balanced split is one design over all its areas."""
+    old = {**SEARCH_SMALL, "version": 2}
+    a, _ = SyntheticBuilder(track="search", **old).build(tmp_path / "a", progress=False)
+    more = {**old, "n_test": 6}
     b, _ = SyntheticBuilder(track="search", **more).build(tmp_path / "b", progress=False)
     small, big = load_manifest(a).episodes("test"), load_manifest(b).episodes("test")
     assert big[: len(small)] == small and len(big) == 30
@@ -266,7 +269,9 @@ def test_a_paper_manifest_is_written_exactly_as_before_tracks(tmp_path: Path) ->
     """The default (paper) build path writes what it wrote before tracks existed: no track
     field, the same builder parameters, the same episode and area files (their sha256 were
     taken before the change; images are compared by the shipped-table test's full hash)."""
-    builder = SyntheticBuilder(grid=5, n_train=2, n_val=1, n_test=2, cell_px=16, workers=1)
+    builder = SyntheticBuilder(
+        grid=5, n_train=2, n_val=1, n_test=2, cell_px=16, workers=1, version=2
+    )
     path, _ = builder.build(tmp_path, progress=False)
     doc = json.loads((path / "manifest.json").read_text())
     assert doc["id"] == "synthetic-5x5-v2" == path.name
@@ -292,28 +297,48 @@ def test_a_paper_manifest_is_written_exactly_as_before_tracks(tmp_path: Path) ->
         "c1f0accc5263d8b6433ac8118f65826c798d1f35976130360fa117c3531966b1"
     )
     assert load_manifest(path).track is PAPER
-    defaults = SyntheticBuilder()
-    assert (defaults.grid, defaults.n_train, defaults.n_val, defaults.n_test) == (5, 300, 50, 50)
-    assert (defaults.world, defaults.cell_px) == ("v1", 64)
+    defaults = SyntheticBuilder()  # version 3: balanced val / test, 48 areas each
+    assert (defaults.grid, defaults.n_train, defaults.n_val, defaults.n_test) == (5, 300, 48, 48)
+    assert (defaults.world, defaults.cell_px, defaults.k, defaults.design) == (
+        "v1",
+        64,
+        5,
+        "balanced",
+    )
     assert "track" not in defaults.params() and "world" not in defaults.params()
+    assert defaults.params()["design"] == "balanced"
+    v2 = SyntheticBuilder(version=2)
+    assert (v2.n_train, v2.n_val, v2.n_test, v2.design) == (300, 50, 50, "independent")
     assert SyntheticBuilder(grid=10).n_train == 100
 
 
 def test_a_search_manifest_records_its_track(search_manifest: Manifest) -> None:
     m = search_manifest
-    assert m.id == "synthetic-search-8x8-v2" == manifest_id("synthetic", Grid(8, 8), 2, "search")
+    assert m.id == "synthetic-search-8x8-v3" == manifest_id("synthetic", Grid(8, 8), 3, "search")
     assert m.track is SEARCH and m.doc["protocol"]["track"] == {"name": "search", "version": 1}
     assert m.distances == SEARCH.distances and m.grid == Grid(8, 8)
     params = m.doc["builder"]["params"]
     assert (params["track"], params["world"]) == ("search", "v2")
-    assert m.splits["test"].n_episodes == 4 * 5 and m.splits["val"].n_episodes == 2 * 5
+    assert m.splits["test"].n_episodes == 4 * 8 and m.splits["val"].n_episodes == 2 * 8
     for e in m.episodes("test"):
         assert e.start != e.goal and e.distance == Grid.manhattan(e.start, e.goal)
-    expected = [e for a in m.areas("test") for e in draw_search_episodes(m.grid, a, "test", 5, 0)]
+    from agl_bench.episodes import draw_balanced_split
+
+    ids = list(m.areas("test"))
+    expected = draw_balanced_split(SEARCH, m.grid, ids, "test", SEARCH.distances, 8, 0)
     assert m.episodes("test") == expected
+    assert len({(e.start, e.goal) for e in expected}) == len(expected)  # 32 of 4,032 pairs
     defaults = SyntheticBuilder(track="search")
-    assert (defaults.grid, defaults.n_train, defaults.n_val, defaults.n_test) == (8, 400, 100, 500)
-    assert defaults.world == "v2"
+    assert (defaults.grid, defaults.n_train, defaults.n_val, defaults.n_test) == (8, 400, 504, 504)
+    assert (defaults.world, defaults.k, defaults.design, defaults.version) == (
+        "v2",
+        8,
+        "balanced",
+        3,
+    )
+    v2 = SyntheticBuilder(track="search", version=2)  # the earlier default, as it was built
+    assert (v2.n_train, v2.n_val, v2.n_test, v2.k, v2.design) == (400, 100, 500, 5, "independent")
+    assert "design" not in v2.params() and v2.params()["k"] == 5
 
 
 def test_the_world_flag(tmp_path: Path) -> None:
@@ -337,15 +362,25 @@ def test_the_default_search_id_builds_on_first_use(
 ) -> None:
     from agl_bench import datasets
 
-    def tiny(grid: Grid, track: object = PAPER) -> SyntheticBuilder:
+    def tiny(grid: Grid, track: object = PAPER, version: int = 3) -> SyntheticBuilder:
         name = getattr(track, "name", "paper")
         return SyntheticBuilder(
-            grid=grid.rows, track=name, n_train=1, n_val=1, n_test=2, cell_px=16, workers=1
+            grid=grid.rows,
+            track=name,
+            n_train=1,
+            n_val=1,
+            n_test=2,
+            cell_px=16,
+            workers=1,
+            version=version,
         )
 
     monkeypatch.setattr(datasets, "default_builder", tiny)
-    m = datasets.resolve_manifest("synthetic-search-8x8-v2", quiet=True)
-    assert m.id == "synthetic-search-8x8-v2" and m.track is SEARCH
+    m = datasets.resolve_manifest("synthetic-search-8x8-v3", quiet=True)
+    assert m.id == "synthetic-search-8x8-v3" and m.track is SEARCH
+    assert m.doc["protocol"]["design"] == "balanced"
+    old = datasets.resolve_manifest("synthetic-search-8x8-v2", quiet=True)  # still built by id
+    assert old.id == "synthetic-search-8x8-v2" and "design" not in old.doc["builder"]["params"]
     assert datasets.resolve_manifest(None, quiet=True, track=SEARCH).path == m.path
     code = main(
         [
@@ -374,7 +409,7 @@ def test_run_on_a_search_manifest_pools_and_rescores(search_manifest: Manifest) 
     assert doc["protocol"]["budget"] == 14
     m = doc["metrics"]
     records = doc["episodes"]
-    assert m["aggregation"] == "pooled" and m["n"] == len(records) == 2 * 20
+    assert m["aggregation"] == "pooled" and m["n"] == len(records) == 2 * 32
     assert m["sr"] == round(sum(r["success"] for r in records) / len(records), 6)
     assert m["sr_ci_low"] <= m["sr"] <= m["sr_ci_high"]
     order = ["1-3", "4-6", "7-9", "10-14"]
@@ -384,7 +419,7 @@ def test_run_on_a_search_manifest_pools_and_rescores(search_manifest: Manifest) 
     ref = doc["reference"]
     assert ref["blind_sr_pooled"] == round(14 / 63, 6) and ref["blind_exact"] is True
     assert "blind_sr_mean" not in ref and ref["random_walk_sr_pooled"] == 0.130413
-    # Normalized against the larger of the exact and the evaluated-episode blind optimum; on 20
+    # Normalized against the larger of the exact and the evaluated-episode blind optimum; on 32
     # episodes a blind path per start can cover every goal, and then it is undefined.
     against = ref["normalized_against"]["pooled"]
     assert against == max(ref["blind_sr_pooled"], ref["blind_sr_evaluated_pooled"])
@@ -422,15 +457,23 @@ def test_paper_metrics_are_unchanged_by_the_track_argument(manifest: Manifest) -
 
 
 def test_the_default_test_split_gives_tight_pooled_intervals() -> None:
-    """500 areas x 5 episodes, SR 0.5 with an area effect (area SR ~ Beta, sd 0.15): the 95 %
-    interval of the pooled SR is at most +-0.03 (measured 0.023)."""
+    """The version 3 test split, 504 areas x 8 balanced episodes, SR 0.5 with an area effect
+    (area SR ~ Beta, sd 0.15): the 95 % interval of the pooled SR is at most +-0.03 (measured
+    0.0195; version 2's 500 x 5 gave 0.023)."""
+    from agl_bench.episodes import draw_balanced_split
+
     rng = np.random.default_rng(0)
     a = 0.5 * (0.25 / 0.15**2 - 1)
     grid = Grid(8, 8)
+    ids = [f"syn8-{i:04d}" for i in range(504)]
+    by_area: dict[str, list[Any]] = {}
+    for e in draw_balanced_split(SEARCH, grid, ids, "test", SEARCH.distances, k=8):
+        by_area.setdefault(e.area_id, []).append(e)
+    assert sum(len(v) for v in by_area.values()) == 4032
     records = []
-    for i in range(500):
+    for i in ids:
         p = rng.beta(a, a)
-        for e in draw_search_episodes(grid, f"syn8-{i:04d}", "test"):
+        for e in by_area[i]:
             ok = bool(rng.random() < p)
             records.append(
                 {

@@ -96,7 +96,7 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
             "",
             "matrix.toml:",
             '  agents = ["random", "blind"]',
-            '  manifests = ["synthetic-5x5-v2"]    # default: each track\'s synthetic world',
+            '  manifests = ["synthetic-5x5-v3"]    # default: each track\'s synthetic world',
             '  tracks = ["paper"]                  # default: the manifests\' tracks',
             '  budgets = ["default", 12]           # "default": the track\'s budget',
             "  seeds = [0, 1]",

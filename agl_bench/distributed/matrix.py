@@ -4,7 +4,7 @@ A *matrix file* (TOML or JSON) names the axes; every combination is a cell::
 
     # matrix.toml
     agents = ["random", "blind", "gomaa"]
-    manifests = ["synthetic-5x5-v2"]     # ids or folders (default: each track's synthetic world)
+    manifests = ["synthetic-5x5-v3"]     # ids or folders (default: each track's synthetic world)
     tracks = ["paper"]                   # default: the manifests' tracks, or ["paper"]
     budgets = ["default", 12]            # "default": the track's budget for the grid
     seeds = [0, 1]                       # seed of trial 0 (default [0])

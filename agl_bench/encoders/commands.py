@@ -171,8 +171,8 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
         "embed",
         "encode a manifest's cells and goals into the on-disk embedding cache",
         [
-            "agl-bench embed --manifest synthetic-5x5-v2",
-            "agl-bench embed --manifest synthetic-5x5-v2 --split test --modality text",
+            "agl-bench embed --manifest synthetic-5x5-v3",
+            "agl-bench embed --manifest synthetic-5x5-v3 --split test --modality text",
             "agl-bench embed --manifest M --encoder 'openclip:ViT-B-16@openai'",
             "agl-bench embed --manifest M --encoder sat.encoder.json --device cuda --half",
             "agl-bench embed --manifest M --backend ray          # a Ray Data actor pool",
@@ -208,11 +208,11 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
         "train-encoder",
         "train an encoder tower with InfoNCE (the default encoder, or a CLIP satellite tower)",
         [
-            "agl-bench train-encoder default --manifest synthetic-5x5-v2 --out default.safetensors",
+            "agl-bench train-encoder default --manifest synthetic-5x5-v3 --out default.safetensors",
             "agl-bench train-encoder satellite --model ViT-B-16 --pretrained openai "
             "--manifest mmgag-5x5-v1 --split train --out sat.safetensors",
             "agl-bench train-encoder satellite --model ViT-B-32 --pretrained ckpt.pt "
-            "--manifest synthetic-5x5-v2 --target text --out sat.safetensors",
+            "--manifest synthetic-5x5-v3 --target text --out sat.safetensors",
         ],
     )
     kinds = p.add_subparsers(dest="kind", metavar="KIND")

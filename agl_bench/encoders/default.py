@@ -15,7 +15,7 @@ the synthetic train split, and shipped as ``weights/synthetic-default.safetensor
 Reproduce them with::
 
     agl-bench build synthetic
-    agl-bench train-encoder default --manifest synthetic-5x5-v2 \\
+    agl-bench train-encoder default --manifest synthetic-5x5-v3 \\
         --out agl_bench/encoders/weights/synthetic-default.safetensors
 """
 

@@ -138,7 +138,7 @@ def test_a_full_disk_during_build_says_the_data_stayed_safe(
         return real(self, relpath, data)
 
     monkeypatch.setattr(ManifestWriter, "add_file", full)
-    assert main([*argv, "--version", "3"]) == 1
+    assert main([*argv, "--version", "4"]) == 1
     one_error_line(capsys, "no space left", "stayed safe")
     after = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
     assert after == before  # the old version untouched, nothing half-written left

@@ -74,7 +74,7 @@ def test_synthetic_export_has_standard_splits_patches_and_a_card(
     assert row["meta"]["cells"][3]["dominant"] == area.meta["cells"][3]["dominant"]
     # DatasetInfo: version from the manifest, licence and citation from the builder
     info = areas["test"].info
-    assert str(info.version) == "2.0.0" and info.config_name == "areas"
+    assert str(info.version) == "3.0.0" and info.config_name == "areas"
     assert info.license.startswith("mit: ") and "sarkar2024gomaa" in info.citation
     assert m.sha256 in info.description
     assert json.loads((out / "agl_manifest.json").read_text())["sha256"] == m.sha256
@@ -100,7 +100,7 @@ def test_synthetic_export_has_standard_splits_patches_and_a_card(
     assert [f["split"] for f in configs["areas"]["data_files"]] == ["train", "validation", "test"]
     assert {i["config_name"] for i in card.data.dataset_info} == {"areas", "episodes"}
     text = card.text
-    assert m.sha256 in text and "| version | 2 (the manifest's" in text
+    assert m.sha256 in text and "| version | 3 (the manifest's" in text
     assert "## Licence" in text and "MIT: the generated images" in text
     assert "@inproceedings{sarkar2024gomaa" in text
     params = json.loads(text.split("## Builder parameters\n\n```json\n")[1].split("```")[0])
@@ -109,14 +109,14 @@ def test_synthetic_export_has_standard_splits_patches_and_a_card(
 
 
 def test_the_version_comes_from_the_manifest(tmp_path: Path) -> None:
-    builder = SyntheticBuilder(grid=5, n_train=0, n_val=0, n_test=1, cell_px=16, version=3)
+    builder = SyntheticBuilder(grid=5, n_train=0, n_val=0, n_test=1, cell_px=16, version=9)
     path, _ = builder.build(tmp_path / "m", progress=False)
     tables = export_manifest(path, tmp_path / "hf", progress=False, patches=False)
     assert set(tables["areas"]) == {"test"}
     test = tables["areas"]["test"]
-    assert str(test.info.version) == "3.0.0" and test[0]["patches"] is None
+    assert str(test.info.version) == "9.0.0" and test[0]["patches"] is None
     assert (
-        "| version | 3 (the manifest's; `datasets` version 3.0.0) |"
+        "| version | 9 (the manifest's; `datasets` version 9.0.0) |"
         in (tmp_path / "hf" / "README.md").read_text()
     )
 

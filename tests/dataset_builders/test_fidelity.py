@@ -207,7 +207,7 @@ def test_scene_without_crs_has_no_footprints_and_a_warning(tmp_path: Path) -> No
     doc = load_manifest(masa(tmp_path / "src", tmp_path / "out", split_policy="official")).doc
     (warning,) = doc["builder"]["warnings"]
     assert warning["scene"] == "30000003_15" and "has no CRS" in warning["warning"]
-    meta = records(tmp_path / "out/masa-5x5-v2")["30000003_15"]["meta"]
+    meta = records(tmp_path / "out/masa-5x5-v3")["30000003_15"]["meta"]
     assert meta["crs"] is None and meta["footprint_lonlat"] is None
     assert all(c["footprint"] is None and c["footprint_lonlat"] is None for c in meta["cells"])
 
@@ -216,13 +216,13 @@ def test_scene_without_crs_has_no_footprints_and_a_warning(tmp_path: Path) -> No
 def test_next_build_removes_a_killed_builds_partial(
     masa_data: dict[str, Path], tmp_path: Path
 ) -> None:
-    writer = ManifestWriter(tmp_path, "masa", 2, Grid.square(5), [4], 5, 0, ["aerial"], {})
+    writer = ManifestWriter(tmp_path, "masa", 3, Grid.square(5), [4], 5, 0, ["aerial"], {})
     writer.__enter__()  # a build killed with SIGKILL: its folder stays, __exit__ never runs
     writer.add_file("images/train/x.jpg", b"\xff" * 4096)
-    assert list(tmp_path.glob(".masa-5x5-v2.*.partial"))
+    assert list(tmp_path.glob(".masa-5x5-v3.*.partial"))
     path = masa(masa_data["official"], tmp_path)
     no_partial(tmp_path)
-    assert verify_manifest(path).ok and not (tmp_path / ".masa-5x5-v2.lock").exists()
+    assert verify_manifest(path).ok and not (tmp_path / ".masa-5x5-v3.lock").exists()
 
 
 # -- xBD -------------------------------------------------------------------------------------------

@@ -46,7 +46,7 @@ def official_manifest(masa_data: dict[str, Path], tmp_path_factory: pytest.TempP
 
 def test_official_layout_builds_a_valid_manifest(official_manifest: Path) -> None:
     m = load_manifest(official_manifest)
-    assert m.id == "masa-5x5-v2" and m.dataset == "masa"
+    assert m.id == "masa-5x5-v3" and m.dataset == "masa"
     assert verify_manifest(official_manifest).ok
     counts = {s: i.n_areas for s, i in m.splits.items()}
     assert counts == {"train": 5, "val": 1, "test": 1}  # 70/15/15 of 7 scenes
@@ -186,7 +186,7 @@ def test_grid_larger_than_the_image_fails_without_a_manifest(
 ) -> None:
     with pytest.raises(AglError, match=r"no scene could be built.*too small for a 10x10 grid"):
         build(masa_data["official"], tmp_path, grid=10)
-    assert not (tmp_path / "masa-10x10-v2").exists()
+    assert not (tmp_path / "masa-10x10-v3").exists()
     no_partial(tmp_path)
 
 
@@ -210,7 +210,7 @@ def test_strict_fails_and_leaves_nothing(masa_copy: Path, tmp_path: Path) -> Non
     (masa_copy / "train/sat/10000012_15.tiff").write_text("this is not an image\n")
     with pytest.raises(AglError, match="--strict"):
         build(masa_copy, tmp_path, strict=True)
-    assert not (tmp_path / "masa-5x5-v2").exists()
+    assert not (tmp_path / "masa-5x5-v3").exists()
     no_partial(tmp_path)
 
 
@@ -237,9 +237,9 @@ def test_resume_ends_at_the_same_hash(
     monkeypatch.setattr(base_module, "run_job", interrupted)
     with pytest.raises(KeyboardInterrupt):
         build(masa_data["official"], tmp_path, workers=1)
-    assert not (tmp_path / "masa-5x5-v2").exists()
+    assert not (tmp_path / "masa-5x5-v3").exists()
     no_partial(tmp_path)
-    cached = list((tmp_path / ".build-cache" / "masa-5x5-v2").glob("*.json"))
+    cached = list((tmp_path / ".build-cache" / "masa-5x5-v3").glob("*.json"))
     assert len(cached) == 3
 
     derived: list[str] = []
@@ -253,7 +253,7 @@ def test_resume_ends_at_the_same_hash(
     path = build(masa_data["official"], tmp_path, workers=1)
     assert len(derived) == 4  # the three finished scenes came from the cache
     assert load_manifest(path).sha256 == load_manifest(official_manifest).sha256
-    assert not (tmp_path / ".build-cache" / "masa-5x5-v2").exists()
+    assert not (tmp_path / ".build-cache" / "masa-5x5-v3").exists()
 
 
 def test_layout_errors(tmp_path: Path) -> None:
@@ -278,7 +278,7 @@ def test_paper_size_scene_is_one_area_of_300px_cells(tmp_path: Path) -> None:
 def test_cli_build(masa_data: dict[str, Path], tmp_path: Path, capsys) -> None:
     argv = ["build", "masa", "--source", str(masa_data["official"]), "--cell-px", str(CELL)]
     assert main([*argv, "--out", str(tmp_path), "--quiet"]) == 0
-    assert "masa-5x5-v2: built" in capsys.readouterr().out
+    assert "masa-5x5-v3: built" in capsys.readouterr().out
     assert main(["build", "masa", "--source", str(tmp_path / "none"), "--out", str(tmp_path)]) == 1
     assert "agl-bench download masa" in capsys.readouterr().err
 

@@ -35,7 +35,7 @@ def manifest_path(mmgag_data: Path, tmp_path_factory: pytest.TempPathFactory) ->
 def test_manifest_has_all_three_modalities(manifest_path: Path) -> None:
     m = load_manifest(manifest_path)
     assert verify_manifest(manifest_path).ok
-    assert m.id == "mmgag-5x5-v1" and m.modalities == ("aerial", "ground", "text")
+    assert m.id == "mmgag-5x5-v2" and m.modalities == ("aerial", "ground", "text")
     assert list(m.splits) == ["test"]
     areas = m.areas("test")
     assert len(areas) == 3
@@ -120,7 +120,7 @@ def test_caption_csv_without_caption_column(mmgag_copy: Path, tmp_path: Path) ->
         DatasetFormatError, match=r"no caption column.*filename, lat, lon.*'Caption'"
     ):
         build(mmgag_copy, tmp_path)
-    assert not (tmp_path / "mmgag-5x5-v1").exists()
+    assert not (tmp_path / "mmgag-5x5-v2").exists()
     no_partial(tmp_path)
 
 
@@ -150,4 +150,4 @@ def test_layout_and_hub_errors(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
 def test_cli(mmgag_data: Path, tmp_path: Path, capsys) -> None:
     argv = ["build", "mmgag", "--source", str(mmgag_data), "--cell-px", str(CELL), "--quiet"]
     assert main([*argv, "--out", str(tmp_path)]) == 0
-    assert "mmgag-5x5-v1: built" in capsys.readouterr().out
+    assert "mmgag-5x5-v2: built" in capsys.readouterr().out

@@ -34,7 +34,7 @@ def both(xbd_data: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path
 
 def test_post_and_pre_share_areas_and_episodes(both: tuple[Path, Path]) -> None:
     post, pre = (load_manifest(p) for p in both)
-    assert post.id == "xbd_disaster-5x5-v1" and pre.id == "xbd_pre-5x5-v1"
+    assert post.id == "xbd_disaster-5x5-v2" and pre.id == "xbd_pre-5x5-v2"
     assert verify_manifest(post.path).ok and verify_manifest(pre.path).ok
     for split in ("train", "val", "test"):
         assert list(post.areas(split)) == list(pre.areas(split))
@@ -134,7 +134,7 @@ def test_layout_error(tmp_path: Path) -> None:
 def test_cli(xbd_data: Path, tmp_path: Path, capsys) -> None:
     argv = ["build", "xbd", "--source", str(xbd_data), "--cell-px", str(CELL), "--quiet"]
     assert main([*argv, "--observe", "pre", "--out", str(tmp_path)]) == 0
-    assert "xbd_pre-5x5-v1: built" in capsys.readouterr().out
+    assert "xbd_pre-5x5-v2: built" in capsys.readouterr().out
 
 
 def test_real_labels() -> None:

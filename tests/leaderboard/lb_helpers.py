@@ -13,7 +13,7 @@ TINY: dict[str, Any] = {
     "n_val": 1,
     "n_test": 4,
     "cell_px": 16,
-    "version": 3,
+    "version": 9,  # not a default version: the packaged board knows those
 }
 
 

@@ -195,7 +195,7 @@ def test_a_search_track_page_shows_bins_and_pooled_references(
     from agl_bench.runner import run_agent
 
     builder = SyntheticBuilder(
-        track="search", grid=8, n_train=1, n_val=1, n_test=3, cell_px=16, workers=1, version=3
+        track="search", grid=8, n_train=1, n_val=1, n_test=3, cell_px=16, workers=1, version=9
     )
     search = load_manifest(builder.build(tmp_path / "m", progress=False)[0])
     register_manifest(search, board)

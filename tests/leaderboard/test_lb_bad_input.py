@@ -137,7 +137,7 @@ def test_known_hash_with_an_edited_manifest_id(
     tmp_path: Path, board: Path, lb_manifest: Manifest, docs: dict[str, Doc]
 ) -> None:
     doc = docs["random0"]
-    doc["dataset"]["manifest_id"] = "synthetic-5x5-v9"
+    doc["dataset"]["manifest_id"] = "synthetic-5x5-v8"
     _refused(write_json(tmp_path / "r.json", doc), board, lb_manifest, r"dataset\.manifest_id=")
 
 

@@ -22,7 +22,7 @@ from agl_bench.leaderboard.board import (
     read_board,
     serialise,
 )
-from agl_bench.leaderboard.defaults import DEFAULT_MANIFESTS, default_board
+from agl_bench.leaderboard.defaults import DEFAULT_MANIFESTS, EARLIER_MANIFESTS, default_board
 from agl_bench.leaderboard.schema import leaderboard_schema, submission_schema
 from agl_bench.leaderboard.submit import submit
 from agl_bench.manifest import Manifest
@@ -40,7 +40,8 @@ def test_packaged_board_is_valid_and_holds_only_reported_rows() -> None:
     board = packaged_board()
     assert board["schema_version"] == 1
     assert {e["kind"] for e in board["entries"]} == {"reported"}
-    assert {v["id"] for v in board["known_manifests"].values()} <= set(DEFAULT_MANIFESTS)
+    known = {v["id"] for v in board["known_manifests"].values()}
+    assert known == set(DEFAULT_MANIFESTS) | set(EARLIER_MANIFESTS)  # v3, and v2 still known
 
 
 def test_packaged_board_is_what_the_generator_writes() -> None:

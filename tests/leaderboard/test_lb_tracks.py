@@ -24,7 +24,7 @@ def search_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     # Version 3 keeps the tiny manifest's id apart from the default synthetic-search-8x8-v2
     # (which would be built on first use).
     builder = SyntheticBuilder(
-        track="search", grid=8, n_train=1, n_val=1, n_test=3, cell_px=16, workers=1, version=3
+        track="search", grid=8, n_train=1, n_val=1, n_test=3, cell_px=16, workers=1, version=9
     )
     path, _ = builder.build(root, progress=False)
     return path

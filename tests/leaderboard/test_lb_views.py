@@ -81,7 +81,7 @@ def test_filters(filled: Path) -> None:
     text = build_view(board, modality="text")
     labels = [t["label"] for s in text["sections"] for t in s["tracks"]]
     assert labels == ["MM-GAG, test split, 5x5 grid, B=10, text goals, paper track v1"]
-    mine = build_view(board, dataset="synthetic-5x5-v3")
+    mine = build_view(board, dataset="synthetic-5x5-v9")
     assert sum(len(t["entries"]) for s in mine["sections"] for t in s["tracks"]) == 4
     with pytest.raises(LeaderboardError, match="Did you mean 'Masa'"):
         build_view(board, dataset="mas")
@@ -96,7 +96,7 @@ def test_table_view(filled: Path) -> None:
     reported = text.index("== REPORTED")
     assert verified < privileged < reported
     block = text[verified:privileged]
-    assert "synthetic-5x5-v3, test split, 5x5 grid, B=10, aerial goals" in block
+    assert "synthetic-5x5-v9, test split, 5x5 grid, B=10, aerial goals" in block
     assert re.search(r"C=4 .* C=8", block)
     assert re.search(r"\d\.\d{3} \[\d\.\d{3}, \d\.\d{3}\]", block)  # per-C SR with interval
     assert "oracle" in text[privileged:reported] and "oracle" not in block

@@ -26,10 +26,12 @@ import pytest
 
 from agl_bench.worlds import _portable as P
 
-#: Manifest sha256 of the reduced worlds built by ``_SCRIPT`` (same on every machine).
+#: Manifest sha256 of the reduced worlds built by ``_SCRIPT`` (same on every machine), at the
+#: default manifest version 3 (balanced val/test episodes; version 2's were d44ec5b0f4f2 and
+#: efb4ebc3e813, which ``--version 2`` still builds).
 RECORDED = {
-    "paper": "d44ec5b0f4f2a8a4a0e3c6cd588c728a961185c225e0839d070762ee699bdb6c",
-    "search": "efb4ebc3e813979e68b040ae241bbfc2af04712312ab3b20f2e21d3b11e7dc19",
+    "paper": "afa7fe0da6b566c93a4e744febd648655a7ea83a155c11ca3dbc1be7c8bda02a",
+    "search": "863477e62ee3a027881fed3ad0ca0ef0eacb704d110ce8e52326f0c377e20fee",
 }
 
 _SCRIPT = """
