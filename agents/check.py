@@ -231,7 +231,6 @@ def check_agent(
         name: The agent's name for messages (default: its ``name``).
     """
     from agl_bench.evaluate import evaluate, new_salt, select_episodes
-    from agl_bench.protocol import default_budget
 
     label = name or str(getattr(agent, "name", type(agent).__name__))
     for what, value in (("episodes", episodes), ("gym_episodes", gym_episodes)):
@@ -261,7 +260,7 @@ def check_agent(
             f"stochastic)",
         )
     )
-    budget = budget if budget is not None else default_budget(manifest.grid)
+    budget = budget if budget is not None else manifest.track.budget_for(manifest.grid)
     pool, distances = select_episodes(manifest, split, None)
     chosen = _subset(pool, episodes)
     kw: dict[str, Any] = {"budget": budget, "modality": modality, "split": split}

@@ -68,17 +68,14 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     from agl_bench.agents.training import TRAINERS, TrainJob, train_agent
     from agl_bench.datasets import resolve_manifest
-    from agl_bench.protocol import default_budget
 
     if args.agent not in TRAINERS:
         from agl_bench.errors import unknown
 
         raise unknown("trainable agent", args.agent, TRAINERS)
     manifest = resolve_manifest(args.manifest, quiet=args.quiet)
-    track = getattr(manifest, "track", None)  # the manifest's track sets the budget it trains for
-    default = (
-        track.budget_for(manifest.grid) if track is not None else default_budget(manifest.grid)
-    )
+    # The manifest's track sets the budget it trains for.
+    default = manifest.track.budget_for(manifest.grid)
     budget = args.budget if args.budget is not None else default
     out = Path(args.out) if args.out else Path("checkpoints") / args.agent
     steps = args.steps if args.steps is not None else DEFAULT_STEPS.get(args.agent, 100_000)

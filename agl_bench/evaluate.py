@@ -421,7 +421,7 @@ def evaluate(
     agent: AgentProtocol,
     manifest: Manifest,
     split: str = "test",
-    budget: int = 10,
+    budget: int | None = None,
     distances: Sequence[int] | None = None,
     modality: str = "aerial",
     trials: int | None = None,
@@ -441,7 +441,8 @@ def evaluate(
         agent: Any object following the agent protocol (or a minimal one with ``act``).
         manifest: The manifest.
         split: Split to evaluate (``test`` or ``val``).
-        budget: Step budget B.
+        budget: Step budget B (default: the manifest's track's for its grid: 10 on the paper
+            track's 5 x 5, 14 on the search track's 8 x 8).
         distances: Distances to evaluate (default: the manifest's set).
         modality: Goal modality.
         trials: Trials (default 5 for stochastic agents, 1 otherwise).
@@ -464,6 +465,8 @@ def evaluate(
             given (the agent checker's order test). Records come back in the given order.
     """
     agent = as_agent(agent, str(getattr(agent, "name", type(agent).__name__)))
+    if budget is None:
+        budget = manifest.track.budget_for(manifest.grid)
     check_budget(budget)
     check_modality(modality)
     if modality not in manifest.modalities:

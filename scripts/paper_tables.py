@@ -96,7 +96,11 @@ def overall(m: dict[str, Any] | None) -> str:
 def norm_cell(m: dict[str, Any] | None) -> str:
     if m is None or m.get("normalized") is None:
         return "-"
-    return f"{m['normalized']:.3f} [{m['normalized_ci_low']:.3f}, {m['normalized_ci_high']:.3f}]"
+
+    def f(x: float) -> str:
+        return f"{round(x, 3) + 0.0:.3f}"  # no "-0.000"
+
+    return f"{f(m['normalized'])} [{f(m['normalized_ci_low'])}, {f(m['normalized_ci_high'])}]"
 
 
 def reference_rows(
@@ -292,7 +296,9 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"Manifest `{m5.id}` (sha256 `{m5.sha256[:12]}`), test split, {args.trials} trials for "
         "stochastic agents (seeds 0..T-1), 1 for deterministic ones. Cells: SR pooled over trials "
-        "with its 95 % area-cluster bootstrap interval (50 test areas; trials kept inside their "
+        f"with its 95 % area-cluster bootstrap interval ({len(m5.areas('test'))} test areas, "
+        f"{m5.splits['test'].n_episodes:,} episodes from the manifest's {m5.design} design; "
+        "trials kept inside their "
         "area; docs/protocol.md, Intervals). Beside them: the exact random walk and the exact "
         "blind optimum (the best agent that never looks) and the blind optimum on these very "
         "test episodes (the best open-loop paths for exactly these start-goal pairs, what a "

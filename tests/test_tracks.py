@@ -538,3 +538,18 @@ def test_the_agent_checker_on_a_search_manifest(search_manifest: Manifest, name:
     assert report.ok, report.failures()
     leak = next(r for r in report.results if r.name == "no-leak")
     assert "exact 0.2222" in leak.message
+
+
+def test_evaluate_and_the_checker_take_the_tracks_budget(search_manifest: Manifest) -> None:
+    """Without a budget, ``evaluate`` and ``check_agent`` run the manifest's track's: B = 14 on
+    the search track's 8 x 8 (they once ran B = 10 and the paper rule's B = 16)."""
+    from agl_bench.agents import make_agent
+    from agl_bench.agents.check import check_agent
+    from agl_bench.evaluate import evaluate
+
+    run = evaluate(make_agent("random"), search_manifest, trials=1)
+    assert max(r["steps"] for r in run.records) == 14
+    assert any(not r["success"] for r in run.records)  # some ran out of their 14 steps
+    report = check_agent(make_agent("blind"), search_manifest, episodes=32)
+    leak = next(r for r in report.results if r.name == "no-leak")
+    assert report.ok and "exact 0.2222" in leak.message  # 14 / 63: the bound of B = 14
