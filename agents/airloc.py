@@ -37,6 +37,7 @@ import numpy as np
 
 from agl_bench.agents._features import position_dim
 from agl_bench.agents.checkpoint import CheckpointConfig, LearnedAgent, sample_masked
+from agl_bench.agents.options import checked_options
 from agl_bench.agents.training import (
     Selector,
     TrainJob,
@@ -161,7 +162,7 @@ def train(job: TrainJob) -> dict[str, Any]:
     """Pretrain the embedder, then REINFORCE; ``job.steps`` counts environment steps."""
     import torch
 
-    opts = {**DEFAULTS, **job.options}
+    opts = checked_options(job.agent, job.options, DEFAULTS)
     encoder = make_encoder_for(job)
     model_cfg = {"embed": int(opts["embed"]), "hidden": int(opts["hidden"])}
     base = base_config(job, encoder, model_cfg)

@@ -35,15 +35,22 @@ DEFAULT_STEPS = {"ppo": 344_064, "airloc": 250_000, "dit": 160, "belief": 3000}
 def _options(text: str | None) -> dict[str, Any]:
     if not text:
         return {}
+
+    def no_constant(name: str) -> Any:
+        raise AglError(f"--options holds {name}, which is not a number JSON allows; give a number")
+
     try:
-        doc = json.loads(text)
+        doc = json.loads(text, parse_constant=no_constant)
     except json.JSONDecodeError as exc:
         raise AglError(
             f"--options must be a JSON object such as '{{\"learning_rate\": 1e-4}}', got "
             f"{text!r} ({exc})"
         ) from None
     if not isinstance(doc, dict):
-        raise AglError(f"--options must be a JSON object, got {type(doc).__name__}")
+        raise AglError(
+            f"--options must be a JSON object such as '{{\"learning_rate\": 1e-4}}', got "
+            f"{type(doc).__name__} {doc!r:.80}"
+        )
     return doc
 
 

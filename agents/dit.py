@@ -38,6 +38,7 @@ from agl_bench.agents.checkpoint import (
     sample_masked,
     save_weights,
 )
+from agl_bench.agents.options import checked_options
 from agl_bench.agents.training import (
     Selector,
     TrainJob,
@@ -179,7 +180,7 @@ def train(job: TrainJob) -> dict[str, Any]:
     """Supervised training on shortest paths; ``job.steps`` counts gradient steps."""
     import torch
 
-    opts = {**DEFAULTS, **job.options}
+    opts = checked_options(job.agent, job.options, DEFAULTS)
     encoder = make_encoder_for(job)
     keys = ("hidden", "layers", "heads", "dropout", "return_scale")
     base = base_config(job, encoder, {k: opts[k] for k in keys})

@@ -28,6 +28,7 @@ import numpy as np
 
 from agl_bench.agents._features import feature_dim
 from agl_bench.agents.checkpoint import CheckpointConfig, LearnedAgent, sample_masked
+from agl_bench.agents.options import checked_options
 from agl_bench.agents.training import (
     Selector,
     TrainJob,
@@ -222,7 +223,7 @@ def learn_selecting_on_val(
 def train(job: TrainJob) -> dict[str, Any]:
     """Train MaskablePPO; see the module docs. ``job.steps`` counts environment steps."""
 
-    opts = {**DEFAULTS, **job.options}
+    opts = checked_options(job.agent, job.options, DEFAULTS)
     encoder = make_encoder_for(job)
     base = base_config(job, encoder, {"hidden": list(opts["hidden"])})
     selector = Selector(

@@ -567,6 +567,9 @@ def train_agent(job: TrainJob) -> dict[str, Any]:
         import torch
 
         torch.set_num_threads(job.threads)  # once per run; agents never set it
+    from agl_bench.agents.options import check_train_options
+
+    check_train_options(job.agent, job.options)  # before anything is written
     check_train_out(job.out, job.agent)
     job.out.mkdir(parents=True, exist_ok=True)
     trainer = TRAINERS.get(job.agent)

@@ -25,12 +25,25 @@ def table(headers: Sequence[str], rows: Sequence[Sequence[Any]], align: str | No
     return "\n".join(lines)
 
 
+def fixed(x: float | None, digits: int = 3) -> str:
+    """``x`` to ``digits`` places, ``-`` for None, and never ``-0.000`` (a value that rounds to
+    zero prints as ``0.000``)."""
+    return "-" if x is None else f"{round(x, digits) + 0.0:.{digits}f}"
+
+
 def f3(x: float | None) -> str:
-    return "-" if x is None else f"{x:.3f}"
+    return fixed(x, 3)
 
 
 def f4(x: float | None) -> str:
-    return "-" if x is None else f"{x:.4f}"
+    return fixed(x, 4)
+
+
+def interval(value: float | None, low: float | None, high: float | None, digits: int = 3) -> str:
+    """``value [low, high]`` to ``digits`` places (``-`` when any is missing)."""
+    if value is None or low is None or high is None:
+        return "-"
+    return f"{fixed(value, digits)} [{fixed(low, digits)}, {fixed(high, digits)}]"
 
 
 def blind_of(doc: Mapping[str, Any]) -> dict[str, Any]:

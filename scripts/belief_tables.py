@@ -26,6 +26,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from agl_bench.tables import interval
+
 AGENTS = [
     "random",
     "blind",
@@ -70,12 +72,6 @@ def run(agent: Any, manifest: Any, budget: int, trials: int, **kw: Any) -> dict[
     out["episodes_run"] = len(doc["episodes"])
     print(f"  {agent} {kw}: SR {out['sr']:.4f} ({out['seconds']} s)", file=sys.stderr)
     return out
-
-
-def interval(value: float | None, lo: float | None, hi: float | None, digits: int = 3) -> str:
-    if value is None or lo is None or hi is None:
-        return "-"
-    return f"{value:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
 def columns(m: dict[str, Any]) -> tuple[list[str], list[str]]:

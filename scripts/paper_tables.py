@@ -97,10 +97,9 @@ def norm_cell(m: dict[str, Any] | None) -> str:
     if m is None or m.get("normalized") is None:
         return "-"
 
-    def f(x: float) -> str:
-        return f"{round(x, 3) + 0.0:.3f}"  # no "-0.000"
+    from agl_bench.tables import interval
 
-    return f"{f(m['normalized'])} [{f(m['normalized_ci_low'])}, {f(m['normalized_ci_high'])}]"
+    return interval(m["normalized"], m["normalized_ci_low"], m["normalized_ci_high"])
 
 
 def reference_rows(

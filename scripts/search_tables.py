@@ -26,6 +26,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from agl_bench.tables import interval
+
 MAIN = ["random", "blind", "ppo", "airloc", "dit", "gomaa", "oracle"]
 ABLATIONS = ["gomaa", "mask-gomaa", "gomaa-goalblind", "llm-geo", "gomaa-sparse", "gomaa-nohistory"]
 BASELINES = ["ppo", "airloc", "dit"]
@@ -52,12 +54,6 @@ def run(agent: str, manifest: Any, trials: int, **kw: Any) -> dict[str, Any] | N
     out["trials_run"] = doc["protocol"]["trials"]
     print(f"  {agent} {kw}: SR {out['sr']:.4f} ({out['seconds']} s)", file=sys.stderr)
     return out
-
-
-def interval(value: float | None, lo: float | None, hi: float | None, digits: int = 3) -> str:
-    if value is None:
-        return "-"
-    return f"{value:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
 def agents_table(results: dict[str, Any], bins: list[str], label: str, refs: Any) -> str:

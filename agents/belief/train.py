@@ -63,12 +63,9 @@ def train(job: TrainJob) -> dict[str, Any]:
     """Train the likelihood; ``job.steps`` counts gradient steps."""
     import torch
 
-    unknown = sorted(set(job.options) - set(DEFAULTS) - {"device"})
-    if unknown:
-        raise TrainingError(
-            f"unknown belief option(s) {unknown}; the options are {sorted(DEFAULTS)}"
-        )
-    opts = {**DEFAULTS, **job.options}
+    from agl_bench.agents.options import checked_options
+
+    opts = checked_options(job.agent, job.options, DEFAULTS)
     temps = [float(t) for t in opts["temperatures"]]
     if not temps or not all(0.0 < t <= 100.0 for t in temps):
         raise TrainingError(f"temperatures must be numbers in (0, 100], got {temps}")

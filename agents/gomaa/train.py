@@ -31,19 +31,40 @@ from agl_bench.errors import TrainingError
 STAGES = ("all", "gasp", "planner")
 
 
-def _device(opts: dict[str, Any]) -> str:
-    device = str(opts.get("device", "cpu"))
-    if device.startswith("cuda"):
-        import torch
+#: The walks GASP pretrains on (``gasp_walks``): valid moves of B - 1 steps (the default), or the
+#: public code's 1..B moves with stay-in-place moves (docs/gomaa.md).
+GASP_WALKS = ("valid-fixed", "public")
+#: The planner's training episodes (``episode_lengths``): always B steps (the default), or a
+#: random length in [C, B] as the public code draws them.
+EPISODE_LENGTHS = ("budget", "random")
 
-        if not torch.cuda.is_available():
-            raise TrainingError(
-                f"device={device!r} was asked for but torch sees no CUDA GPU; drop the device "
-                f"option to train on the CPU"
-            )
-    elif device != "cpu":
-        raise TrainingError(f"device must be 'cpu' or 'cuda[:N]', got device={device!r}")
-    return device
+
+def gomaa_options(agent: str, given: dict[str, Any]) -> dict[str, Any]:
+    """``given`` checked against every option a GOMAA-Geo agent takes (the GASP and planner
+    settings, the backbone, the stage): a misspelt key or a value of the wrong kind is an error
+    before anything trains. Returns only what was given (the stages fill in their defaults)."""
+    from agl_bench.agents.gomaa.gasp import PRETRAIN_DEFAULTS
+    from agl_bench.agents.gomaa.planner import PLANNER_DEFAULTS
+    from agl_bench.agents.options import checked_options
+
+    defaults = {
+        **PRETRAIN_DEFAULTS,
+        **PLANNER_DEFAULTS,
+        "backbone": "gpt2",
+        "backbone_config": {},
+        "gasp_walks": GASP_WALKS[0],
+        "episode_lengths": EPISODE_LENGTHS[0],
+    }
+    free = ("stage", "gasp_from", "pretrained")
+    checked = checked_options(agent, given, defaults, free)
+    for key in ("gasp_from", "pretrained"):
+        value = given.get(key)
+        if value is not None and (not isinstance(value, str) or not value):
+            raise TrainingError(f"{agent} option {key} must be a folder or name, got {value!r}")
+    for key, choices in (("gasp_walks", GASP_WALKS), ("episode_lengths", EPISODE_LENGTHS)):
+        if checked[key] not in choices:
+            raise TrainingError(f"{key} must be one of {', '.join(choices)}, got {checked[key]!r}")
+    return {k: checked[k] for k in given}
 
 
 def train(job: Any) -> dict[str, Any]:
@@ -57,14 +78,13 @@ def train(job: Any) -> dict[str, Any]:
     if job.agent not in VARIANTS:
         raise TrainingError(f"{job.agent!r} is not a GOMAA-Geo agent ({', '.join(VARIANTS)})")
     variant = VARIANTS[job.agent]
-    opts = dict(job.options)
-    stage = str(opts.pop("stage", "all"))
+    opts = gomaa_options(job.agent, dict(job.options))
+    stage = opts.pop("stage", "all")
     if stage not in STAGES:
         raise TrainingError(f"stage must be one of {', '.join(STAGES)}, got stage={stage!r}")
     if not variant["planner"] and stage == "planner":
         raise TrainingError("llm-geo has no planner; train it with the gasp stage")
-    device = _device(opts)
-    opts.pop("device", None)
+    device = str(opts.pop("device", "cpu"))
     gasp_from = opts.pop("gasp_from", None)
     job = dataclasses.replace(job, options=opts)
     encoder = make_encoder_for(job)
