@@ -439,12 +439,6 @@ def _hits(prob: _Problem, paths: Sequence[tuple[int, ...]]) -> dict[int, int]:
     return hits
 
 
-def _split(prob: _Problem, paths: Sequence[tuple[int, ...]]) -> dict[int, float]:
-    """SR(C) of the open-loop policy ``paths`` over all pairs at each C."""
-    hits = _hits(prob, paths)
-    return {c: hits[c] / prob.n_pairs[c] for c in prob.distances}
-
-
 def _overall(prob: _Problem, sr: dict[int, float], value: np.ndarray) -> float:
     """The objective's overall SR of a policy: the mean of SR(C) (``mean-over-C``), else the
     covered weight (``value`` per start) over the total weight."""

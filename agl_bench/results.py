@@ -319,14 +319,6 @@ def blind_refs_for(protocol: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def blind_for(protocol: dict[str, Any]) -> dict[str, float]:
-    """The exact blind reference SR per C (rounded as results files store it) for a results
-    file's ``protocol`` block (its track's distribution): what its normalized scores per C are
-    measured against."""
-    sr: dict[str, float] = blind_refs_for(protocol)["sr"]
-    return sr
-
-
 def evaluated_reference(doc: dict[str, Any]) -> dict[str, Any]:
     """The ``reference`` block of a results document, recomputed from its protocol and the
     distinct episodes of its records (:func:`agl_bench.reference.distinct_episodes`): the exact

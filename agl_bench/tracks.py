@@ -211,8 +211,3 @@ def track_from(protocol: Mapping[str, Any] | None) -> Track:
     if not isinstance(ref, Mapping) or "name" not in ref:
         raise ProtocolError(f"protocol.track must be {{name, version}}, got {ref!r}")
     return get_track(str(ref["name"]), ref.get("version"))
-
-
-def track_of(manifest: Any) -> Track:
-    """The track of a :class:`~agl_bench.manifest.Manifest` (old manifests: the paper track)."""
-    return track_from(manifest.doc.get("protocol"))

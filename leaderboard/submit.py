@@ -67,7 +67,7 @@ from agl_bench.errors import AglError, LeaderboardError
 from agl_bench.io import check_json_bounds, read_json
 from agl_bench.leaderboard.board import board_for_writing, packaged_board, read_board, update_board
 from agl_bench.leaderboard.schema import submission_schema, validate
-from agl_bench.leaderboard.views import Track, rank_of
+from agl_bench.leaderboard.views import rank_of
 from agl_bench.manifest import Manifest, verify_manifest
 from agl_bench.protocol import Grid, path_problem
 from agl_bench.results import (
@@ -931,8 +931,3 @@ def register_manifest(
 
     added = update_board(board_path, change)
     return manifest, board_path, added
-
-
-def tracks_of(entries: Sequence[dict[str, Any]]) -> list[Track]:
-    """The distinct tracks of some entries."""
-    return sorted({Track.of(e) for e in entries}, key=Track.sort_key)
