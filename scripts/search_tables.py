@@ -120,11 +120,15 @@ def checks(main: dict[str, Any], abl: dict[str, Any], modal: dict[str, Any]) -> 
     if g and base:
         best = max(base, key=lambda a: base[a]["normalized"])
         b = base[best]["normalized"]
-        ratio = g["normalized"] / b if b > 0 else float("nan")
-        goal = "met" if b > 0 and ratio >= 1.5 else "missed"
+        if b > 0:
+            ratio = g["normalized"] / b
+            times = f"{ratio:.2f}x"
+            goal = "met" if ratio >= 1.5 else "missed"
+        else:  # no ratio of scores at or below the blind reference means anything
+            times, goal = "no ratio (the baseline is not above blind)", "missed"
         lines.append(
             f"- GOMAA-Geo's normalized score {g['normalized']:.3f} vs the best baseline's "
-            f"({best}) {b:.3f}: {ratio:.2f}x (goal >= 1.5x): **{goal}**"
+            f"({best}) {b:.3f}: {times} (goal >= 1.5x): **{goal}**"
         )
     masked = abl.get("mask-gomaa")
     if g and masked:
@@ -201,8 +205,9 @@ def main(argv: list[str] | None = None) -> int:
     md = [
         "# The search track: every agent on synthetic-search-8x8-v3",
         "",
-        f"Manifest `{manifest.id}` (sha256 `{manifest.sha256[:12]}`, world v2), test split (500 "
-        f"areas x 5 episodes, goals uniform over the area), B = 14, {args.trials} trials for "
+        f"Manifest `{manifest.id}` (sha256 `{manifest.sha256[:12]}`, world v2), test split "
+        f"({len(manifest.areas('test'))} areas, {manifest.splits['test'].n_episodes:,} episodes, "
+        f"goals uniform over the area, {manifest.design} design), B = 14, {args.trials} trials for "
         "stochastic agents, 1 for deterministic ones. Cells: SR pooled within each bin of C with "
         "its 95 % area-cluster bootstrap interval; SR (pooled) over every episode; normalized = "
         "(SR - blind) / (1 - blind) against the larger of the exact blind optimum (14 / 63) and "

@@ -112,3 +112,25 @@ def test_a_balanced_synthetic_build(tmp_path: Path) -> None:
     assert SyntheticBuilder(grid=5, n_train=1, n_val=1, n_test=2).design == "balanced"  # v3
     with pytest.raises(AglError, match="episode design"):
         SyntheticBuilder(design="stratified")
+
+
+@pytest.mark.parametrize("track", [PAPER, SEARCH], ids=["paper", "search"])
+def test_the_default_worlds_val_and_test_are_exactly_balanced(track: object) -> None:
+    """The default builder's own counts (version 3: 48 paper areas at K = 5; 504 search areas at
+    K = 8): every pair exactly equally often in val and in test, so a never-looking agent tuned
+    to the public test list (the blind optimum on it) scores the exact blind optimum, no more."""
+    from agl_bench.tracks import Track
+
+    assert isinstance(track, Track)
+    b = SyntheticBuilder(track=track.name)
+    grid = Grid.square(b.grid)
+    budget, distances = track.budget_for(grid), track.distances_for(grid)
+    pooled = track is SEARCH
+    exact = blind_reference(grid, budget, distances, **({"objective": "pooled"} if pooled else {}))
+    for split, n in (("val", b.n_val), ("test", b.n_test)):
+        areas = [f"syn{b.grid}-{i:04d}" for i in range(n)]
+        eps = draw_balanced_split(track, grid, areas, split, distances, b.k, b.protocol_seed)
+        counts = pair_counts(eps, grid)
+        wanted = [None] if pooled else list(distances)
+        assert all(counts[c][1] == counts[c][2] for c in wanted), counts
+        assert _blind_here(eps, grid, budget, pooled) == pytest.approx(exact.mean, abs=1e-12)
