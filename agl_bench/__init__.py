@@ -12,8 +12,7 @@ import sys
 import types
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.1.0"
-
+from agl_bench._version import __version__
 from agl_bench.env import ENV_ID, register
 
 register()

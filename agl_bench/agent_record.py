@@ -26,7 +26,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from agl_bench import __version__
+from agl_bench._version import __version__
 from agl_bench.errors import AglError, CheckpointError
 from agl_bench.io import canonical_json, sha256_file
 

@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from agl_bench import __version__
+from agl_bench._version import __version__
 from agl_bench.cli_support import (
     AglArgumentParser,
     LazySubParsersAction,

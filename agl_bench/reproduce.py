@@ -29,7 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from agl_bench import __version__
+from agl_bench._version import __version__
 from agl_bench.agent_record import (
     BUILT_IN,
     CHECKPOINT_FILES,

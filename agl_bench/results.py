@@ -34,7 +34,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, TypedDict
 
-from agl_bench import __version__
+from agl_bench._version import __version__
 from agl_bench.errors import ResultsError
 from agl_bench.io import JsonLimits, atomic_write_text, canonical_json, read_json, sha256_bytes
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from agl_bench import __version__
+from agl_bench._version import __version__
 from agl_bench.dataset_builders._common import Scene, SceneError, SceneResult, skip
 from agl_bench.errors import AglError, ManifestError
 from agl_bench.io import canonical_json, sha256_bytes

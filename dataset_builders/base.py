@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
-from agl_bench import __version__
+from agl_bench._version import __version__
 from agl_bench.dataset_builders._common import Scene, SceneResult, Skip
 from agl_bench.dataset_builders._options import (
     _options,

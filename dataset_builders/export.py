@@ -44,7 +44,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from agl_bench import __version__
+from agl_bench._version import __version__
 from agl_bench.dataset_builders._common import HF_INSTALL, require
 from agl_bench.errors import AglError
 from agl_bench.manifest import MANIFEST_FILE, Manifest, load_manifest

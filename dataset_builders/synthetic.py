@@ -36,7 +36,7 @@ import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
-from agl_bench import __version__
+from agl_bench._version import __version__
 from agl_bench.dataset_builders._run import already_built, build_lock
 from agl_bench.dataset_builders.base import GOMAA_GEO_BIBTEX, add_common_arguments
 from agl_bench.datasets import SYNTHETIC_VERSION

@@ -22,7 +22,7 @@ import html
 import json
 from typing import Any
 
-from agl_bench import __version__
+from agl_bench._version import __version__
 
 _CSS = """
 :root { --fg: #1d232b; --muted: #5b6673; --line: #d9dee4; --bg: #fbfcfd; --zebra: #f2f5f8;

@@ -62,7 +62,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from agl_bench import __version__
+from agl_bench._version import __version__
 from agl_bench.errors import AglError, LeaderboardError
 from agl_bench.io import check_json_bounds, read_json
 from agl_bench.leaderboard.board import board_for_writing, packaged_board, read_board, update_board

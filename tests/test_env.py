@@ -21,15 +21,27 @@ def make(manifest_path: Path, **kwargs: object) -> AGLEnv:
 
 @pytest.mark.parametrize("modality", ["aerial", "text"])
 def test_gymnasium_check_env(manifest_path: Path, modality: str) -> None:
+    """gymnasium's checker, its warnings (an observation outside its space, a wrong dtype, a
+    non-deterministic reset) raised as errors, so that the test can fail on them."""
+    import warnings
+
     env = gym.make(ENV_ID, manifest=str(manifest_path), split="test", modality=modality)
-    check_env(env.unwrapped, skip_render_check=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped, skip_render_check=True)
 
 
 @pytest.mark.parametrize("split", ["test", "train"])
 def test_stable_baselines3_check_env(manifest_path: Path, split: str) -> None:
+    import warnings
+
     sb3_env_checker = pytest.importorskip("stable_baselines3.common.env_checker")
     env = AGLEnv(str(manifest_path), split=split)
-    sb3_env_checker.check_env(env, warn=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        # Advice about SB3's default CnnPolicy on the tests' 32 px patches, not a defect.
+        warnings.filterwarnings("ignore", message="The minimal resolution for an image")
+        sb3_env_checker.check_env(env, warn=True)
 
 
 def test_action_mask_is_in_info_after_reset_and_step(manifest_path: Path) -> None:
