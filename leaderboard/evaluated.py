@@ -42,7 +42,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from agl_bench import __version__
+from agl_bench._version import __version__
 from agl_bench.errors import AglError, LeaderboardError
 from agl_bench.manifest import Manifest, load_manifest
 
@@ -269,11 +269,17 @@ def evaluate_submission(
     outside = [r["what"] for r in runs if not r["sr_ci_low"] <= stated <= r["sr_ci_high"]]
     above = _significantly_above(doc["metrics"], runs)
     if above:
+        every = "; ".join(
+            f"{r['what']}: {r['sr']:.4f} [{r['sr_ci_low']:.4f}, {r['sr_ci_high']:.4f}]"
+            for r in runs
+        )
         raise LeaderboardError(
             f"{where}: the submitted SR {stated:.4f} lies significantly above the keeper's "
-            f"evaluation of the same agent ({above}): the submitted records came from something "
-            f"other than this agent on unseen episodes (a memorised test sample, a look at the "
-            f"data, a forged file); it cannot enter the evaluated tier"
+            f"evaluation of the same agent ({above}; every private run: {every}); it cannot "
+            f"enter the evaluated tier. An honest agent lands here by chance about once in 40 "
+            f"private runs (here {len(runs)}): submit again to draw new secrets. If it recurs, "
+            f"the submitted records did not come from this agent on unseen episodes (a "
+            f"memorised test sample, a look at the data, a forged file)"
         )
     commitment = hashlib.sha256(
         json.dumps([nonce, episode_seed, world_seed, world_episode_seed]).encode()
