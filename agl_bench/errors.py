@@ -47,8 +47,11 @@ class DependencyError(AglError, ImportError):
 
 
 def closest(name: str, choices: Iterable[str]) -> str:
-    """Return ``" Did you mean 'x'?"`` for the closest choice, or an empty string."""
-    match = difflib.get_close_matches(name, list(choices), n=1, cutoff=0.5)
+    """Return ``" Did you mean 'x'?"`` for the closest choice, or an empty string (also for a
+    name that is not a string at all: JSON can hand any value here)."""
+    if not isinstance(name, str):
+        return ""
+    match = difflib.get_close_matches(name, [str(c) for c in choices], n=1, cutoff=0.5)
     return f" Did you mean {match[0]!r}?" if match else ""
 
 

@@ -290,7 +290,79 @@ def load_results(path: str | os.PathLike[str]) -> dict[str, Any]:
     missing = [k for k in REQUIRED if k not in doc]
     if missing:
         raise ResultsError(f"{path} lacks the keys {missing}; it is not a complete results file")
+    check_results_blocks(doc, str(path))
     return doc
+
+
+def _bad(where: str, key: str, want: str, value: Any) -> ResultsError:
+    shown = repr(value)
+    shown = shown if len(shown) <= 80 else shown[:77] + "..."
+    return ResultsError(
+        f"{where}: {key} must be {want}, got {shown}; the file is not as `agl-bench run` "
+        f"writes it (re-run the agent to regenerate it)"
+    )
+
+
+def _whole(where: str, key: str, value: Any, low: int, high: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise _bad(where, key, f"a whole number in {low}..{high}", value)
+    return value
+
+
+def _text(where: str, key: str, value: Any, limit: int = 500) -> str:
+    if not isinstance(value, str) or not value or len(value) > limit:
+        raise _bad(where, key, f"a non-empty string of at most {limit} characters", value)
+    return value
+
+
+def check_results_blocks(doc: dict[str, Any], where: str) -> None:
+    """The types and bounds of a results document's ``agent``, ``dataset`` and ``protocol``
+    blocks (every command that reads a results file goes through :func:`load_results`, so
+    ``reproduce``, ``render``, ``show``, ``compare`` and ``submit`` refuse a malformed one with
+    the key and the value, before they use it); the records are checked where they are read."""
+    from agl_bench.limits import CLI_BOUNDS, MAX_GRID
+
+    for block in ("agent", "dataset", "protocol", "metrics"):
+        if not isinstance(doc[block], dict):
+            raise _bad(where, block, "a JSON object", doc[block])
+    if not isinstance(doc["episodes"], list):
+        raise _bad(where, "episodes", "a list of per-episode records", doc["episodes"])
+    agent, dataset, protocol = doc["agent"], doc["dataset"], doc["protocol"]
+    _text(where, "agent.name", agent.get("name"), 200)
+    if "kwargs" in agent and agent["kwargs"] is not None and not isinstance(agent["kwargs"], dict):
+        raise _bad(where, "agent.kwargs", "a JSON object of constructor arguments", agent["kwargs"])
+    _text(where, "dataset.manifest_id", dataset.get("manifest_id"), 200)
+    _text(where, "dataset.split", dataset.get("split"), 64)
+    sha = dataset.get("manifest_sha256")
+    if not isinstance(sha, str) or len(sha) != 64 or any(c not in "0123456789abcdef" for c in sha):
+        raise _bad(where, "dataset.manifest_sha256", "64 lower-case hex digits", sha)
+    grid = protocol.get("grid")
+    if not isinstance(grid, dict):
+        raise _bad(where, "protocol.grid", "{rows, cols}", grid)
+    for side in ("rows", "cols"):
+        _whole(where, f"protocol.grid.{side}", grid.get(side), 1, MAX_GRID)
+    low, high = CLI_BOUNDS["budget"]
+    _whole(where, "protocol.budget", protocol.get("budget"), low, high)
+    distances = protocol.get("distances")
+    if not isinstance(distances, list) or not distances:
+        raise _bad(where, "protocol.distances", "a non-empty list of whole numbers", distances)
+    low, high = CLI_BOUNDS["distance"]
+    for i, c in enumerate(distances):
+        _whole(where, f"protocol.distances[{i}]", c, low, high)
+    _text(where, "protocol.modality", protocol.get("modality"), 32)
+    low, high = CLI_BOUNDS["trials"]
+    trials = _whole(where, "protocol.trials", protocol.get("trials"), low, high)
+    seeds = protocol.get("seeds")
+    if not isinstance(seeds, list) or len(seeds) != trials:
+        raise _bad(where, "protocol.seeds", f"a list of {trials} seeds (one per trial)", seeds)
+    for i, seed in enumerate(seeds):
+        _whole(where, f"protocol.seeds[{i}]", seed, -(2**63), 2**63 - 1)
+    track = protocol.get("track")
+    if track is not None and not isinstance(track, str | dict):
+        raise _bad(where, "protocol.track", "{name, version}", track)
+    salt = protocol.get("salt")
+    if salt is not None and (not isinstance(salt, str) or len(salt) > 256):
+        raise _bad(where, "protocol.salt", "a string (the run's secret salt)", salt)
 
 
 def blind_refs_for(protocol: dict[str, Any]) -> dict[str, Any]:
