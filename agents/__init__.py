@@ -135,6 +135,7 @@ def make_agent(name: str, /, **kwargs: Any) -> Any:
     load_plugins()
     target = AGENTS.get(name)
     if is_factory(target):
+        check_kwargs(name, target, kwargs)
         try:
             obj = target(**kwargs)
         except TypeError as exc:
@@ -166,3 +167,60 @@ def describe(name: str) -> str:
         return f"(cannot load: {exc})"
     text = getattr(cls, "summary", "") or (cls.__doc__ or "").strip().splitlines()[0:1]
     return text if isinstance(text, str) else (text[0] if text else "")
+
+
+def _accepts(value: Any, hint: Any) -> bool:
+    """Whether a JSON value fits a constructor annotation (``Any``, unions, ``None``, bool, int,
+    float, str, paths, lists and dicts; anything else is the agent's to check)."""
+    import os
+    import types
+    import typing
+
+    if hint is Any or hint is object:
+        return True
+    origin = typing.get_origin(hint)
+    if origin is typing.Union or isinstance(hint, types.UnionType):
+        return any(_accepts(value, h) for h in typing.get_args(hint))
+    if hint is type(None):
+        return value is None
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    if hint is str:
+        return isinstance(value, str)
+    if origin is os.PathLike or (isinstance(hint, type) and issubclass(hint, os.PathLike)):
+        return isinstance(value, str | os.PathLike)
+    if origin in (list, tuple) or hint in (list, tuple):
+        return isinstance(value, list | tuple)
+    if origin is dict or hint is dict:
+        return isinstance(value, dict)
+    return True
+
+
+def check_kwargs(name: str, factory: Any, kwargs: dict[str, Any]) -> None:
+    """Refuse constructor arguments of the wrong kind before the agent is built, naming the
+    argument, its value and the kind its constructor declares (``"deterministic": "no"`` for a
+    bool, a number for a checkpoint path); unknown names are left to the constructor's own
+    message. Annotations that cannot be resolved are not checked."""
+    import inspect
+    import typing
+
+    init = factory.__init__ if inspect.isclass(factory) else factory
+    try:
+        hints = typing.get_type_hints(init)
+        params = inspect.signature(factory).parameters
+    except Exception:  # a plug-in's annotations are its own business
+        return
+    for key, value in kwargs.items():
+        if key not in params or key not in hints:
+            continue
+        if not _accepts(value, hints[key]):
+            shown = repr(value)
+            shown = shown if len(shown) <= 60 else shown[:57] + "..."
+            kind = getattr(hints[key], "__name__", None) or str(hints[key]).replace("typing.", "")
+            raise AglError(
+                f"agent {name!r}: argument {key}={shown} must be {kind}; fix it in --agent-args"
+            )

@@ -91,3 +91,31 @@ def test_the_environment_refuses_a_modality_of_another_type(
 ) -> None:
     with pytest.raises(ProtocolError, match="unknown goal modality"):
         gym.make(ENV_ID, manifest=str(manifest_path), modality=modality)
+
+
+@pytest.mark.parametrize(
+    ("agent", "args", "message"),
+    [
+        (
+            "sb3",
+            {"path": "x.zip", "deterministic": "no"},
+            "argument deterministic='no' must be bool",
+        ),
+        ("ppo", {"checkpoint": 5}, "argument checkpoint=5 must be str | pathlib.Path | None"),
+        ("gomaa", {"checkpoint": ["a"]}, "argument checkpoint=['a'] must be"),
+        ("belief", {"beam": "wide"}, "argument beam='wide' must be int | None"),
+        ("random", {"name": "x" * 5000}, "cannot be built with ['name']"),
+    ],
+)
+def test_agent_arguments_of_the_wrong_kind_are_refused_before_building(
+    manifest_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    agent: str,
+    args: dict[str, Any],
+    message: str,
+) -> None:
+    argv = ["run", "--agent", agent, "--manifest", str(manifest_path), "--quiet"]
+    assert main([*argv, "--agent-args", json.dumps(args), "--out", "r.json"]) == 1
+    err = capsys.readouterr().err
+    assert message in err and "unexpected" not in err, err
+    assert len(err) < 1000 and not Path("r.json").exists()

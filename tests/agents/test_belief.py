@@ -24,7 +24,7 @@ from agl_bench.agents.belief.planner import PathPlanner
 from agl_bench.agents.check import all_pair_episodes, check_agent
 from agl_bench.agents.training import TrainJob, train_agent
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.errors import CheckpointError, TrainingError
+from agl_bench.errors import AglError, CheckpointError, TrainingError
 from agl_bench.evaluate import evaluate
 from agl_bench.manifest import Manifest, load_manifest
 from agl_bench.protocol import Grid
@@ -213,7 +213,9 @@ def test_prior_only_belief_takes_no_checkpoint() -> None:
     [{"beam": -1}, {"beam": 2.5}, {"beam": True}, {"temperature": "hot"}, {"temperature": -1}],
 )
 def test_bad_settings_are_refused_with_a_message(kwargs: dict[str, Any]) -> None:
-    with pytest.raises(CheckpointError, match=r"beam must|temperature must"):
+    """The wrong kind is refused before the agent is built (the constructor's annotations), a bad
+    value of the right kind by the agent itself."""
+    with pytest.raises(AglError, match=r"(beam|temperature)(=\S+)? must"):
         make_agent("belief-nolikelihood", **kwargs)
 
 
