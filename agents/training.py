@@ -408,6 +408,7 @@ class Selector:
                 f"{self.job.out}/last holds a run with other settings "
                 f"({progress.get('identity')}); pass another --out, or --no-resume to overwrite"
             )
+        self._check_progress(progress)
         self.best = float(progress["best"])
         self.best_step = int(progress["best_step"])
         self.history = list(progress["history"])
@@ -415,6 +416,56 @@ class Selector:
         self.resumed_from = int(progress["step"])
         self.job.log(f"resuming {self.base.agent} from step {self.resumed_from} ({self.job.out})")
         return dict(state, step=self.resumed_from)
+
+    def _check_progress(self, progress: dict[str, Any]) -> None:
+        """Refuse a damaged or edited ``last/progress.json`` with what is wrong and the fix,
+        before any of it is used (a resumed run trusts its step, best and history)."""
+        import math
+
+        where = f"{self.job.out}/last/progress.json"
+
+        def bad(what: str) -> TrainingError:
+            return TrainingError(
+                f"{where} is damaged: {what}; pass --no-resume to train afresh (the finished "
+                f"checkpoint in {self.job.out} is kept until a better one replaces it), or "
+                f"another --out"
+            )
+
+        def whole(key: str, value: Any, low: int, high: int) -> int:
+            if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+                raise bad(f"{key}={value!r:.60} is not a whole number in {low}..{high}")
+            return value
+
+        def ratio(key: str, value: Any) -> float:
+            number = isinstance(value, int | float) and not isinstance(value, bool)
+            if not number or not math.isfinite(value) or not -1.0 <= value <= 1.0:
+                raise bad(f"{key}={value!r:.60} is not a success ratio (or -1 before any)")
+            return float(value)
+
+        missing = [
+            k for k in ("step", "best", "best_step", "history", "seconds") if k not in progress
+        ]
+        if missing:
+            raise bad(f"it lacks {missing}")
+        step = whole("step", progress["step"], 0, 10**12)
+        ratio("best", progress["best"])
+        whole("best_step", progress["best_step"], 0, step)
+        seconds = progress["seconds"]
+        if (
+            isinstance(seconds, bool)
+            or not isinstance(seconds, int | float)
+            or not math.isfinite(seconds)
+            or seconds < 0
+        ):
+            raise bad(f"seconds={seconds!r:.60} is not a duration")
+        history = progress["history"]
+        if not isinstance(history, list) or len(history) > 1_000_000:
+            raise bad("history is not a list of validation points")
+        for i, h in enumerate(history):
+            if not isinstance(h, dict) or "step" not in h or "sr" not in h:
+                raise bad(f"history[{i}] is not a validation point {{step, sr, ...}}")
+            whole(f"history[{i}].step", h["step"], 0, step)
+            ratio(f"history[{i}].sr", h["sr"])
 
     def config(self, step: int) -> CheckpointConfig:
         train = {

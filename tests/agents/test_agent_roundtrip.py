@@ -81,6 +81,44 @@ def test_resume_continues_from_last(tiny_manifest, tiny_encoder, tmp_path: Path)
     assert steps == [5, 10, 15, 20]  # the first two came from the first run
 
 
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        ({"step": "ten"}, r"step='ten' is not a whole number"),
+        ({"step": -3}, r"step=-3 is not a whole number"),
+        ({"best": float("nan")}, r"best=nan is not a success ratio"),
+        ({"best": 7}, r"best=7 is not a success ratio"),
+        ({"history": "all of it"}, r"history is not a list"),
+        ({"history": [{"step": 5}]}, r"history\[0\] is not a validation point"),
+        ({"history": [{"step": 99, "sr": 0.5}]}, r"history\[0\].step=99 is not a whole number"),
+        ({"seconds": -1}, r"seconds=-1 is not a duration"),
+        ({"best_step": None}, r"best_step=None"),
+    ],
+)
+def test_a_damaged_progress_file_is_refused_with_the_fix(
+    tiny_manifest, tiny_encoder, tmp_path: Path, edit: dict, message: str
+) -> None:
+    """``last/progress.json`` edited or damaged: resuming says what is wrong and how to start
+    afresh (before, a string step or a NaN best raised the catch-all "unexpected")."""
+    from agl_bench.errors import TrainingError
+
+    out = tmp_path / "dit"
+    train_tiny("dit", tiny_manifest, tiny_encoder, out, 10, eval_every=5)
+    progress = out / "last" / "progress.json"
+    doc = json.loads(progress.read_text())
+    progress.write_text(json.dumps({**doc, **edit}))
+    with pytest.raises(TrainingError, match=message) as info:
+        train_tiny("dit", tiny_manifest, tiny_encoder, out, 20, eval_every=5)
+    assert "--no-resume" in str(info.value)
+    doc = json.loads(progress.read_text())
+    missing = {k: v for k, v in doc.items() if k != "history"}
+    progress.write_text(json.dumps(missing))
+    with pytest.raises(TrainingError, match=r"lacks \['history'\]"):
+        train_tiny("dit", tiny_manifest, tiny_encoder, out, 20, eval_every=5)
+    again = train_tiny("dit", tiny_manifest, tiny_encoder, out, 10, eval_every=5, resume=False)
+    assert [h["step"] for h in again["val_history"]] == [5, 10]  # --no-resume trains afresh
+
+
 def test_refuses_other_encoder_and_grid(
     trained, tiny_manifest, tiny_encoder, tmp_path: Path, manifest10_path: Path
 ) -> None:
