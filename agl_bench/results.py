@@ -303,9 +303,9 @@ def _bad(where: str, key: str, want: str, value: Any) -> ResultsError:
     )
 
 
-def _whole(where: str, key: str, value: Any, low: int, high: int) -> int:
+def _whole(where: str, key: str, value: Any, low: float, high: float) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
-        raise _bad(where, key, f"a whole number in {low}..{high}", value)
+        raise _bad(where, key, f"a whole number in {low:g}..{high:g}", value)
     return value
 
 
