@@ -34,6 +34,11 @@ USER_AGENT = "agl-bench-downloader"
 #: The list of files a download wrote (paths, sizes, sha256), beside the data.
 WRITTEN_LIST = "files.json"
 CHUNK = 1 << 20
+#: The most an index page may hold (a listing is kilobytes; a server that streams more is not one).
+MAX_INDEX_BYTES = 16 << 20
+#: The most one file may hold (a file list's or ``Content-Length``'s size, when given, is the
+#: bound; this is the bound when the server names none).
+MAX_FILE_BYTES = 1 << 40
 
 
 @dataclass(frozen=True)
@@ -63,14 +68,9 @@ def load_file_list(path: str | Path) -> list[RemoteFile]:
     if text.lstrip().startswith("{"):
         try:
             rows = json.loads(text)["files"]
-            return [
-                RemoteFile(
-                    str(r["path"]),
-                    int(r["size"]) if r.get("size") is not None else None,
-                    str(r["sha256"]).lower() if r.get("sha256") else None,
-                )
-                for r in rows
-            ]
+            if not isinstance(rows, list):
+                raise TypeError("files is not a list")
+            return [_remote_file(p, i, r) for i, r in enumerate(rows)]
         except (ValueError, KeyError, TypeError) as exc:
             raise AglError(
                 f'{p} is not a file list: expected JSON {{"files": [{{"path", "size", '
@@ -85,6 +85,40 @@ def load_file_list(path: str | Path) -> list[RemoteFile]:
             raise AglError(f"{p}:{number} is not a sha256sum line (HASH  PATH): {line!r}")
         files.append(RemoteFile(match[2].strip(), None, match[1].lower()))
     return files
+
+
+def _remote_file(where: Path, i: int, row: Any) -> RemoteFile:
+    """One entry of a JSON file list, checked: a path, a size in bytes, a sha256."""
+    if not isinstance(row, dict):
+        raise TypeError(f"files[{i}] is not an object")
+    path, size, digest = row.get("path"), row.get("size"), row.get("sha256")
+    if not isinstance(path, str) or not path.strip():
+        raise ValueError(f"files[{i}].path must be a file path, got {path!r:.60}")
+    if size is not None and (
+        isinstance(size, bool) or not isinstance(size, int) or not 0 <= size <= MAX_FILE_BYTES
+    ):
+        raise ValueError(
+            f"files[{i}].size must be a byte count in 0..{MAX_FILE_BYTES}, got {size!r:.60}"
+        )
+    if digest is not None and (
+        not isinstance(digest, str) or not re.fullmatch(r"[0-9a-fA-F]{64}", digest)
+    ):
+        raise ValueError(f"files[{i}].sha256 must be 64 hex digits, got {digest!r:.80}")
+    return RemoteFile(path, size, digest.lower() if digest else None)
+
+
+def _content_length(url: str, header: str | None) -> int | None:
+    """The ``Content-Length`` header as a byte count (None when absent); a header that is not one
+    is the server's error, said as such."""
+    if header is None:
+        return None
+    text = header.strip()
+    if not text.isdigit() or int(text) > MAX_FILE_BYTES:
+        raise DownloadError(
+            f"{url}: the server sent Content-Length {header!r:.40}, not a byte count in "
+            f"0..{MAX_FILE_BYTES}; check --base-url (it should point at the dataset's host)"
+        )
+    return int(text)
 
 
 class Downloader:
@@ -187,7 +221,13 @@ class Downloader:
         for attempt in range(self.retries + 1):
             try:
                 with self._open(url) as response:
-                    return str(response.read().decode("utf-8", errors="replace"))
+                    body = response.read(MAX_INDEX_BYTES + 1)
+                    if len(body) > MAX_INDEX_BYTES:
+                        raise DownloadError(
+                            f"{url}: the index page is larger than {MAX_INDEX_BYTES >> 20} MiB; "
+                            f"that is not a file listing: check --base-url"
+                        )
+                    return str(body.decode("utf-8", errors="replace"))
             except urllib.error.HTTPError as exc:
                 if not _retryable(exc.code):
                     raise DownloadError(f"{url}: HTTP {exc.code} {exc.reason}") from None
@@ -273,10 +313,16 @@ class Downloader:
                     mode = "ab"
                 else:
                     offset, mode = 0, "wb"
-                length = response.headers.get("Content-Length")
-                expected = offset + int(length) if length is not None else item.size
+                length = _content_length(url, response.headers.get("Content-Length"))
+                expected = offset + length if length is not None else item.size
+                most = expected if expected is not None else MAX_FILE_BYTES
                 with open(part, mode) as handle:
                     while True:
+                        if offset > most:  # a body longer than announced: stop filling the disk
+                            raise _Retry(
+                                f"the server sent more than the {most} bytes announced",
+                                restart=True,
+                            )
                         try:
                             block = response.read(CHUNK)
                         except http.client.IncompleteRead as exc:
