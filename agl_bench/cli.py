@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -1145,6 +1146,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 1
     debug = "--debug" in argv
     argv = [a for a in argv if a != "--debug"]  # accepted after the command too
+    if debug:  # libraries that log on their own (Ray's core) read it too
+        os.environ["AGL_BENCH_DEBUG"] = "1"
     args = parser.parse_args(argv)
     return guarded(args.func, args, f"agl-bench {args.command}", debug)
 

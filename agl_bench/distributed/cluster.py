@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import os
 import socket
+import sys
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from typing import Any, TypeVar
 
 from agl_bench.errors import AglError, DependencyError
@@ -88,8 +89,8 @@ def probe(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
     if where is None:
         return
     try:
-        with socket.create_connection(where, timeout=timeout):
-            pass
+        with socket.create_connection(where, timeout=timeout) as conn:
+            speaks = _speaks_http2(conn, timeout)
     except OSError as exc:
         reason = "timed out" if isinstance(exc, socket.timeout) else (exc.strerror or str(exc))
         raise AglError(
@@ -97,6 +98,35 @@ def probe(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
             f"start its head with `ray start --head --port {where[1]}` there, check the "
             f"address, or drop --address to start a local cluster"
         ) from None
+    if not speaks:
+        # Ray's GCS and client server speak gRPC (HTTP/2); ray.init would retry something
+        # else (a web server, a proxy speaking HTTP/1) for minutes.
+        raise AglError(
+            f"something answers at {address}, but not a Ray cluster (no gRPC / HTTP/2 reply "
+            f"within {timeout:g} s); check the port (a head listens on 6379 by default, its "
+            f"client server on 10001 for ray://), or drop --address to start a local cluster"
+        )
+
+
+#: The HTTP/2 connection preface and an empty SETTINGS frame (RFC 9113, section 3.4).
+_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+
+
+def _speaks_http2(conn: socket.socket, timeout: float) -> bool:
+    """Whether the server on ``conn`` answers the HTTP/2 preface with a frame header whose type
+    is SETTINGS (4), as every gRPC server does first."""
+    conn.settimeout(timeout)
+    try:
+        conn.sendall(_H2_PREFACE)
+        head = b""
+        while len(head) < 9:
+            chunk = conn.recv(9 - len(head))
+            if not chunk:
+                return False
+            head += chunk
+    except OSError:
+        return False
+    return head[3] == 0x04
 
 
 def connect(address: str | None = None) -> Any:
@@ -119,7 +149,10 @@ def connect(address: str | None = None) -> Any:
             "RAY_BACKEND_LOG_LEVEL": "error",
         }
     try:
-        with _env_defaults(settings):
+        # Joining an address: hold the core's retry lines (a local start spawns the cluster's
+        # processes, which must not inherit a held descriptor).
+        held = _core_logs_held() if target else nullcontext()
+        with _env_defaults(settings), held:
             ray.init(
                 address=target,
                 include_dashboard=False,
@@ -146,6 +179,32 @@ def _env_defaults(values: dict[str, str]) -> Iterator[None]:
     finally:
         for k in added:
             os.environ.pop(k, None)
+
+
+@contextmanager
+def _core_logs_held() -> Iterator[None]:
+    """Hold what Ray's C++ core writes to the terminal while joining (``gcs_client.cc: Failed to
+    get cluster ID ...``, once a second while it retries; no log level reaches the driver's GCS
+    client) in a temporary file, off the terminal; ``agl-bench --debug`` (``AGL_BENCH_DEBUG=1``)
+    leaves them there. Python's own messages still reach ``sys.stderr`` after the join."""
+    import tempfile
+
+    if os.environ.get("AGL_BENCH_DEBUG"):
+        yield
+        return
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no real fd 2 (a notebook): nothing to hold
+        yield
+        return
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
 
 
 def cluster_cpus(ray: Any) -> int:

@@ -177,3 +177,30 @@ def test_a_matrix_keeps_the_command_lines_bounds(
     raw = {"agents": ["random"], "manifests": [str(manifest_path)], **extra}
     with pytest.raises(AglError, match=message):
         matrix_cells(raw, "m.json")
+
+
+def test_a_port_that_answers_but_speaks_no_http2_is_named() -> None:
+    """A listener that sends nothing, or HTTP/1: not a Ray cluster, said within the timeout."""
+    import threading
+
+    for reply in (b"", b"HTTP/1.1 400 Bad Request\r\n\r\n"):
+        server = socket.socket()
+        server.bind(("127.0.0.1", 0))
+        server.listen(4)
+        port = server.getsockname()[1]
+
+        def answer(srv: socket.socket = server, text: bytes = reply) -> None:
+            conn, _ = srv.accept()
+            with conn:
+                if text:
+                    conn.sendall(text)
+                conn.recv(64)
+
+        thread = threading.Thread(target=answer, daemon=True)
+        thread.start()
+        try:
+            with pytest.raises(AglError, match=f"something answers at 127.0.0.1:{port}, but not"):
+                probe(f"127.0.0.1:{port}", timeout=0.5)
+        finally:
+            server.close()
+            thread.join(2)

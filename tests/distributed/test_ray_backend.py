@@ -181,3 +181,50 @@ def test_an_unreachable_address_fails_at_once_naming_it(tmp_path: Path, _data_ho
     assert "cannot reach the Ray cluster at 127.0.0.1:1" in proc.stderr
     assert not (tmp_path / "r.json").exists()
     assert not (_data_home / "manifests").exists()
+
+
+def test_an_address_that_answers_but_is_not_ray_fails_quietly(
+    tmp_path: Path, _data_home: Path
+) -> None:
+    """Something answers TCP there (a proxy's HTTP 404), so the probe passes and Ray retries:
+    the command fails within its connect timeout, naming the address, and Ray's core retry
+    lines (``gcs_client.cc ... Failed to get cluster ID``) stay off the terminal."""
+    import socket
+    import threading
+    import time
+
+    pytest.importorskip("ray", reason='ray is not importable; pip install "agl-bench[ray]"')
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(16)
+    port = server.getsockname()[1]
+    stop = threading.Event()
+
+    def answer() -> None:
+        server.settimeout(0.2)
+        while not stop.is_set():
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                continue
+            with conn:
+                conn.sendall(b"HTTP/1.1 404 Not Found\r\nContent-Length: 0\r\n\r\n")
+
+    thread = threading.Thread(target=answer, daemon=True)
+    thread.start()
+    try:
+        command = [sys.executable, "-m", "agl_bench.cli", "run", "--agent", "random"]
+        command += ["--backend", "ray", "--address", f"127.0.0.1:{port}", "--quiet"]
+        command += ["--out", str(tmp_path / "r.json")]
+        t0 = time.monotonic()
+        proc = subprocess.run(command, capture_output=True, text=True, timeout=120, check=False)
+        took = time.monotonic() - t0
+    finally:
+        stop.set()
+        thread.join(5)
+        server.close()
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert f"127.0.0.1:{port}" in proc.stderr and "unexpected" not in proc.stderr
+    assert "gcs_client" not in proc.stderr and "Failed to get cluster ID" not in proc.stderr
+    assert took < 90  # the connect timeout, not Ray's own minutes of retries
+    assert not (tmp_path / "r.json").exists()
