@@ -96,6 +96,49 @@ def clean_stale_temps(target: str | os.PathLike[str], older_than_s: float = 0.0)
     return removed
 
 
+def _lock_temp(fd: int) -> None:
+    """Hold an exclusive lock on a temporary file while it is written: a killed writer's lock
+    goes with its process, so the next writer can tell a dead writer's file from a live one's."""
+    try:
+        import fcntl
+    except ImportError:  # no flock here: leftovers are only removed under the board's lock
+        return
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+
+
+def remove_dead_temps(target: str | os.PathLike[str], older_than_s: float = 2.0) -> list[Path]:
+    """Remove the temporary files of ``target`` (:func:`temp_files_of`) whose writer is gone:
+    older than ``older_than_s`` and locked by no one (a live writer holds its lock from the
+    moment it opens the file). What a ``kill -9`` in the middle of a write leaves is cleaned by
+    the next write of the same file."""
+    try:
+        import fcntl
+    except ImportError:
+        return []
+    now = time.time()
+    removed = []
+    for path in temp_files_of(target):
+        try:
+            if now - path.lstat().st_mtime < older_than_s:
+                continue
+            fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:  # a live writer holds it
+            os.close(fd)
+            continue
+        try:
+            path.unlink()
+            removed.append(path)
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
+    return removed
+
+
 def write_target(path: str | os.PathLike[str]) -> Path:
     """Where a write to ``path`` lands: the file a symbolic link points to (followed through
     every link, even a dangling one), else ``path`` itself."""
@@ -155,18 +198,20 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
         mode = stat.S_IMODE(target.stat().st_mode) if existed else None
         fd, tmp = _open_temp(target)
         try:
+            _lock_temp(fd)
             if mode is not None and hasattr(os, "fchmod"):
                 os.fchmod(fd, mode)
             with os.fdopen(fd, "wb") as handle:
                 handle.write(data)
                 handle.flush()
                 os.fsync(handle.fileno())
-            os.replace(tmp, target)
+                os.replace(tmp, target)  # still locked: no one takes it for a dead writer's
         except BaseException:
             tmp.unlink(missing_ok=True)
             raise
     except OSError as exc:
         raise _write_failure(target, existed, exc) from None
+    remove_dead_temps(target)
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:

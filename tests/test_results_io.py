@@ -40,3 +40,52 @@ def test_no_records_and_unicode(tmp_path: Path) -> None:
     doc = {"schema_version": 1, "agent": {"name": "désert"}, "episodes": []}
     text = results_json(doc)
     assert json.loads(text) == doc and "désert" in text and '"episodes": []' in text
+
+
+def test_a_killed_writers_temporary_file_goes_with_the_next_write(tmp_path: Path) -> None:
+    """``kill -9`` in the middle of ``atomic_write_bytes`` leaves ``.NAME.XXXXXXXX.tmp``; the
+    next write of the same file removes it (its writer's lock died with it), and never a live
+    writer's, which holds its lock."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from agl_bench.io import atomic_write_bytes, temp_files_of
+
+    target = tmp_path / "page.html"
+    script = (
+        "import sys, time\n"
+        "from agl_bench import io\n"
+        "real = io.os.fsync\n"
+        "def slow(fd):\n"
+        "    print('writing', flush=True); time.sleep(60)\n"
+        "io.os.fsync = slow\n"
+        "io.atomic_write_bytes(sys.argv[1], b'x' * 100)\n"
+    )
+    writers = []
+    for _ in range(2):
+        proc = subprocess.Popen(
+            [sys.executable, "-c", script, str(target)], stdout=subprocess.PIPE, text=True
+        )
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "writing"
+        writers.append(proc)
+    dead, live = writers
+    os.kill(dead.pid, signal.SIGKILL)
+    dead.wait(10)
+    temps = temp_files_of(target)
+    assert len(temps) == 2  # both writers' files
+    old = time.time() - 10
+    for path in temps:
+        os.utime(path, (old, old))  # older than the grace period
+    try:
+        atomic_write_bytes(target, b"<html>next</html>")
+        left = temp_files_of(target)
+        assert len(left) == 1  # the dead writer's went; the live one's stays
+        assert target.read_bytes() == b"<html>next</html>"
+    finally:
+        live.kill()
+        live.wait(10)
+    atomic_write_bytes(target, b"<html>again</html>")
+    assert temp_files_of(target) == []
