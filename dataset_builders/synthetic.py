@@ -277,7 +277,13 @@ class SyntheticBuilder:
         if self.workers <= 1 or len(jobs) < 16:  # a pool costs more than it saves here
             yield from map(_render, jobs)
             return
-        with ProcessPoolExecutor(max_workers=self.workers) as pool:
+        from agl_bench.dataset_builders._run import _die_with
+
+        # Workers end with this process, even when it is killed (SIGKILL runs no clean-up).
+        pool = ProcessPoolExecutor(
+            max_workers=self.workers, initializer=_die_with, initargs=(os.getpid(),)
+        )
+        with pool:
             yield from pool.map(_render, jobs, chunksize=4)
 
     def build(self, root: str | os.PathLike[str], progress: bool = True) -> tuple[Path, bool]:

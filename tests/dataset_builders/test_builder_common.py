@@ -213,3 +213,37 @@ def test_an_option_outside_its_choices_is_refused_by_name(
     cls = {"xbd": XbdBuilder, "masa": MasaBuilder}[builder]
     with pytest.raises(AglError, match=f"{flag} must be one of"):
         cls(source=".", **kwargs).check()  # type: ignore[arg-type]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_synthetic_build_workers_die_with_a_killed_parent(tmp_path: Path) -> None:
+    """The synthetic world's render pool, too: ``kill -9`` of the build leaves no worker
+    rendering on (they had kept the cores busy until their chunk ended)."""
+    script = textwrap.dedent(
+        f"""
+        import os, sys, time
+        sys.path[:0] = {sys.path!r}
+        from pathlib import Path
+        from agl_bench.dataset_builders import synthetic
+
+        def busy(job):
+            (Path({str(tmp_path)!r}) / f"{{os.getpid()}}.pid").write_text("")
+            time.sleep(120)
+
+        synthetic._render = busy
+        builder = synthetic.SyntheticBuilder(n_train=20, n_val=2, n_test=2, cell_px=8, workers=2)
+        builder.build({str(tmp_path / "out")!r}, progress=False)
+        """
+    )
+    parent = subprocess.Popen([sys.executable, "-c", script])
+    deadline = time.monotonic() + 120
+    while len(list(tmp_path.glob("*.pid"))) < 2 and time.monotonic() < deadline:
+        time.sleep(0.2)
+    pids = [int(p.stem) for p in tmp_path.glob("*.pid")]
+    assert len(pids) == 2, "the render pool did not start"
+    parent.send_signal(signal.SIGKILL)
+    parent.wait()
+    deadline = time.monotonic() + 20
+    while any(_alive(pid) for pid in pids) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(_alive(pid) for pid in pids)
