@@ -44,6 +44,7 @@ from agl_bench.agents.training import (
     VectorWorld,
     base_config,
     make_encoder_for,
+    restore,
 )
 
 DEFAULTS: dict[str, Any] = {
@@ -177,8 +178,7 @@ def train(job: TrainJob) -> dict[str, Any]:
     )
     optim = torch.optim.Adam(net.parameters(), lr=float(opts["learning_rate"]))
     if saved:
-        net.load_state_dict(saved["model"])
-        optim.load_state_dict(saved["optimizer"])
+        restore(saved, net, optim, job.out)
     else:
         val = VectorWorld.from_split(
             encoder, job.manifest, "val", job.budget, 1, np.random.default_rng(job.seed)

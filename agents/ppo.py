@@ -35,6 +35,7 @@ from agl_bench.agents.training import (
     VectorWorld,
     base_config,
     make_encoder_for,
+    restore,
 )
 
 DEFAULTS: dict[str, Any] = {
@@ -242,8 +243,7 @@ def train(job: TrainJob) -> dict[str, Any]:
     rollout = int(opts["n_envs"]) * int(opts["n_steps"])
     model = maskable_ppo(world, opts, _policy_kwargs(base), job.seed + start, "cpu")
     if saved:
-        model.policy.load_state_dict(saved["model"])
-        model.policy.optimizer.load_state_dict(saved["optimizer"])
+        restore(saved, model.policy, model.policy.optimizer, job.out)
         model.num_timesteps = start
     every = job.eval_every or max(rollout, (job.steps // 10) // rollout * rollout)
     return learn_selecting_on_val(model, job, start, every, selector, model.policy)

@@ -535,12 +535,26 @@ class Selector:
         return config.train
 
 
-def restore(saved: dict[str, Any] | None, net: Any, optim: Any) -> None:
+def restore(saved: dict[str, Any] | None, net: Any, optim: Any, where: Any = "") -> None:
     """Load a resumed run's weights and optimiser state (what :meth:`Selector.resume` returned,
-    saved as ``{"model": ..., "optimizer": ...}``); nothing for a fresh run."""
-    if saved:
+    saved as ``{"model": ..., "optimizer": ...}``); nothing for a fresh run. A state that lacks
+    them or does not fit this network (another run's, an edited file) is a
+    :class:`TrainingError` naming ``where`` (the run's folder) and ``--no-resume``."""
+    if not saved:
+        return
+    place = f"{where}/last/state.pt" if where else "last/state.pt"
+    fix = "pass --no-resume to train afresh, or another --out"
+    missing = [k for k in ("model", "optimizer") if not isinstance(saved.get(k), dict)]
+    if missing:
+        raise TrainingError(f"{place} holds no {' or '.join(missing)} state to resume; {fix}")
+    try:
         net.load_state_dict(saved["model"])
         optim.load_state_dict(saved["optimizer"])
+    except (RuntimeError, KeyError, ValueError, TypeError, IndexError) as exc:
+        first = (str(exc).splitlines() or [""])[0][:160]
+        raise TrainingError(
+            f"{place} does not fit this network ({type(exc).__name__}: {first}); {fix}"
+        ) from None
 
 
 def base_config(job: TrainJob, encoder: Any, model: dict[str, Any]) -> CheckpointConfig:

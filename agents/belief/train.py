@@ -91,7 +91,7 @@ def train(job: TrainJob) -> dict[str, Any]:
     optim = torch.optim.AdamW(
         net.parameters(), lr=float(opts["learning_rate"]), weight_decay=float(opts["weight_decay"])
     )
-    restore(saved, net, optim)
+    restore(saved, net, optim, job.out)
     every = job.eval_every or max(1, job.steps // 6)
     batch = int(opts["batch"])
     noise = float(opts["goal_noise"])

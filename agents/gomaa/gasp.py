@@ -385,7 +385,7 @@ def pretrain(job: Any, encoder: Any, settings: dict[str, Any], device: str) -> d
     step = int(saved["step"]) if saved else 0
     params = [p for p in net.parameters() if p.requires_grad]
     optim = torch.optim.Adam(params, lr=float(opts["gasp_lr"]))
-    restore(saved, net, optim)
+    restore(saved, net, optim, job.out)
     torch.manual_seed(job.seed + step)
     rng = np.random.default_rng([job.seed, step, 11])
     train = VectorWorld.from_split(encoder, job.manifest, "train", job.budget, 1, rng)

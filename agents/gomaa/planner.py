@@ -131,7 +131,7 @@ def train_planner(
 
     from agl_bench.agents.gomaa.agent import VARIANTS, gomaa_network, make_family_agent
     from agl_bench.agents.ppo import learn_selecting_on_val, maskable_ppo
-    from agl_bench.agents.training import Selector, base_config
+    from agl_bench.agents.training import Selector, base_config, restore
 
     opts = {**PLANNER_DEFAULTS, **job.options}
     variant = VARIANTS[job.agent]
@@ -191,8 +191,7 @@ def train_planner(
     net.gasp = gasp
     net.planner = model.policy
     if saved:
-        net.load_state_dict(saved["model"])
-        model.policy.optimizer.load_state_dict(saved["optimizer"])
+        restore(saved, net, model.policy.optimizer, job.out)
         model.num_timesteps = start
     every = job.eval_every or max(rollout, (job.steps // 8) // rollout * rollout)
     return learn_selecting_on_val(model, job, start, every, selector, net, net.gasp.eval)

@@ -119,6 +119,32 @@ def test_a_damaged_progress_file_is_refused_with_the_fix(
     assert [h["step"] for h in again["val_history"]] == [5, 10]  # --no-resume trains afresh
 
 
+@pytest.mark.parametrize("agent", ["dit", "ppo"])
+def test_a_resume_state_of_another_network_is_refused(
+    agent, tiny_manifest, tiny_encoder, tmp_path: Path
+) -> None:
+    """``last/state.pt`` holding another network's weights, or no weights at all (a damaged or
+    swapped file): resuming names the file and ``--no-resume`` instead of a torch traceback."""
+    import torch
+
+    from agl_bench.errors import TrainingError
+
+    out = tmp_path / agent
+    steps = 10 if agent == "dit" else 256
+    train_tiny(agent, tiny_manifest, tiny_encoder, out, steps, eval_every=steps // 2)
+    state = out / "last" / "state.pt"
+    saved = torch.load(state, weights_only=True)
+    wrong = {k: torch.zeros(3, 3) for k in saved["model"]}
+    for bad, message in (
+        ({**saved, "model": wrong}, "does not fit this network"),
+        ({"step": 5}, "holds no model or optimizer state"),
+    ):
+        torch.save(bad, state)
+        with pytest.raises(TrainingError, match=message) as info:
+            train_tiny(agent, tiny_manifest, tiny_encoder, out, 2 * steps, eval_every=steps // 2)
+        assert "--no-resume" in str(info.value) and "state.pt" in str(info.value)
+
+
 def test_refuses_other_encoder_and_grid(
     trained, tiny_manifest, tiny_encoder, tmp_path: Path, manifest10_path: Path
 ) -> None:
