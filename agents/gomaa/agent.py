@@ -158,7 +158,22 @@ class GomaaAgent(LearnedAgent):
         self.ckpt_config, state = load_weights(folder)
         self._check_config(folder)
         self.model = gomaa_network(self.ckpt_config).to(self.device)
-        missing, unexpected = self.model.load_state_dict(state, strict=False)
+        try:
+            missing, unexpected = self.model.load_state_dict(state, strict=False)
+        except RuntimeError as exc:  # tensors of other shapes
+            first = str(exc).strip().splitlines()[-1].strip()[:160]
+            source = self.ckpt_config.model.get("gasp", {}).get("backbone", {}).get("pretrained")
+            why = (
+                f"the backbone is rebuilt from pretrained={source!r}, which now holds another "
+                f"model than the one it was trained from"
+                if source
+                else "model.safetensors and config.json come from different checkpoints"
+            )
+            raise CheckpointError(
+                f"{folder}/model.safetensors does not fit the {self.name} network its config "
+                f"describes ({first}): {why}; retrain it with `agl-bench train --agent "
+                f"{self.name}`"
+            ) from None
         if missing or unexpected:
             raise CheckpointError(
                 f"{folder} does not fit the {self.name} network (missing {list(missing)[:3]}, "

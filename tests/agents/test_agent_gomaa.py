@@ -321,3 +321,25 @@ def test_records_do_not_depend_on_chunks_or_on_dropping_ended_episodes(
         )
         assert run.records == whole.records, batch_size
         assert sum(computed) == steps, batch_size
+
+
+def test_a_pretrained_backbone_that_changed_is_named_on_load(
+    tiny_manifest_path: Path, tmp_path: Path
+) -> None:
+    """GASP from a local pretrained GPT-2 folder (``pretrained``), then that folder replaced by a
+    GPT-2 of another width: loading the checkpoint names the cause, not a torch size error."""
+    from transformers import GPT2Config, GPT2Model
+
+    from agl_bench.agents import make_agent
+    from agl_bench.errors import CheckpointError
+    from agl_bench.manifest import load_manifest
+
+    folder = tmp_path / "gpt2-tiny"
+    GPT2Model(GPT2Config(n_embd=16, n_layer=1, n_head=2, n_positions=64)).save_pretrained(folder)
+    out = tmp_path / "llm-geo"
+    options = {k: v for k, v in TINY.items() if k != "backbone_config"}
+    _train("llm-geo", load_manifest(tiny_manifest_path), out, pretrained=str(folder), **options)
+    make_agent("llm-geo", checkpoint=str(out), encoder=TinyEncoder())  # loads as trained
+    GPT2Model(GPT2Config(n_embd=32, n_layer=1, n_head=2, n_positions=64)).save_pretrained(folder)
+    with pytest.raises(CheckpointError, match=r"rebuilt from pretrained=.*now holds another"):
+        make_agent("llm-geo", checkpoint=str(out), encoder=TinyEncoder())
