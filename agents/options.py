@@ -22,42 +22,11 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 from agl_bench.errors import TrainingError, closest
+from agl_bench.limits import TRAIN_OPTION_BOUNDS
 
-#: Bounds of numeric options, by name; names not listed get :data:`DEFAULT_INT_BOUNDS` or
-#: :data:`DEFAULT_FLOAT_BOUNDS`. Each is ``(low, high)``, both included.
-BOUNDS: dict[str, tuple[float, float]] = {
-    "learning_rate": (1e-12, 10.0),
-    "pretrain_lr": (1e-12, 10.0),
-    "gasp_lr": (1e-12, 10.0),
-    "weight_decay": (0.0, 10.0),
-    "gamma": (0.0, 1.0),
-    "gae_lambda": (0.0, 1.0),
-    "clip_range": (1e-6, 10.0),
-    "ent_coef": (0.0, 100.0),
-    "vf_coef": (0.0, 100.0),
-    "dropout": (0.0, 0.99),
-    "goal_noise": (0.0, 10.0),
-    "selection_temperature": (1e-6, 100.0),
-    "return_scale": (1e-6, 1e6),
-    "batch": (1, 65_536),
-    "batch_size": (1, 65_536),
-    "gasp_batch": (1, 65_536),
-    "pretrain_batch": (1, 65_536),
-    "n_envs": (1, 65_536),
-    "episodes_per_update": (1, 65_536),
-    "n_steps": (1, 100_000),
-    "n_epochs": (1, 10_000),
-    "layers": (1, 64),
-    "heads": (1, 64),
-    "hidden": (1, 16_384),
-    "embed": (1, 16_384),
-    "beam": (1, 100_000),
-    "gasp_steps": (0, 100_000_000),
-    "pretrain_steps": (0, 100_000_000),
-    "gasp_eval_every": (0, 100_000_000),
-    "temperatures": (1e-6, 100.0),
-    "target_returns": (-1e6, 1e6),
-}
+#: Bounds of numeric options, by name (``agl_bench.limits``, with every other bound); names not
+#: listed get :data:`DEFAULT_INT_BOUNDS` or :data:`DEFAULT_FLOAT_BOUNDS`.
+BOUNDS = TRAIN_OPTION_BOUNDS
 DEFAULT_INT_BOUNDS = (0, 100_000_000)
 DEFAULT_FLOAT_BOUNDS = (-1e6, 1e6)
 #: Options every built-in trainer takes beside its own (``--device``).

@@ -66,6 +66,41 @@ CLI_BOUNDS: Mapping[str, tuple[float, float]] = {
     "dpi": (10, 2400),
     "threads": (1, 1024),
 }
+#: Bounds of the built-in trainers' numeric options (``agl-bench train --options``), by name:
+#: ``(low, high)``, inclusive (``agl_bench.agents.options``).
+TRAIN_OPTION_BOUNDS: Mapping[str, tuple[float, float]] = {
+    "learning_rate": CLI_BOUNDS["lr"],
+    "pretrain_lr": CLI_BOUNDS["lr"],
+    "gasp_lr": CLI_BOUNDS["lr"],
+    "weight_decay": (0.0, 10.0),
+    "gamma": (0.0, 1.0),
+    "gae_lambda": (0.0, 1.0),
+    "clip_range": (1e-6, 10.0),
+    "ent_coef": (0.0, 100.0),
+    "vf_coef": (0.0, 100.0),
+    "dropout": (0.0, 0.99),
+    "goal_noise": (0.0, 10.0),
+    "selection_temperature": (1e-6, 100.0),
+    "return_scale": (1e-6, 1e6),
+    "batch": CLI_BOUNDS["batch_size"],
+    "batch_size": CLI_BOUNDS["batch_size"],
+    "gasp_batch": CLI_BOUNDS["batch_size"],
+    "pretrain_batch": CLI_BOUNDS["batch_size"],
+    "n_envs": CLI_BOUNDS["batch_size"],
+    "episodes_per_update": CLI_BOUNDS["batch_size"],
+    "n_steps": (1, 100_000),
+    "n_epochs": (1, 10_000),
+    "layers": (1, 64),
+    "heads": (1, 64),
+    "hidden": (1, 16_384),
+    "embed": (1, 16_384),
+    "beam": (1, 100_000),
+    "gasp_steps": (0, 100_000_000),
+    "pretrain_steps": (0, 100_000_000),
+    "gasp_eval_every": (0, 100_000_000),
+    "temperatures": (1e-6, 100.0),
+    "target_returns": (-1e6, 1e6),
+}
 #: Options holding a list of numbers in text (``4-8``, ``0,2,4``, ``300,50,50``): every number in
 #: them is bounded.
 CLI_LIST_BOUNDS: Mapping[str, tuple[int, int]] = {
