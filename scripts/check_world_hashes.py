@@ -38,8 +38,10 @@ def main() -> int:
     parser.add_argument("--disable", nargs="*", default=["", "X86_V3", "X86_V2"])
     args = parser.parse_args()
     from agl_bench.datasets import reference_hashes
+    from agl_bench.leaderboard.defaults import DEFAULT_MANIFESTS
 
-    want = {k: v for k, v in reference_hashes().items() if k.startswith("synthetic-")}
+    # The current default worlds (the packaged board also keeps the earlier versions it knows).
+    want = {k: v for k, v in reference_hashes().items() if k in DEFAULT_MANIFESTS}
     failed = False
     for level in args.disable:
         env = {k: v for k, v in os.environ.items() if k != "NPY_DISABLE_CPU_FEATURES"}
