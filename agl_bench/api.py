@@ -338,61 +338,9 @@ def reference(
     maps each C (paper) or bin label (search) to its SR, ``mean`` is the track's SR (the mean
     over C, or pooled); a blind bound adds ``upper`` and ``upper_mean``.
     """
-    from agl_bench.errors import closest
-    from agl_bench.protocol import Grid, check_budget, default_distances, parse_distances
-    from agl_bench.reference import (
-        blind_reference,
-        random_walk_bins,
-        random_walk_pooled,
-        random_walk_sr,
-    )
-    from agl_bench.tracks import get_track
+    from agl_bench.reference import exact_reference
 
-    if kind not in ("random", "blind"):
-        raise AglError(
-            f"exact references exist for 'random' and 'blind', got {kind!r}."
-            f"{closest(kind, ('random', 'blind'))}"
-        )
-    spec = get_track(track)
-    g = Grid.square(grid) if grid is not None else spec.grid
-    b = budget if budget is not None else spec.budget_for(g)
-    check_budget(b)
-    if isinstance(distances, str):
-        cs = parse_distances(distances)
-    elif distances is not None:
-        cs = tuple(int(d) for d in distances)
-    else:
-        cs = spec.distances_for(g) if spec.pooled else default_distances(g.rows)
-    for d in cs:
-        g.check_distance(d)
-    out: dict[str, Any] = {
-        "kind": kind,
-        "track": spec.name,
-        "grid": g.rows,
-        "budget": b,
-        "distances": list(cs),
-        "exact": True,
-    }
-    if spec.pooled:
-        bins = spec.bin_labels(cs)
-        if kind == "random":
-            out["sr"] = dict(random_walk_bins(g, b, bins))
-            out["mean"] = float(random_walk_pooled(g, b, cs))
-            return out
-        ref = blind_reference(g, b, cs, objective=spec.aggregation)
-        out.update(exact=ref.exact, sr=dict(ref.bin_sr(bins)), mean=float(ref.mean))
-        if not ref.exact:
-            out.update(upper=dict(ref.bin_upper(bins) or {}), upper_mean=ref.upper_mean)
-        return out
-    if kind == "random":
-        sr = random_walk_sr(g, b, cs)
-        out.update(sr={int(c): float(v) for c, v in sr.items()}, mean=sum(sr.values()) / len(sr))
-        return out
-    ref = blind_reference(g, b, cs)
-    out.update(exact=ref.exact, sr={int(c): float(v) for c, v in ref.sr.items()}, mean=ref.mean)
-    if not ref.exact:
-        out.update(upper=dict(ref.upper or {}), upper_mean=ref.upper_mean)
-    return out
+    return exact_reference(kind, track, grid, budget, distances).to_api()
 
 
 def plot(

@@ -506,167 +506,65 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 # -- reference / agents / sweep -------------------------------------------------------------------
-REFERENCE_AGENTS = ("random", "blind")
 
 
 def cmd_reference(args: argparse.Namespace) -> int:
-    from agl_bench.protocol import Grid, check_budget, default_distances, parse_distances
-    from agl_bench.reference import blind_reference, random_walk_sr
+    """``agl-bench reference random|blind``: :func:`agl_bench.reference.exact_reference`, as a
+    table or (``--json``) its :meth:`~agl_bench.reference.ExactReference.to_json`."""
+    import textwrap
+
+    from agl_bench.reference import exact_reference
     from agl_bench.tables import table
 
     if args.agent is None:
         args.reference_parser.print_help()
         return 2
-    if args.agent not in REFERENCE_AGENTS:
-        from agl_bench.errors import closest
-
-        raise AglError(
-            f"exact reference values exist for 'random' and 'blind', got {args.agent!r}."
-            f"{closest(args.agent, REFERENCE_AGENTS)}"
-        )
-    from agl_bench.tracks import get_track
-
-    track = get_track(args.track)
-    grid = Grid.square(args.grid) if args.grid is not None else track.grid
-    budget = args.budget if args.budget is not None else track.budget_for(grid)
-    check_budget(budget)
-    if args.distances:
-        distances = parse_distances(args.distances)
-    elif track.pooled:
-        distances = track.distances_for(grid)
-    else:
-        distances = default_distances(grid.rows)
-    for d in distances:
-        grid.check_distance(d)
+    ref = exact_reference(
+        args.agent, args.track, args.grid, args.budget, args.distances or None, args.max_states
+    )
+    if args.json:
+        print_json(ref.to_json())
+        return 0
+    track, grid, budget, distances = ref.track, ref.grid, ref.budget, ref.distances
     if track.pooled:
-        return _reference_pooled(args, track, grid, budget, distances)
-    if args.agent == "random":
-        sr = random_walk_sr(grid, budget, distances)
-        if args.json:
-            pairs = {str(d): len(grid.pairs_at(d)) for d in sr}
-            mean = sum(sr.values()) / len(sr)
-            print_json(_reference_doc(args, track, grid, budget, distances, pairs, sr, mean))
-            return 0
-        rows = [[d, len(grid.pairs_at(d)), f"{v:.4f}"] for d, v in sr.items()]
-        rows.append(["mean", "", f"{sum(sr.values()) / len(sr):.4f}"])
-        print(f"exact SR of the uniform-valid-action random walk, {grid.label()}, B={budget}")
-        print("(dynamic programming, averaged over all ordered pairs at each C; no sampling)")
+        where = (
+            f"track {track.label()}, {grid.label()}, B={budget}: ordered pairs (start, goal != "
+            f"start) uniform over all pairs at C = {distances[0]}..{distances[-1]}, SR pooled"
+        )
+        overall, total = "pooled", str(sum(ref.pairs.values()))
+    else:
+        where, overall, total = f"{grid.label()}, B={budget}", "mean", ""
+    if ref.kind == "random":
+        print(f"exact SR of the uniform-valid-action random walk, {where}")
+        if track.pooled:
+            print("(dynamic programming over every pair; no sampling)")
+        else:
+            print("(dynamic programming, averaged over all ordered pairs at each C; no sampling)")
+        rows = [[k, ref.pairs[k], f"{v:.4f}"] for k, v in ref.sr.items()]
+        rows.append([overall, total, f"{ref.mean:.4f}"])
         print(table(["C", "pairs", "SR"], rows))
         return 0
-    kwargs = {"max_states": args.max_states} if args.max_states is not None else {}
-    ref = blind_reference(grid, budget, distances, **kwargs)
-    if args.json:
-        pairs = {str(d): len(grid.pairs_at(d)) for d in ref.sr}
-        print_json(
-            _reference_doc(args, track, grid, budget, distances, pairs, ref.sr, ref.mean, ref)
-        )
-        return 0
     what = "exact" if ref.exact else "bound"
-    print(f"blind reference ({what}), {grid.label()}, B={budget}: the best SR of an agent that")
-    print("never looks at a patch or the goal (one fixed path per start); C uniform, pairs uniform")
+    if track.pooled:
+        print(f"blind reference ({what}), {where}:")
+        print("the best SR of an agent that never looks at a patch or the goal (one fixed path per")
+        print("start); per bin, the split of that one policy")
+    else:
+        print(f"blind reference ({what}), {where}: the best SR of an agent that")
+        print(
+            "never looks at a patch or the goal (one fixed path per start); C uniform, pairs "
+            "uniform"
+        )
     if ref.exact:
-        rows = [[d, len(grid.pairs_at(d)), f"{v:.4f}"] for d, v in ref.sr.items()]
-        rows.append(["mean", "", f"{ref.mean:.4f}"])
+        rows = [[k, ref.pairs[k], f"{v:.4f}"] for k, v in ref.sr.items()]
+        rows.append([overall, total, f"{ref.mean:.4f}"])
         print(table(["C", "pairs", "SR (exact)"], rows))
     else:
         upper = ref.upper or {}
         rows = [
-            [d, len(grid.pairs_at(d)), f"{v:.4f}", f"{upper.get(d, 1.0):.4f}"]
-            for d, v in ref.sr.items()
+            [k, ref.pairs[k], f"{v:.4f}", f"{upper.get(k, 1.0):.4f}"] for k, v in ref.sr.items()
         ]
-        rows.append(["mean", "", f"{ref.mean:.4f}", f"{ref.upper_mean or 1.0:.4f}"])
-        print(table(["C", "pairs", "SR lower (bound)", "upper (bound)"], rows))
-        print("lower: a real blind policy achieves it; upper: no blind policy exceeds it")
-    import textwrap
-
-    print(textwrap.fill(f"method: {ref.method}", width=96, subsequent_indent="  "))
-    return 0
-
-
-def _reference_doc(
-    args: argparse.Namespace,
-    track: Any,
-    grid: Any,
-    budget: int,
-    distances: Sequence[int],
-    pairs: dict[Any, int],
-    sr: dict[Any, float],
-    mean: float,
-    blind: Any = None,
-) -> dict[str, Any]:
-    """``reference --json``: the keys documented under "Output for scripts" in the README."""
-    upper = dict(blind.upper) if blind is not None and blind.upper else None
-    return {
-        "reference": args.agent,
-        "track": track.name,
-        "grid": [grid.rows, grid.cols],
-        "budget": budget,
-        "distances": list(distances),
-        "aggregation": track.aggregation,
-        "by": "bin" if track.pooled else "distance",
-        "exact": True if blind is None else bool(blind.exact),
-        "sr": {str(k): float(v) for k, v in sr.items()},
-        "pairs": {str(k): int(v) for k, v in pairs.items()},
-        "mean": float(mean),
-        "upper": {str(k): float(v) for k, v in upper.items()} if upper else None,
-        "upper_mean": None if blind is None or blind.upper_mean is None else blind.upper_mean,
-        "method": None if blind is None else blind.method,
-    }
-
-
-def _reference_pooled(
-    args: argparse.Namespace, track: Any, grid: Any, budget: int, distances: tuple[int, ...]
-) -> int:
-    """``agl-bench reference random|blind --track search``: pooled and per bin of C."""
-    import textwrap
-
-    from agl_bench.reference import blind_reference, random_walk_bins, random_walk_pooled
-    from agl_bench.tables import table
-
-    bins = track.bin_labels(distances)
-    n_pairs = {label: sum(len(grid.pairs_at(c)) for c in cs) for label, cs in bins.items()}
-    total = sum(len(grid.pairs_at(c)) for c in distances)
-    where = (
-        f"track {track.label()}, {grid.label()}, B={budget}: ordered pairs (start, goal != start) "
-        f"uniform over all pairs at C = {distances[0]}..{distances[-1]}, SR pooled"
-    )
-    if args.agent == "random":
-        per_bin = random_walk_bins(grid, budget, bins)
-        if args.json:
-            pooled = random_walk_pooled(grid, budget, distances)
-            print_json(
-                _reference_doc(args, track, grid, budget, distances, n_pairs, per_bin, pooled)
-            )
-            return 0
-        rows = [[label, n_pairs[label], f"{per_bin[label]:.4f}"] for label in bins]
-        rows.append(["pooled", total, f"{random_walk_pooled(grid, budget, distances):.4f}"])
-        print(f"exact SR of the uniform-valid-action random walk, {where}")
-        print("(dynamic programming over every pair; no sampling)")
-        print(table(["C", "pairs", "SR"], rows))
-        return 0
-    kwargs = {"max_states": args.max_states} if args.max_states is not None else {}
-    ref = blind_reference(grid, budget, distances, objective=track.aggregation, **kwargs)
-    per_bin = ref.bin_sr(bins)
-    if args.json:
-        doc = _reference_doc(args, track, grid, budget, distances, n_pairs, per_bin, ref.mean, ref)
-        doc["upper"] = ref.bin_upper(bins) if not ref.exact else None
-        print_json(doc)
-        return 0
-    what = "exact" if ref.exact else "bound"
-    print(f"blind reference ({what}), {where}:")
-    print("the best SR of an agent that never looks at a patch or the goal (one fixed path per")
-    print("start); per bin, the split of that one policy")
-    if ref.exact:
-        rows = [[label, n_pairs[label], f"{per_bin[label]:.4f}"] for label in bins]
-        rows.append(["pooled", total, f"{ref.mean:.4f}"])
-        print(table(["C", "pairs", "SR (exact)"], rows))
-    else:
-        upper = ref.bin_upper(bins) or {}
-        rows = [
-            [label, n_pairs[label], f"{per_bin[label]:.4f}", f"{upper.get(label, 1.0):.4f}"]
-            for label in bins
-        ]
-        rows.append(["pooled", total, f"{ref.mean:.4f}", f"{ref.upper_mean or 1.0:.4f}"])
+        rows.append([overall, total, f"{ref.mean:.4f}", f"{ref.upper_mean or 1.0:.4f}"])
         print(table(["C", "pairs", "SR lower (bound)", "upper (bound)"], rows))
         print("lower: a real blind policy achieves it; upper: no blind policy exceeds it")
     print(textwrap.fill(f"method: {ref.method}", width=96, subsequent_indent="  "))

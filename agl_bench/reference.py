@@ -1050,3 +1050,143 @@ def score_blind(reference: Mapping[str, Any]) -> dict[str, Any]:
         "blind_pooled": against.get("pooled"),
         "blind_bins": against.get("bins"),
     }
+
+
+@dataclass(frozen=True)
+class ExactReference:
+    """The exact random-walk or blind reference of a track's distribution, computed once for
+    ``agl-bench reference`` and ``agl_bench.reference`` alike.
+
+    ``sr`` maps each C (paper track, int keys) or bin label (search track) to its SR; ``pairs``
+    counts the ordered pairs behind each; ``mean`` is the track's SR (the mean over C, or
+    pooled); a blind bound (``exact`` False) has ``upper`` and ``upper_mean``.
+    """
+
+    kind: str
+    track: Any
+    grid: Grid
+    budget: int
+    distances: tuple[int, ...]
+    exact: bool
+    sr: dict[Any, float]
+    pairs: dict[Any, int]
+    mean: float
+    upper: dict[Any, float] | None = None
+    upper_mean: float | None = None
+    method: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        """``reference --json``: the keys documented under "Output for scripts" (README)."""
+        return {
+            "reference": self.kind,
+            "track": self.track.name,
+            "grid": [self.grid.rows, self.grid.cols],
+            "budget": self.budget,
+            "distances": list(self.distances),
+            "aggregation": self.track.aggregation,
+            "by": "bin" if self.track.pooled else "distance",
+            "exact": bool(self.exact),
+            "sr": {str(k): float(v) for k, v in self.sr.items()},
+            "pairs": {str(k): int(v) for k, v in self.pairs.items()},
+            "mean": float(self.mean),
+            "upper": {str(k): float(v) for k, v in self.upper.items()} if self.upper else None,
+            "upper_mean": self.upper_mean,
+            "method": self.method,
+        }
+
+    def to_api(self) -> dict[str, Any]:
+        """:func:`agl_bench.reference`'s dict: ``{"kind", "track", "grid", "budget",
+        "distances", "exact", "sr", "mean"}`` (and ``upper``, ``upper_mean`` for a bound)."""
+        out: dict[str, Any] = {
+            "kind": self.kind,
+            "track": self.track.name,
+            "grid": self.grid.rows,
+            "budget": self.budget,
+            "distances": list(self.distances),
+            "exact": bool(self.exact),
+            "sr": dict(self.sr),
+            "mean": float(self.mean),
+        }
+        if not self.exact:
+            out.update(upper=dict(self.upper or {}), upper_mean=self.upper_mean)
+        return out
+
+
+REFERENCE_KINDS = ("random", "blind")
+
+
+def exact_reference(
+    kind: str,
+    track: str = "paper",
+    grid: int | None = None,
+    budget: int | None = None,
+    distances: Sequence[int] | str | None = None,
+    max_states: int | None = None,
+) -> ExactReference:
+    """The exact ``random`` (uniform-valid-action walk, dynamic programming) or ``blind`` (the
+    best agent that never looks; a proven bound where the search is too large) reference of
+    ``track``'s episode distribution on a square grid (default: the track's grid, budget and
+    distance set)."""
+    from agl_bench.errors import AglError, closest
+    from agl_bench.protocol import parse_distances
+    from agl_bench.tracks import get_track
+
+    if kind not in REFERENCE_KINDS:
+        raise AglError(
+            f"exact reference values exist for 'random' and 'blind', got {kind!r}."
+            f"{closest(kind, REFERENCE_KINDS)}"
+        )
+    spec = get_track(track)
+    g = Grid.square(grid) if grid is not None else spec.grid
+    b = budget if budget is not None else spec.budget_for(g)
+    check_budget(b)
+    if isinstance(distances, str):
+        cs = tuple(parse_distances(distances))
+    elif distances:
+        cs = tuple(int(d) for d in distances)
+    elif spec.pooled:
+        cs = tuple(spec.distances_for(g))
+    else:
+        cs = tuple(default_distances(g.rows))
+    for d in cs:
+        g.check_distance(d)
+    limit: dict[str, Any] = {"max_states": max_states} if max_states is not None else {}
+
+    def made(**rest: Any) -> ExactReference:
+        return ExactReference(kind=kind, track=spec, grid=g, budget=b, distances=cs, **rest)
+
+    if spec.pooled:
+        bins = spec.bin_labels(cs)
+        pairs: dict[Any, int] = {
+            label: sum(len(g.pairs_at(c)) for c in group) for label, group in bins.items()
+        }
+        sr: dict[Any, float]
+        if kind == "random":
+            sr = dict(random_walk_bins(g, b, bins))
+            mean = float(random_walk_pooled(g, b, cs))
+            return made(exact=True, sr=sr, pairs=pairs, mean=mean)
+        ref = blind_reference(g, b, cs, objective=spec.aggregation, **limit)
+        return made(
+            exact=ref.exact,
+            sr=dict(ref.bin_sr(bins)),
+            pairs=pairs,
+            mean=float(ref.mean),
+            upper=None if ref.exact else dict(ref.bin_upper(bins) or {}),
+            upper_mean=None if ref.exact else ref.upper_mean,
+            method=ref.method,
+        )
+    pairs = {int(c): len(g.pairs_at(c)) for c in cs}
+    if kind == "random":
+        walk = random_walk_sr(g, b, cs)
+        sr = {int(c): float(v) for c, v in walk.items()}
+        return made(exact=True, sr=sr, pairs=pairs, mean=sum(sr.values()) / len(sr))
+    ref = blind_reference(g, b, cs, **limit)
+    return made(
+        exact=ref.exact,
+        sr={int(c): float(v) for c, v in ref.sr.items()},
+        pairs=pairs,
+        mean=float(ref.mean),
+        upper=None if ref.exact else {int(c): float(v) for c, v in (ref.upper or {}).items()},
+        upper_mean=None if ref.exact else ref.upper_mean,
+        method=ref.method,
+    )
