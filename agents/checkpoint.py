@@ -37,6 +37,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from agl_bench.agent_record import IN_MEMORY
 from agl_bench.agents.base import Agent, EpisodeRandom, TaskSpec
 from agl_bench.errors import CheckpointError
 from agl_bench.io import atomic_write_bytes, atomic_write_json
@@ -392,7 +393,7 @@ class LearnedAgent(Agent):
         if model is not None:
             if config is None:
                 raise CheckpointError("an in-memory model needs its CheckpointConfig")
-            self.where = "(in memory)"
+            self.where = IN_MEMORY
             self.ckpt_config = config
             self.model = model
             self.model.eval()
@@ -437,7 +438,7 @@ class LearnedAgent(Agent):
 
     def checkpoint_label(self) -> str:
         """The checkpoint for results: ``search/gomaa`` for a shipped one, else its folder name."""
-        if self.where == "(in memory)":
+        if self.where == IN_MEMORY:
             return self.where
         path = Path(self.where).resolve()
         try:

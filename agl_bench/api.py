@@ -21,6 +21,7 @@ Everything here is also exported from ``agl_bench`` itself (loaded on first use,
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
@@ -135,7 +136,8 @@ def _as_agent(agent: Any, agent_args: Mapping[str, Any] | None) -> tuple[Any, di
         from agl_bench.agents.sb3 import SB3Agent
 
         return SB3Agent(agent), {"model": agent}  # not JSON: recorded as not re-buildable
-    if type(agent).__name__ == "SB3Agent" and getattr(agent, "path", None) is not None:
+    sb3 = sys.modules.get("agl_bench.agents.sb3")  # an SB3Agent exists only once it is imported
+    if sb3 is not None and isinstance(agent, sb3.SB3Agent) and agent.path is not None:
         recorded = {"path": agent.path, "deterministic": agent.deterministic}
         if agent.name != "sb3":
             recorded["name"] = agent.name

@@ -29,6 +29,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from agl_bench.agent_record import IN_MEMORY
 from agl_bench.agents.base import EpisodeRandom, TaskSpec
 from agl_bench.agents.checkpoint import (
     SHIPPED,
@@ -143,7 +144,7 @@ class GomaaAgent(LearnedAgent):
         if model is not None:
             if config is None:
                 raise CheckpointError("an in-memory model needs its CheckpointConfig")
-            self.where, self.ckpt_config, self.model = "(in memory)", config, model
+            self.where, self.ckpt_config, self.model = IN_MEMORY, config, model
             self.model.eval()
             self._check_config(Path(self.where))
             self._set_context_mode()
