@@ -106,6 +106,11 @@ def _run(
     salt: str | None,
     isolation: str,
 ) -> ResultsDoc:
+    from agl_bench.agents.base import as_agent
+
+    # A minimal plug-in (only ``act``) runs with the documented defaults, here as in evaluate():
+    # the results' agent block reads the same name, privilege and stochasticity.
+    agent = as_agent(agent, str(getattr(agent, "name", type(agent).__name__)))
     track = manifest.track
     if budget is None:
         budget = track.budget_for(manifest.grid)

@@ -186,3 +186,18 @@ def test_submit_to_a_fresh_board(tmp_path: Path) -> None:
     outcome = agl_bench.submit(results, board, name="walker", reproduce=True)
     assert outcome.entry["name"] == "walker" and outcome.entry["tier"] == "reproduced"
     assert json.loads(board.read_text())["entries"][-1]["id"] == outcome.entry["id"]
+
+
+def test_the_documented_minimal_agent_runs_through_the_python_api(manifest_path: Path) -> None:
+    """An object with only ``act`` (the README's minimal agent) runs with the documented
+    defaults: its class name, not privileged, stochastic; it once raised AttributeError from the
+    results' agent block."""
+
+    class First:
+        def act(self, observation: dict, info: dict) -> int:
+            return int(info["action_mask"].argmax())
+
+    results = agl_bench.evaluate(First(), manifest=str(manifest_path), split="test", trials=1)
+    agent = results.doc["agent"]
+    assert (agent["name"], agent["privileged"], agent["stochastic"]) == ("First", False, True)
+    assert 0.0 <= results.doc["metrics"]["sr"] <= 1.0 and len(results.doc["episodes"]) > 0
