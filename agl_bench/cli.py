@@ -1066,6 +1066,8 @@ def guarded(func: Handler, args: argparse.Namespace, prog: str, debug: bool = Fa
         sys.stdout.flush()  # a closed pipe shows here, not as noise at exit
         return status
     except AglError as exc:
+        if debug and exc.__cause__ is not None:  # e.g. an agent's own exception: its traceback
+            raise
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

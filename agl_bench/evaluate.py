@@ -31,9 +31,11 @@ from __future__ import annotations
 import gc
 import hashlib
 import secrets
+import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -514,7 +516,8 @@ def evaluate(
         privileged,
         manifest.track.name,
     )
-    agent.setup(spec)
+    with agent_code(agent):
+        agent.setup(spec)
     seeds = [seed + t for t in range(n_trials)]
     # The run meets its episodes in a salt-keyed order; records go back to manifest order below.
     order = run_order(episodes, salt) if shuffle else list(range(len(episodes)))
@@ -524,7 +527,7 @@ def evaluate(
     vectors = Vectors(encoders)
     records: list[Record] = []
     bar = tqdm(total=len(episodes) * n_trials, unit="ep", disable=not progress, desc=agent.name)
-    with gc_paused():
+    with gc_paused(), agent_code(agent):
         for trial, trial_seed in enumerate(seeds):
             if mode == "batched":
                 for start in range(0, len(episodes), batch_size):
@@ -560,6 +563,69 @@ def evaluate(
     rank[np.asarray(order, dtype=np.int64)] = np.arange(n)
     records = [records[t * n + int(rank[i])] for t in range(n_trials) for i in range(n)]
     return Run(records, n_trials, seeds, mode, spec, salt, dict(vectors.used))
+
+
+class AgentCodeError(AglError):
+    """An exception raised inside an agent's own code (a plug-in's ``act``, ``reset``, ...): the
+    agent's to fix, not agl-bench's; ``agl-bench --debug`` shows the agent's traceback."""
+
+
+#: Files whose frames lead from the evaluator into an agent: the evaluator and the agent API
+#: (``PluginAgent``, the views). The first frame past them is the agent's own method.
+_RUNNER_FILES = (
+    str(Path(__file__).resolve()),
+    str(Path(sys.modules["agl_bench.agents.base"].__file__ or "").resolve()),
+)
+#: agl-bench's own code: a built-in agent's exception is agl-bench's to fix.
+_PACKAGE_DIR = str(Path(__file__).resolve().parent)
+_AGENTS_DIR = str(Path(sys.modules["agl_bench.agents.base"].__file__ or "").resolve().parent)
+
+
+def _raised_in_agent_code(exc: BaseException) -> bool:
+    """Whether ``exc`` came out of a plug-in's own method: the first frame of its traceback past
+    the evaluator and the agent API lies outside agl-bench (a built-in agent's lies inside)."""
+    tb = exc.__traceback__
+    while tb is not None:
+        name = str(Path(tb.tb_frame.f_code.co_filename).resolve())
+        if name not in _RUNNER_FILES:
+            return not (name.startswith(_PACKAGE_DIR) or name.startswith(_AGENTS_DIR))
+        tb = tb.tb_next
+    return False
+
+
+@contextmanager
+def agent_code(agent: Any) -> Iterator[None]:
+    """Name the agent when its own code raises during a run: "agent 'x' raised KeyError: ...
+    in its code (not agl-bench's)", instead of the catch-all that asks to report an agl-bench
+    bug. agl-bench's own errors, and exceptions raised inside agl-bench's code, pass as they are."""
+    try:
+        yield
+    except (AglError, KeyboardInterrupt, MemoryError, RecursionError):
+        raise
+    except Exception as exc:
+        if not _raised_in_agent_code(exc):
+            raise
+        name = getattr(agent, "name", type(agent).__name__)
+        where = _agent_frame(exc)
+        first = (str(exc).splitlines() or [""])[0][:200]
+        raise AgentCodeError(
+            f"agent {name!r} raised {type(exc).__name__}: {first} ({where}); that is the "
+            f"agent's code, not agl-bench's: fix it there (agl-bench --debug COMMAND shows its "
+            f"traceback)"
+        ) from exc
+
+
+def _agent_frame(exc: BaseException) -> str:
+    """``file:line in function`` of the innermost frame of ``exc``."""
+    tb = exc.__traceback__
+    frame = None
+    while tb is not None:
+        frame = tb
+        tb = tb.tb_next
+    if frame is None:
+        return "?"
+    code = frame.tb_frame.f_code
+    return f"{Path(code.co_filename).name}:{frame.tb_lineno} in {code.co_name}"
 
 
 def _run_gym(

@@ -8,12 +8,14 @@ import re
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import agl_bench
+from agl_bench.agents.base import Agent
 from agl_bench.cli import main
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
 from agl_bench.errors import AglError, ManifestError
@@ -201,3 +203,37 @@ def test_the_documented_minimal_agent_runs_through_the_python_api(manifest_path:
     agent = results.doc["agent"]
     assert (agent["name"], agent["privileged"], agent["stochastic"]) == ("First", False, True)
     assert 0.0 <= results.doc["metrics"]["sr"] <= 1.0 and len(results.doc["episodes"]) > 0
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_an_exception_in_a_plugins_code_names_the_plugin(
+    manifest_path: Path, batched: bool
+) -> None:
+    """A plug-in whose ``act`` raises gets a message that names it and its line, not the
+    catch-all that asks to report an agl-bench bug; the original stays attached."""
+    from agl_bench.evaluate import AgentCodeError
+
+    class Broken:
+        name = "broken"
+
+        def act(self, observation: dict, info: dict) -> int:
+            return {"up": 0}["north"]
+
+    class BrokenBatch(Agent):
+        name = "broken-batch"
+        stochastic = False
+
+        def reset_batch(self, batch: Any, seed: int) -> None:
+            pass
+
+        def act_batch(self, batch: Any) -> Any:
+            raise KeyError("north")
+
+        def act(self, observation: dict, info: dict) -> int:
+            raise KeyError("north")
+
+    agent = BrokenBatch() if batched else Broken()
+    with pytest.raises(AgentCodeError, match=r"agent 'broken(-batch)?' raised KeyError") as info:
+        agl_bench.evaluate(agent, manifest=str(manifest_path), split="test", trials=1)
+    assert "test_api.py:" in str(info.value) and "not agl-bench's" in str(info.value)
+    assert isinstance(info.value.__cause__, KeyError)

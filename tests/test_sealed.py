@@ -92,21 +92,28 @@ class ReadsManifest(Agent):
         return 0
 
 
+def _refused(cause: type[BaseException], **kwargs: Any) -> None:
+    """The run stops with the agent named (its own code raised) and ``cause`` attached: the
+    channel it reached for does not exist."""
+    from agl_bench.evaluate import AgentCodeError
+
+    with pytest.raises(AgentCodeError, match="that is the agent's code") as info:
+        evaluate(**kwargs)
+    assert isinstance(info.value.__cause__, cause)
+
+
 @pytest.mark.parametrize("adversary", [ReadsEpisodes, ReadsStore, ReadsGoalPositions])
 def test_batched_leak_channels_are_closed(manifest: Manifest, adversary: type) -> None:
-    with pytest.raises(AttributeError):
-        evaluate(adversary(), manifest, trials=1)
+    _refused(AttributeError, agent=adversary(), manifest=manifest, trials=1)
 
 
 @pytest.mark.parametrize("adversary", [ReadsInfo, ReadsEpisodeId])
 def test_info_leak_channels_are_closed(manifest: Manifest, adversary: type) -> None:
-    with pytest.raises(KeyError):
-        evaluate(adversary(), manifest, trials=1, mode="gym")
+    _refused(KeyError, agent=adversary(), manifest=manifest, trials=1, mode="gym")
 
 
 def test_the_spec_names_no_manifest(manifest: Manifest) -> None:
-    with pytest.raises(AttributeError):
-        evaluate(ReadsManifest(), manifest, trials=1)
+    _refused(AttributeError, agent=ReadsManifest(), manifest=manifest, trials=1)
 
 
 def test_view_arrays_are_read_only(manifest: Manifest) -> None:
@@ -117,8 +124,7 @@ def test_view_arrays_are_read_only(manifest: Manifest) -> None:
             batch.positions[:] = 0
             return np.zeros((batch.n, 2), dtype=np.int64)
 
-    with pytest.raises(ValueError, match="read-only"):
-        evaluate(Writes(), manifest, trials=1)
+    _refused(ValueError, agent=Writes(), manifest=manifest, trials=1)  # "read-only"
 
 
 class Introspects(Agent):
