@@ -105,9 +105,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     seconds = time.perf_counter() - t0
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(
-        f"{args.agent}: trained {record['steps']} steps on {manifest.id} (train split) in "
-        f"{seconds:.0f} s this run, {record['seconds']:.0f} s in all (torch threads "
-        f"{job.threads}); peak memory {peak_mb:.0f} MB\n"
+        f"{args.agent}: trained {record['steps']} steps on {manifest.id} (train split): "
+        f"{seconds:.0f} s wall this run (setup and embedding included), {record['seconds']:.0f} "
+        f"s of training in all (resumed runs included; torch threads {job.threads}); peak "
+        f"memory {peak_mb:.0f} MB\n"
         f"  selected on val: step {record['selected_step']}, val SR {record['val_sr']:.4f}\n"
         f"  wrote {out}/model.safetensors and {out}/config.json; log {out}/train_log.csv, "
         f"TensorBoard: tensorboard --logdir {out}/logs\n"
