@@ -408,7 +408,20 @@ class PluginAgent:
             self._reset(observation, info, seed)
 
     def act(self, observation: dict[str, Any], info: dict[str, Any]) -> int:
-        return int(self.inner.act(observation, info))
+        action = self.inner.act(observation, info)
+        # The actions gymnasium's Discrete(4) holds: whole numbers, never a float cast down.
+        whole = isinstance(action, int | np.integer) or (
+            isinstance(action, np.ndarray)
+            and action.shape == ()
+            and np.issubdtype(action.dtype, np.integer)
+        )
+        if not whole:
+            raise AglError(
+                f"agent {self.name!r}: act must return an int action in 0..3, got {action!r:.40} "
+                f"({type(action).__name__}); a float is not cast down (gymnasium's Discrete "
+                f"space refuses it too)"
+            )
+        return int(action)
 
     def config(self) -> dict[str, Any]:
         config = getattr(self.inner, "config", None)

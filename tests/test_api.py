@@ -237,3 +237,20 @@ def test_an_exception_in_a_plugins_code_names_the_plugin(
         agl_bench.evaluate(agent, manifest=str(manifest_path), split="test", trials=1)
     assert "test_api.py:" in str(info.value) and "not agl-bench's" in str(info.value)
     assert isinstance(info.value.__cause__, KeyError)
+
+
+@pytest.mark.parametrize("action", [1.0, 1.7, "1", None])
+def test_a_minimal_agent_returning_a_non_integer_action_is_refused(
+    manifest_path: Path, action: Any
+) -> None:
+    """gymnasium's Discrete(4) holds no 1.0; the minimal-agent adapter used to cast it (and 1.7)
+    down to 1 silently."""
+
+    class Floats:
+        def act(self, observation: dict, info: dict) -> Any:
+            return action
+
+    with pytest.raises(AglError, match=r"act must return an int action in 0\.\.3"):
+        agl_bench.evaluate(Floats(), manifest=str(manifest_path), split="test", trials=1)
+    gym_space = gym.spaces.Discrete(4)
+    assert not gym_space.contains(action)  # the same rule as gymnasium's
