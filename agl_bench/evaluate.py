@@ -581,16 +581,21 @@ _PACKAGE_DIR = str(Path(__file__).resolve().parent)
 _AGENTS_DIR = str(Path(sys.modules["agl_bench.agents.base"].__file__ or "").resolve().parent)
 
 
-def _raised_in_agent_code(exc: BaseException) -> bool:
-    """Whether ``exc`` came out of a plug-in's own method: the first frame of its traceback past
-    the evaluator and the agent API lies outside agl-bench (a built-in agent's lies inside)."""
-    tb = exc.__traceback__
+def _agent_raise_site(exc: BaseException) -> str | None:
+    """Where a plug-in's own method raised ``exc`` (``file:line in function`` of the innermost
+    frame), or None when it did not: the first frame of the traceback past the evaluator and
+    the agent API decides, outside agl-bench a plug-in's, inside it a built-in agent's."""
+    tb, plugin, last = exc.__traceback__, None, None
     while tb is not None:
-        name = str(Path(tb.tb_frame.f_code.co_filename).resolve())
-        if name not in _RUNNER_FILES:
-            return not (name.startswith(_PACKAGE_DIR) or name.startswith(_AGENTS_DIR))
-        tb = tb.tb_next
-    return False
+        if plugin is None:
+            name = str(Path(tb.tb_frame.f_code.co_filename).resolve())
+            if name not in _RUNNER_FILES:
+                plugin = not (name.startswith(_PACKAGE_DIR) or name.startswith(_AGENTS_DIR))
+        last, tb = tb, tb.tb_next
+    if not plugin or last is None:
+        return None
+    code = last.tb_frame.f_code
+    return f"{Path(code.co_filename).name}:{last.tb_lineno} in {code.co_name}"
 
 
 @contextmanager
@@ -603,29 +608,16 @@ def agent_code(agent: Any) -> Iterator[None]:
     except (AglError, KeyboardInterrupt, MemoryError, RecursionError):
         raise
     except Exception as exc:
-        if not _raised_in_agent_code(exc):
+        where = _agent_raise_site(exc)
+        if where is None:
             raise
         name = getattr(agent, "name", type(agent).__name__)
-        where = _agent_frame(exc)
         first = (str(exc).splitlines() or [""])[0][:200]
         raise AgentCodeError(
             f"agent {name!r} raised {type(exc).__name__}: {first} ({where}); that is the "
             f"agent's code, not agl-bench's: fix it there (agl-bench --debug COMMAND shows its "
             f"traceback)"
         ) from exc
-
-
-def _agent_frame(exc: BaseException) -> str:
-    """``file:line in function`` of the innermost frame of ``exc``."""
-    tb = exc.__traceback__
-    frame = None
-    while tb is not None:
-        frame = tb
-        tb = tb.tb_next
-    if frame is None:
-        return "?"
-    code = frame.tb_frame.f_code
-    return f"{Path(code.co_filename).name}:{frame.tb_lineno} in {code.co_name}"
 
 
 def _run_gym(

@@ -1063,7 +1063,7 @@ class ExactReference:
     """
 
     kind: str
-    track: Any
+    track: Track
     grid: Grid
     budget: int
     distances: tuple[int, ...]

@@ -214,7 +214,7 @@ class SyntheticBuilder:
             world_seed=args.seed,
             protocol_seed=args.protocol_seed,
             design=args.design or "",
-            k=-1 if args.k == 0 else (args.k or 0),  # an explicit 0 is refused, not defaulted
+            k=args.k or 0,  # None: the default (`--k 0` is refused by the CLI's bounds first)
             version=args.version,
             **({"workers": args.workers} if args.workers else {}),
             **counts,

@@ -110,17 +110,14 @@ def test_the_core_does_not_import_outer_packages_at_module_level() -> None:
     assert upward == []
 
 
-def test_the_walk_sees_a_cycle_and_an_upward_edge() -> None:
+def test_the_walk_sees_a_cycle_and_an_upward_edge(tmp_path: Path) -> None:
     """The checks above can fail: a planted cycle and a planted upward edge are found."""
     graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}
     assert _cycles(graph) == [["a", "b", "c"]]
     known = {"agl_bench.agents.ppo", "agl_bench.errors"}
-    planted = ROOT / "tests" / "_planted_import.py"
-    try:
-        planted.write_text("import json\nfrom agl_bench.agents.ppo import DEFAULTS\n")
-        assert _module_level_imports(planted, known) == {"agl_bench.agents.ppo"}
-    finally:
-        planted.unlink()
+    planted = tmp_path / "_planted_import.py"
+    planted.write_text("import json\nfrom agl_bench.agents.ppo import DEFAULTS\n")
+    assert _module_level_imports(planted, known) == {"agl_bench.agents.ppo"}
 
 
 def test_the_package_version_is_pyprojects() -> None:
