@@ -1,25 +1,43 @@
 """agl-bench: a benchmark toolkit for active geo-localization (AGL).
 
 Importing the package registers the gymnasium environment ``agl_bench/AGL-v0``. The Python API
-(:mod:`agl_bench.api`: ``evaluate``, ``load_results``, ``submit``, ``register_manifest``,
+(:mod:`agl_bench.app.api`: ``evaluate``, ``load_results``, ``submit``, ``register_manifest``,
 ``reference``, ``plot``, ``Results``) and ``SB3Agent`` are exported here and loaded on first use,
 so ``import agl_bench`` stays light.
+
+The package is layered; each folder imports only the ones before it (``tests/test_layout.py``
+walks the imports)::
+
+    core/        errors, protocol kernel and step, tracks, specs, bounds, entry-point registry
+    data/        files, manifests, areas, episodes, embedding cache, manifest ids
+    score/       scoring, exact references, results files, comparisons, tables, pictures
+    worlds/      the synthetic world generator
+    encoders/    patch and goal encoders
+    agent_api/   the plug-in API (task spec, sealed view, agent protocols) and the agent registry
+    run/         environment, evaluator, isolation, runner, agent checker, reproduce
+    agents/      the built-in agents and their training
+    dataset_builders/  real and synthetic builders
+    leaderboard/ the board, submissions, the evaluated tier
+    distributed/ Ray runs, matrices and embedding
+    app/         the Python API facade and the command line
+
+Modules that moved keep their old import paths working for a release (:mod:`agl_bench._moved`).
 """
 
 from __future__ import annotations
 
-import sys
-import types
 from typing import TYPE_CHECKING, Any
 
+from agl_bench._moved import install as _install_moved
 from agl_bench._version import __version__
-from agl_bench.env import ENV_ID, register
+from agl_bench.run.env import ENV_ID, register
 
 register()
+_install_moved()
 
 if TYPE_CHECKING:
     from agl_bench.agents.sb3 import SB3Agent
-    from agl_bench.api import (
+    from agl_bench.app.api import (
         Results,
         evaluate,
         load_results,
@@ -31,33 +49,15 @@ if TYPE_CHECKING:
 
 #: Public names loaded on first use: name -> module.
 _LAZY = {
-    "Results": "agl_bench.api",
-    "evaluate": "agl_bench.api",
-    "load_results": "agl_bench.api",
-    "plot": "agl_bench.api",
-    "reference": "agl_bench.api",
-    "register_manifest": "agl_bench.api",
-    "submit": "agl_bench.api",
+    "Results": "agl_bench.app.api",
+    "evaluate": "agl_bench.app.api",
+    "load_results": "agl_bench.app.api",
+    "plot": "agl_bench.app.api",
+    "reference": "agl_bench.app.api",
+    "register_manifest": "agl_bench.app.api",
+    "submit": "agl_bench.app.api",
     "SB3Agent": "agl_bench.agents.sb3",
 }
-
-
-#: API functions named like a submodule (``agl_bench.evaluate``, ``agl_bench.reference``): the
-#: function is the package attribute; the module stays importable (``from agl_bench.evaluate
-#: import ...``, ``sys.modules``).
-_SHADOWED = frozenset({"evaluate", "reference"})
-
-
-class _Package(types.ModuleType):
-    def __setattr__(self, name: str, value: Any) -> None:
-        # The import system binds a submodule on its parent after loading it; for the shadowed
-        # names that would replace the API function, so the binding is skipped.
-        if name in _SHADOWED and isinstance(value, types.ModuleType):
-            return
-        super().__setattr__(name, value)
-
-
-sys.modules[__name__].__class__ = _Package
 
 
 def __getattr__(name: str) -> Any:

@@ -29,7 +29,7 @@ AGENTS = ("belief", "gomaa", "blind")
 
 
 def trial(agent: Any, manifest: Any) -> tuple[float, float, int]:
-    from agl_bench.evaluate import evaluate
+    from agl_bench.run.evaluate import evaluate
 
     w0, c0 = time.perf_counter(), time.process_time()
     run = evaluate(agent, manifest, split="test", budget=14, trials=1)
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from agl_bench.agents import make_agent
-    from agl_bench.datasets import resolve_manifest
+    from agl_bench.data.datasets import resolve_manifest
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=3, help="timed rounds (default 3)")

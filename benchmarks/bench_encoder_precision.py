@@ -22,10 +22,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from agl_bench.areas import AreaStore
+from agl_bench.data.areas import AreaStore
+from agl_bench.data.manifest import load_manifest
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
 from agl_bench.encoders.default import DefaultEncoder
-from agl_bench.manifest import load_manifest
 
 
 def _float32(encoder: DefaultEncoder) -> DefaultEncoder:

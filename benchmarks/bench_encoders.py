@@ -28,13 +28,13 @@ from typing import Any
 
 import numpy as np
 
-from agl_bench.agents.base import Agent
-from agl_bench.areas import AreaStore
-from agl_bench.cache import EmbeddingCache, SplitEmbeddings
+from agl_bench.agent_api.base import Agent
+from agl_bench.data.areas import AreaStore
+from agl_bench.data.cache import EmbeddingCache, SplitEmbeddings
+from agl_bench.data.manifest import Manifest, load_manifest
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
 from agl_bench.encoders.base import Encoder, make_encoder
-from agl_bench.evaluate import evaluate
-from agl_bench.manifest import Manifest, load_manifest
+from agl_bench.run.evaluate import evaluate
 
 
 class GreedyEmbeddingAgent(Agent):
@@ -137,7 +137,7 @@ def main() -> None:
     ap.add_argument("--retrieval", metavar="MANIFEST", help="only measure retrieval on MANIFEST")
     args = ap.parse_args()
     if args.retrieval:
-        from agl_bench.datasets import resolve_manifest
+        from agl_bench.data.datasets import resolve_manifest
 
         retrieval(make_encoder("default", device="cpu"), resolve_manifest(args.retrieval))
         return

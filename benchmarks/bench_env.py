@@ -30,12 +30,12 @@ import gymnasium as gym
 import numpy as np
 
 import agl_bench
+from agl_bench.agent_api.base import TaskSpec
 from agl_bench.agents import make_agent
-from agl_bench.agents.base import TaskSpec
+from agl_bench.core.specs import Episode
+from agl_bench.data.manifest import Manifest, load_manifest
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.evaluate import evaluate, run_batched_arrays
-from agl_bench.manifest import Manifest, load_manifest
-from agl_bench.specs import Episode
+from agl_bench.run.evaluate import evaluate, run_batched_arrays
 
 
 def bench_single_env(manifest: Manifest, steps: int) -> float:

@@ -91,7 +91,7 @@ def matmul_peak(shapes: dict[tuple[int, int, int], int], min_s: float = 0.02) ->
 
 def bench(agent_name: str, manifest: Any, rounds: int, device: str) -> list[dict[str, Any]]:
     from agl_bench.agents import make_agent
-    from agl_bench.evaluate import evaluate
+    from agl_bench.run.evaluate import evaluate
 
     agent = make_agent(agent_name, device=device)
     settings = {
@@ -147,7 +147,7 @@ def bench(agent_name: str, manifest: Any, rounds: int, device: str) -> list[dict
 def main(argv: list[str] | None = None) -> int:
     import torch
 
-    from agl_bench.datasets import resolve_manifest
+    from agl_bench.data.datasets import resolve_manifest
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=5)

@@ -7,7 +7,7 @@ same salt for every run, interleaved round by round so that each setting sees th
 
 * ``in-process``: ``evaluate(agent)`` on the agent built here;
 * each sandbox of ``--modes`` (default: those that work here, and ``process``): the agent built
-  and run in the child, observations and actions over the pipe (:mod:`agl_bench.isolation`).
+  and run in the child, observations and actions over the pipe (:mod:`agl_bench.run.isolation`).
 
 Each setting's agent is built once: the child's start (a fresh Python, its imports, the agent's
 checkpoint; ``agl-bench run --isolate`` pays it once per run) is reported on its own, and the
@@ -37,7 +37,7 @@ def build(agent: str, mode: str, manifest: Any) -> tuple[Any, float]:
     """The agent (in-process, or its isolated proxy with the child started) and the seconds it
     took to get there: a child's start is its Python, imports and the agent's checkpoint."""
     from agl_bench.agents import make_agent
-    from agl_bench.isolation import IsolatedAgent
+    from agl_bench.run.isolation import IsolatedAgent
 
     t0 = time.perf_counter()
     built = make_agent(agent) if mode == "in-process" else IsolatedAgent(agent, {}, mode, manifest)
@@ -45,7 +45,7 @@ def build(agent: str, mode: str, manifest: Any) -> tuple[Any, float]:
 
 
 def one(built: Any, manifest: Any, budget: int) -> tuple[float, list[Any]]:
-    from agl_bench.evaluate import evaluate
+    from agl_bench.run.evaluate import evaluate
 
     t0 = time.perf_counter()
     run = evaluate(built, manifest, budget=budget, trials=1, salt="b1")
@@ -53,10 +53,10 @@ def one(built: Any, manifest: Any, budget: int) -> tuple[float, list[Any]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from agl_bench.datasets import resolve_manifest
-    from agl_bench.isolation import works
-    from agl_bench.tables import table
-    from agl_bench.tracks import get_track
+    from agl_bench.core.tracks import get_track
+    from agl_bench.data.datasets import resolve_manifest
+    from agl_bench.run.isolation import works
+    from agl_bench.score.tables import table
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--agents", nargs="+", default=["random", "gomaa", "belief"])

@@ -81,7 +81,7 @@ def bench_run(
 
 
 def bench_embed(manifest: Any, splits: list[str], workers: int) -> dict[str, Any]:
-    from agl_bench.cache import EmbeddingCache, SplitEmbeddings
+    from agl_bench.data.cache import EmbeddingCache, SplitEmbeddings
     from agl_bench.distributed import RayEmbeddingCache
     from agl_bench.encoders.base import make_encoder
 
@@ -150,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import ray
 
-    from agl_bench.datasets import resolve_manifest
+    from agl_bench.data.datasets import resolve_manifest
 
     manifest = resolve_manifest(args.manifest, quiet=True)
     cpus = os.cpu_count() or 1

@@ -20,10 +20,10 @@ from pathlib import Path
 
 
 def main(argv: list[str] | None = None) -> int:
+    from agl_bench.data.manifest import load_manifest
     from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-    from agl_bench.manifest import load_manifest
-    from agl_bench.results import results_json
-    from agl_bench.runner import run_agent
+    from agl_bench.run.runner import run_agent
+    from agl_bench.score.results import results_json
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--records", type=int, default=100_000)

@@ -31,12 +31,12 @@ cpu = {"python_started": time.process_time()}
 def stamp(name):
     stamps[name] = time.time()
     cpu[name] = time.process_time()
-import agl_bench.cli  # noqa: F401
+import agl_bench.app.cli  # noqa: F401
 stamp("cli_imported")
 from agl_bench.agents import make_agent
 agent = make_agent(sys.argv[1])
 stamp("agent_built")
-from agl_bench.datasets import resolve_manifest
+from agl_bench.data.datasets import resolve_manifest
 manifest = resolve_manifest(None, quiet=True)
 stamp("manifest_resolved")
 inner = agent.act_batch
@@ -45,16 +45,16 @@ def act_batch(batch):
         stamp("first_step")
     return inner(batch)
 agent.act_batch = act_batch
-import agl_bench.evaluate as ev
+import agl_bench.run.evaluate as ev
 real = ev.evaluate
 def timed(*a, **k):
     stamp("evaluate_called")
     out = real(*a, **k)
     stamp("evaluate_done")
     return out
-import agl_bench.runner as runner
+import agl_bench.run.runner as runner
 runner.evaluate = timed
-from agl_bench.results import write_results
+from agl_bench.score.results import write_results
 doc = runner.run_agent(agent, manifest, split="test", trials=int(sys.argv[3]))
 stamp("scored")
 write_results(sys.argv[2], doc)
@@ -66,7 +66,7 @@ print(json.dumps({"wall": stamps, "cpu": cpu}))
 
 PHASES = (
     ("python start", None, "python_started"),
-    ("import agl_bench.cli", "python_started", "cli_imported"),
+    ("import agl_bench.app.cli", "python_started", "cli_imported"),
     ("build the agent (imports, weights)", "cli_imported", "agent_built"),
     ("resolve the manifest", "agent_built", "manifest_resolved"),
     ("run_agent until evaluate", "manifest_resolved", "evaluate_called"),

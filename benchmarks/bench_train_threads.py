@@ -27,7 +27,7 @@ CHILD = """
 import json, sys, time
 from pathlib import Path
 from agl_bench.agents.training import TrainJob, train_agent
-from agl_bench.datasets import resolve_manifest
+from agl_bench.data.datasets import resolve_manifest
 manifest = resolve_manifest(sys.argv[1], quiet=True)
 job = TrainJob(agent="ppo", manifest=manifest, out=Path(sys.argv[2]), steps=int(sys.argv[3]),
                eval_every=int(sys.argv[3]), resume=False, progress=False,

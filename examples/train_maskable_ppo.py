@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     from stable_baselines3.common.env_util import make_vec_env
 
     import agl_bench
-    from agl_bench.wrappers import EmbeddingObservation
+    from agl_bench.run.wrappers import EmbeddingObservation
 
     torch.set_num_threads(args.threads)
     out = Path(args.out)

@@ -10,8 +10,9 @@ Writes, into ``--out`` (default ``docs/results``):
   belief-search issue's checks, recomputed from these numbers;
 * ``belief_tables.json``: the same numbers.
 
-Every learned agent runs its shipped checkpoint (``agents/checkpoints/belief``,
-``agents/checkpoints/search/belief``; ``bash scripts/train_belief.sh`` trains them). GOMAA-Geo
+Every learned agent runs its shipped checkpoint (``agl_bench/agents/checkpoints/belief``,
+``agl_bench/agents/checkpoints/search/belief``; ``bash scripts/train_belief.sh`` trains them).
+GOMAA-Geo
 runs 5 trials (it samples its actions); the belief agents are deterministic (1 trial). Usage::
 
     python scripts/belief_tables.py            # about 6 minutes on 2 CPU cores
@@ -26,7 +27,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from agl_bench.tables import interval
+from agl_bench.score.tables import interval
 
 AGENTS = [
     "random",
@@ -59,7 +60,7 @@ def other_goal_agent() -> Any:
 
 def run(agent: Any, manifest: Any, budget: int, trials: int, **kw: Any) -> dict[str, Any]:
     from agl_bench.agents import make_agent
-    from agl_bench.runner import run_agent
+    from agl_bench.run.runner import run_agent
 
     built = make_agent(agent) if isinstance(agent, str) else agent
     n_trials = trials if built.stochastic else 1
@@ -83,7 +84,7 @@ def columns(m: dict[str, Any]) -> tuple[list[str], list[str]]:
 
 
 def track_table(results: dict[str, dict[str, Any]], pooled: bool) -> str:
-    from agl_bench.tables import table
+    from agl_bench.score.tables import table
 
     first = next(iter(results.values()))
     heads, _ = columns(first)
@@ -184,7 +185,7 @@ def checks(tracks: dict[str, dict[str, Any]]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from agl_bench.datasets import resolve_manifest
+    from agl_bench.data.datasets import resolve_manifest
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default="docs/results", help="output folder")
@@ -203,7 +204,8 @@ def main(argv: list[str] | None = None) -> int:
         "agent that learnt the public test list reaches; the overall value is the normalized "
         "mean or pooled SR). GOMAA-Geo: 5 trials; the belief agents and blind: deterministic, "
         "1 trial. "
-        "Checkpoints: `agents/checkpoints/belief` (paper), `agents/checkpoints/search/belief` "
+        "Checkpoints: `agl_bench/agents/checkpoints/belief` (paper), "
+        "`agl_bench/agents/checkpoints/search/belief` "
         "(search). Made by `python scripts/belief_tables.py`.",
         "",
     ]

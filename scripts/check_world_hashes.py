@@ -25,7 +25,7 @@ import time
 _CHILD = r"""
 import json, sys
 from numpy._core._multiarray_umath import __cpu_features__ as f
-from agl_bench.datasets import resolve_manifest
+from agl_bench.data.datasets import resolve_manifest
 out = {"X86_V3": bool(f.get("X86_V3")), "X86_V4": bool(f.get("X86_V4"))}
 for ident in sys.argv[1:]:
     out[ident] = resolve_manifest(ident, quiet=True).sha256
@@ -37,7 +37,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--disable", nargs="*", default=["", "X86_V3", "X86_V2"])
     args = parser.parse_args()
-    from agl_bench.datasets import reference_hashes
+    from agl_bench.data.datasets import reference_hashes
     from agl_bench.leaderboard.defaults import DEFAULT_MANIFESTS
 
     # The current default worlds (the packaged board also keeps the earlier versions it knows).

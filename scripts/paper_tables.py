@@ -46,10 +46,10 @@ BASELINES = ["ppo", "airloc", "dit"]
 def run(agent: str, manifest: Any, trials: int, **kw: Any) -> dict[str, Any] | None:
     """Scored metrics of ``agent`` on the test split, or None when it cannot be run."""
     from agl_bench.agents import make_agent
-    from agl_bench.errors import AglError
-    from agl_bench.evaluate import evaluate
-    from agl_bench.reference import distinct_episodes, reference_section, score_blind
-    from agl_bench.scoring import score
+    from agl_bench.core.errors import AglError
+    from agl_bench.run.evaluate import evaluate
+    from agl_bench.score.reference import distinct_episodes, reference_section, score_blind
+    from agl_bench.score.scoring import score
 
     try:
         built = make_agent(agent)
@@ -97,7 +97,7 @@ def norm_cell(m: dict[str, Any] | None) -> str:
     if m is None or m.get("normalized") is None:
         return "-"
 
-    from agl_bench.tables import interval
+    from agl_bench.score.tables import interval
 
     return interval(m["normalized"], m["normalized_ci_low"], m["normalized_ci_high"])
 
@@ -107,7 +107,7 @@ def reference_rows(
 ) -> list[list[str]]:
     """The exact random walk, the exact blind optimum and (from ``results``, whose agents all
     ran the same episodes) the blind optimum on the evaluated episodes, as table rows."""
-    from agl_bench.reference import blind_reference, random_walk_sr
+    from agl_bench.score.reference import blind_reference, random_walk_sr
 
     rw = random_walk_sr(grid, budget, tuple(distances))
     bl = blind_reference(grid, budget, tuple(distances))
@@ -143,7 +143,7 @@ def _evaluated_row(distances: list[int], results: dict[str, Any] | None) -> list
 def agents_table(
     results: dict[str, Any], distances: list[int], label: str = "agent", refs: Any = None
 ) -> str:
-    from agl_bench.tables import table
+    from agl_bench.score.tables import table
 
     headers = [label, *(f"C={c}" for c in distances), "SR (mean of C)", "normalized"]
     rows = [
@@ -245,8 +245,8 @@ def plot(path: Path, panels: list[tuple[str, dict[str, Any], list[int]]]) -> Non
 
 
 def main(argv: list[str] | None = None) -> int:
-    from agl_bench.datasets import resolve_manifest
-    from agl_bench.protocol import Grid
+    from agl_bench.core.protocol import Grid
+    from agl_bench.data.datasets import resolve_manifest
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default="docs/results", help="output folder")
@@ -321,12 +321,12 @@ def main(argv: list[str] | None = None) -> int:
             "",
         ]
     if sweep:
-        from agl_bench.tables import table
+        from agl_bench.score.tables import table
 
         md += ["## Budget sweep", ""]
         for c in (5, 6):
             budgets = list(range(c, c + 9, 2))
-            from agl_bench.reference import blind_sr, random_walk_sr
+            from agl_bench.score.reference import blind_sr, random_walk_sr
 
             rows = [
                 ["random walk (exact)"]

@@ -17,7 +17,7 @@ import sys
 
 
 def main(argv: list[str] | None = None) -> int:
-    from agl_bench.datasets import resolve_manifest
+    from agl_bench.data.datasets import resolve_manifest
     from agl_bench.worlds.probe import manifest_cells, probe_positions
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -11,7 +11,8 @@ Writes, into ``--out`` (default ``docs/results``):
 * ``search_tables.png``: SR per bin of C for every agent, the references dashed.
 
 Every learned agent runs its checkpoint shipped for the search track
-(``agents/checkpoints/search/``; ``bash scripts/train_search_track.sh`` trains them). Usage::
+(``agl_bench/agents/checkpoints/search/``; ``bash scripts/train_search_track.sh`` trains them).
+Usage::
 
     python scripts/search_tables.py
     python scripts/search_tables.py --trials 5 --out /tmp/tables
@@ -26,7 +27,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from agl_bench.tables import interval
+from agl_bench.score.tables import interval
 
 MAIN = ["random", "blind", "ppo", "airloc", "dit", "gomaa", "oracle"]
 ABLATIONS = ["gomaa", "mask-gomaa", "gomaa-goalblind", "llm-geo", "gomaa-sparse", "gomaa-nohistory"]
@@ -37,8 +38,8 @@ MANIFEST = "synthetic-search-8x8-v3"
 def run(agent: str, manifest: Any, trials: int, **kw: Any) -> dict[str, Any] | None:
     """The metrics and references of ``agent`` on the test split, or None when it cannot run."""
     from agl_bench.agents import make_agent
-    from agl_bench.errors import AglError
-    from agl_bench.runner import run_agent
+    from agl_bench.core.errors import AglError
+    from agl_bench.run.runner import run_agent
 
     try:
         built = make_agent(agent)
@@ -57,7 +58,7 @@ def run(agent: str, manifest: Any, trials: int, **kw: Any) -> dict[str, Any] | N
 
 
 def agents_table(results: dict[str, Any], bins: list[str], label: str, refs: Any) -> str:
-    from agl_bench.tables import table
+    from agl_bench.score.tables import table
 
     rows: list[list[str]] = []
     if refs is not None:
@@ -181,7 +182,7 @@ def plot(path: Path, results: dict[str, Any], bins: list[str], refs: dict[str, A
 
 
 def main(argv: list[str] | None = None) -> int:
-    from agl_bench.datasets import resolve_manifest
+    from agl_bench.data.datasets import resolve_manifest
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default="docs/results", help="output folder")
@@ -214,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
         "the blind optimum on these very test episodes (what a blind agent that learnt the "
         "public test list reaches); per bin against the larger of the bin's own two optima, each "
         "an upper bound per bin. Checkpoints: "
-        "`agents/checkpoints/search/`. Made by `python scripts/search_tables.py`.",
+        "`agl_bench/agents/checkpoints/search/`. Made by `python scripts/search_tables.py`.",
         "",
         "## Agents",
         "",

@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # Train every learned agent for the search track (synthetic-search-8x8-v2, world v2, B = 14)
-# into agents/checkpoints/search/, with the paper track's experience budgets: 344,064
+# into agl_bench/agents/checkpoints/search/, with the paper track's experience budgets: 344,064
 # environment steps for PPO, AiRLoc and every GOMAA-Geo planner, 1,500 GASP steps (600 for the
 # goal-blind GASP), 160 DiT gradient steps; checkpoints selected on val only, seed 0.
 # Usage: bash scripts/train_search_track.sh   (about an hour on 2 CPU cores)
 set -euo pipefail
 M=synthetic-search-8x8-v2
-OUT=agents/checkpoints/search
+OUT=agl_bench/agents/checkpoints/search
 RUNS=${RUNS:-runs/search}
 GASP='"backbone_config": {"n_embd": 64, "n_layer": 2, "n_head": 4}'
 mkdir -p "$OUT" "$RUNS"

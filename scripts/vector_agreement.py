@@ -40,8 +40,8 @@ import json, os, sys
 import numpy as np
 import torch
 torch.set_num_threads(int(os.environ["AGL_THREADS"]))
-from agl_bench.cache import EmbeddingCache
-from agl_bench.datasets import resolve_manifest
+from agl_bench.data.cache import EmbeddingCache
+from agl_bench.data.datasets import resolve_manifest
 from agl_bench.encoders.base import make_encoder
 manifest_spec, split, out, agents = sys.argv[1:5]
 manifest = resolve_manifest(manifest_spec, quiet=True)
@@ -53,7 +53,7 @@ np.save(out + "-texts.npy", np.asarray(cache.texts(texts)))
 records = {}
 for name in [a for a in agents.split(",") if a]:
     from agl_bench.agents import make_agent
-    from agl_bench.evaluate import evaluate
+    from agl_bench.run.evaluate import evaluate
     agent = make_agent(name)
     run = evaluate(agent, manifest, split=split, trials=1, progress=False)
     records[name] = [[r["episode_id"], r["success"], r["path"]] for r in run.records]

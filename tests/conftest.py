@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from agl_bench.data.manifest import Manifest, load_manifest
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.manifest import Manifest, load_manifest
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

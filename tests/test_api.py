@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 
 import agl_bench
-from agl_bench.agents.base import Agent
-from agl_bench.cli import main
+from agl_bench.agent_api.base import Agent
+from agl_bench.app.cli import main
+from agl_bench.core.errors import AglError, ManifestError
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.errors import AglError, ManifestError
-from agl_bench.runner import run_agent
+from agl_bench.run.runner import run_agent
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -116,7 +116,8 @@ def test_verify_takes_an_id(default_home: Path, capsys: pytest.CaptureFixture[st
 def test_import_stays_light() -> None:
     code = (
         "import sys, agl_bench; heavy = [m for m in ('torch', 'stable_baselines3', "
-        "'agl_bench.api', 'agl_bench.runner', 'matplotlib') if m in sys.modules]; print(heavy)"
+        "'agl_bench.app.api', 'agl_bench.run.runner', 'matplotlib') if m in sys.modules]; "
+        "print(heavy)"
     )
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
@@ -211,7 +212,7 @@ def test_an_exception_in_a_plugins_code_names_the_plugin(
 ) -> None:
     """A plug-in whose ``act`` raises gets a message that names it and its line, not the
     catch-all that asks to report an agl-bench bug; the original stays attached."""
-    from agl_bench.evaluate import AgentCodeError
+    from agl_bench.run.evaluate import AgentCodeError
 
     class Broken:
         name = "broken"
@@ -254,3 +255,25 @@ def test_a_minimal_agent_returning_a_non_integer_action_is_refused(
         agl_bench.evaluate(Floats(), manifest=str(manifest_path), split="test", trials=1)
     gym_space = gym.spaces.Discrete(4)
     assert not gym_space.contains(action)  # the same rule as gymnasium's
+
+
+def test_an_exception_in_a_built_in_agents_code_is_agl_benchs_to_fix() -> None:
+    """The raise site walk counts every file of the package (the built-in agents now live in
+    ``agl_bench/agents/``) as agl-bench's own: no plug-in site is named for it; a file outside
+    the package is named."""
+    import agl_bench.agents as agents_package
+    from agl_bench.run.evaluate import _agent_raise_site
+
+    def raise_from(filename: str) -> BaseException:
+        """An exception whose traceback holds one frame, of code compiled as ``filename``."""
+        source = "def act():\n    try:\n        raise KeyError('north')\n"
+        source += "    except KeyError as exc:\n        return exc\n"
+        namespace: dict[str, Any] = {}
+        exec(compile(source, filename, "exec"), namespace)
+        exc = namespace["act"]()
+        assert isinstance(exc, KeyError)
+        return exc
+
+    built_in = str(Path(agents_package.__file__ or "").parent / "random.py")
+    assert _agent_raise_site(raise_from(built_in)) is None
+    assert _agent_raise_site(raise_from("/elsewhere/plugin.py")) == "plugin.py:3 in act"

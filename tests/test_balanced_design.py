@@ -9,14 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agl_bench.core.errors import AglError
+from agl_bench.core.protocol import Grid
+from agl_bench.core.specs import Episode
+from agl_bench.core.tracks import PAPER, SEARCH
+from agl_bench.data.episodes import draw_balanced_split, draw_track_episodes, pair_counts
+from agl_bench.data.manifest import load_manifest, verify_manifest
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.episodes import draw_balanced_split, draw_track_episodes, pair_counts
-from agl_bench.errors import AglError
-from agl_bench.manifest import load_manifest, verify_manifest
-from agl_bench.protocol import Grid
-from agl_bench.reference import blind_reference, evaluated_blind
-from agl_bench.specs import Episode
-from agl_bench.tracks import PAPER, SEARCH
+from agl_bench.score.reference import blind_reference, evaluated_blind
 
 AREAS_48 = [f"a{i:03d}" for i in range(48)]
 
@@ -119,7 +119,7 @@ def test_the_default_worlds_val_and_test_are_exactly_balanced(track: object) -> 
     """The default builder's own counts (version 3: 48 paper areas at K = 5; 504 search areas at
     K = 8): every pair exactly equally often in val and in test, so a never-looking agent tuned
     to the public test list (the blind optimum on it) scores the exact blind optimum, no more."""
-    from agl_bench.tracks import Track
+    from agl_bench.core.tracks import Track
 
     assert isinstance(track, Track)
     b = SyntheticBuilder(track=track.name)

@@ -15,8 +15,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from agl_bench.protocol import Grid
-from agl_bench.reference import (
+from agl_bench.core.protocol import Grid
+from agl_bench.core.tracks import SEARCH
+from agl_bench.score.reference import (
     blind_episode_sr,
     blind_reference,
     distinct_episodes,
@@ -27,9 +28,8 @@ from agl_bench.reference import (
     reference_section,
     score_blind,
 )
-from agl_bench.scoring import score
-from agl_bench.tables import results_table
-from agl_bench.tracks import SEARCH
+from agl_bench.score.scoring import score
+from agl_bench.score.tables import results_table
 
 
 def _episodes(grid: Grid, pairs: list[tuple[int, int]]) -> list[Any]:

@@ -11,20 +11,20 @@ import numpy as np
 import pytest
 
 from agl_bench.agents import make_agent
-from agl_bench.cli import main
+from agl_bench.app.cli import main
+from agl_bench.core.protocol import Grid, default_distances
+from agl_bench.core.specs import Episode
+from agl_bench.data.manifest import Manifest, load_manifest
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.evaluate import evaluate
-from agl_bench.manifest import Manifest, load_manifest
-from agl_bench.protocol import Grid, default_distances
-from agl_bench.reference import (
+from agl_bench.run.evaluate import evaluate
+from agl_bench.score.reference import (
     blind_episode_sr,
     blind_reference,
     blind_sr,
     normalized,
     reference_section,
 )
-from agl_bench.specs import Episode
-from agl_bench.tables import blind_of, results_table
+from agl_bench.score.tables import blind_of, results_table
 
 PROTOCOL_TABLE = {4: 0.4833, 5: 0.6000, 6: 0.9000, 7: 1.0000, 8: 1.0000}
 
@@ -308,7 +308,7 @@ def test_cli_reference_without_agent_shows_both_examples(
 
 
 def test_plot_draws_the_blind_line(tmp_path: Path) -> None:
-    from agl_bench.render import plot_sr
+    from agl_bench.score.render import plot_sr
 
     doc = _doc({4: 0.7, 5: 0.6, 6: 0.9, 7: 1.0, 8: 1.0}, True)
     doc["agent"] = {"name": "x"}
@@ -320,7 +320,7 @@ def test_plot_draws_the_blind_line(tmp_path: Path) -> None:
 
 
 def test_pruning_changes_nothing() -> None:
-    from agl_bench.reference import _best_paths, _Problem, _search
+    from agl_bench.score.reference import _best_paths, _Problem, _search
 
     grid = Grid.square(5)
     prob = _Problem(grid, 10, (4, 5, 6, 7, 8))

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from agl_bench.cli import build_parser, main
+from agl_bench.app.cli import build_parser, main
 
 
 def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
@@ -186,7 +186,7 @@ def test_every_command_has_help_with_examples(capsys: pytest.CaptureFixture[str]
 
 
 def test_console_script_runs() -> None:
-    exe = shutil.which("agl-bench") or f"{sys.executable} -m agl_bench.cli"
+    exe = shutil.which("agl-bench") or f"{sys.executable} -m agl_bench.app.cli"
     out = subprocess.run([*exe.split(), "--help"], capture_output=True, text=True, check=False)
     assert out.returncode == 0 and "examples:" in out.stdout
 
@@ -194,7 +194,7 @@ def test_console_script_runs() -> None:
 def test_a_stale_default_manifest_is_flagged(
     capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from agl_bench import datasets
+    from agl_bench.data import datasets
 
     assert run(capsys, "build", "--areas", "2,1,1", "--cell-px", "16", "--quiet")[0] == 0
     monkeypatch.setattr(datasets, "reference_hashes", lambda: {"synthetic-5x5-v3": "0" * 64})
@@ -204,7 +204,7 @@ def test_a_stale_default_manifest_is_flagged(
 
 
 def test_the_shipped_reference_hashes_name_the_default_manifests() -> None:
-    from agl_bench.datasets import reference_hashes
+    from agl_bench.data.datasets import reference_hashes
 
     hashes = reference_hashes()
     assert set(hashes) >= {"synthetic-5x5-v3", "synthetic-10x10-v3", "synthetic-search-8x8-v3"}
@@ -213,7 +213,7 @@ def test_the_shipped_reference_hashes_name_the_default_manifests() -> None:
 
 
 def test_writing_results_to_a_device_keeps_the_device() -> None:
-    from agl_bench.io import atomic_write_bytes
+    from agl_bench.data.io import atomic_write_bytes
 
     atomic_write_bytes(os.devnull, b"{}")
     assert not Path(os.devnull).is_file()  # still a character device, not a replaced file
@@ -222,8 +222,8 @@ def test_writing_results_to_a_device_keeps_the_device() -> None:
 def test_default_ids_build_on_first_use_and_other_ids_do_not(
     capsys: pytest.CaptureFixture[str], _data_home: Path
 ) -> None:
-    from agl_bench.datasets import resolve_manifest
-    from agl_bench.errors import ManifestError
+    from agl_bench.core.errors import ManifestError
+    from agl_bench.data.datasets import resolve_manifest
 
     assert run(capsys, "build", "--areas", "1,1,1", "--cell-px", "16", "--quiet")[0] == 0
     assert resolve_manifest("synthetic-5x5-v3", quiet=True).id == "synthetic-5x5-v3"

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from agl_bench.cli import main
+from agl_bench.app.cli import main
 
 
 def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
@@ -145,14 +145,14 @@ HEAVY = ("torch", "transformers", "agl_bench.worlds", "agl_bench.dataset_builder
 def test_help_and_listing_import_no_builder_world_or_torch(argv: list[str]) -> None:
     code = (
         "import sys\n"
-        "from agl_bench.cli import main\n"
+        "from agl_bench.app.cli import main\n"
         "try:\n"
         f"    main({argv!r})\n"
         "except SystemExit:\n"
         "    pass\n"
         f"heavy = {HEAVY!r}\n"
         "bad = sorted(m for m in sys.modules if m.startswith(heavy) and "
-        "m != 'agl_bench.dataset_builders.commands')\n"
+        "m != 'agl_bench.app.build_commands')\n"
         "print('LOADED', bad, file=sys.stderr)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
@@ -162,7 +162,7 @@ def test_help_and_listing_import_no_builder_world_or_torch(argv: list[str]) -> N
 def test_build_with_a_builder_loads_that_builder_only() -> None:
     code = (
         "import sys\n"
-        "from agl_bench.cli import main\n"
+        "from agl_bench.app.cli import main\n"
         "try:\n"
         "    main(['build', 'synthetic', '--help'])\n"
         "except SystemExit:\n"

@@ -10,9 +10,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import agl_bench  # noqa: F401  (registers the env)
-from agl_bench.env import ENV_ID, AGLEnv
-from agl_bench.errors import ManifestError, ProtocolError
-from agl_bench.protocol import DOWN, LEFT, RIGHT, UP
+from agl_bench.core.errors import ManifestError, ProtocolError
+from agl_bench.core.protocol import DOWN, LEFT, RIGHT, UP
+from agl_bench.run.env import ENV_ID, AGLEnv
 
 
 def make(manifest_path: Path, **kwargs: object) -> AGLEnv:

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from agl_bench.agents import make_agent
-from agl_bench.evaluate import evaluate
-from agl_bench.manifest import Manifest
-from agl_bench.protocol import Grid
-from agl_bench.reference import random_walk_sr
-from agl_bench.specs import Episode
+from agl_bench.core.protocol import Grid
+from agl_bench.core.specs import Episode
+from agl_bench.data.manifest import Manifest
+from agl_bench.run.evaluate import evaluate
+from agl_bench.score.reference import random_walk_sr
 
 
 def all_pair_episodes(manifest: Manifest, distance: int, repeats: int) -> list[Episode]:
@@ -88,7 +88,7 @@ def test_small_chunks_give_valid_runs(manifest: Manifest) -> None:
 
 
 def test_text_goals_reach_a_batched_agent(manifest: Manifest) -> None:
-    from agl_bench.agents.base import BatchView as BatchState
+    from agl_bench.agent_api.base import BatchView as BatchState
     from agl_bench.agents.random_agent import RandomAgent
 
     seen: list[object] = []
@@ -106,7 +106,7 @@ def test_text_goals_reach_a_batched_agent(manifest: Manifest) -> None:
 
 
 def test_ten_by_ten(manifest10_path: Path) -> None:
-    from agl_bench.manifest import load_manifest
+    from agl_bench.data.manifest import load_manifest
 
     m = load_manifest(manifest10_path)
     assert m.grid == Grid.square(10) and m.distances == (12, 13, 14, 15, 16)

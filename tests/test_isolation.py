@@ -15,9 +15,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from agl_bench.cli import main
-from agl_bench.evaluate import evaluate
-from agl_bench.isolation import (
+from agl_bench.app.cli import main
+from agl_bench.data.manifest import Manifest
+from agl_bench.run.evaluate import evaluate
+from agl_bench.run.isolation import (
     IsolatedAgent,
     IsolationError,
     choose,
@@ -25,8 +26,7 @@ from agl_bench.isolation import (
     send,
     works,
 )
-from agl_bench.manifest import Manifest
-from agl_bench.runner import run_agent
+from agl_bench.run.runner import run_agent
 
 AVAILABLE = {s: bool(shutil.which(s)) and works(s) for s in ("bwrap", "unshare")}
 MODES = [
@@ -126,7 +126,7 @@ def test_an_argument_cannot_bind_the_data_home_back_in(
 
 
 def test_no_sandbox_is_refused_naming_both(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr("agl_bench.isolation.shutil.which", lambda name: None)
+    monkeypatch.setattr("agl_bench.run.isolation.shutil.which", lambda name: None)
     with pytest.raises(IsolationError) as info:
         choose("auto")
     text = str(info.value)

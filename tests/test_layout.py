@@ -1,60 +1,88 @@
-"""The package's import graph, walked from the source: module-level imports form no cycle, and
-the core modules import no built-in agent, builder or leaderboard module at module level (only
-the plug-in API, ``agl_bench.agents.base``, and the agent registry)."""
+"""The package's import graph, walked from the source: the folders are layers and every import,
+at module level or inside a function, points down or sideways, never up; module-level imports
+form no cycle."""
 
 from __future__ import annotations
 
 import ast
-import re
+import json
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-#: Installed package name -> repository folder (pyproject's package-dir).
-FOLDERS = {
-    "agl_bench": "agl_bench",
-    "agl_bench.agents": "agents",
-    "agl_bench.dataset_builders": "dataset_builders",
-    "agl_bench.leaderboard": "leaderboard",
-}
-OUTER = ("agl_bench.agents", "agl_bench.dataset_builders", "agl_bench.leaderboard")
-#: What the core may import from the outer packages at module level.
-ALLOWED_DOWN = {"agl_bench.agents", "agl_bench.agents.base"}
-#: Core modules that sit on top (the CLI and the API facade import everything).
-TOP = ("agl_bench.cli", "agl_bench.cli_support", "agl_bench.api", "agl_bench.distributed")
+PACKAGE = ROOT / "agl_bench"
+
+#: The layers, bottom first. A module may import its own layer and the ones before it.
+LAYERS = (
+    ("agl_bench._version", "agl_bench.core"),
+    ("agl_bench.data",),
+    ("agl_bench.score",),
+    ("agl_bench.worlds",),
+    ("agl_bench.encoders",),
+    ("agl_bench.agent_api",),
+    ("agl_bench.run",),
+    ("agl_bench.agents",),
+    ("agl_bench.dataset_builders",),
+    ("agl_bench.leaderboard",),
+    ("agl_bench.distributed",),
+    ("agl_bench.app",),
+)
+#: Outside the layers: the package root (registers the environment, exports the API lazily) and
+#: the old import paths' aliases.
+OUTSIDE = ("agl_bench", "agl_bench._moved")
+
+
+def _rank(module: str) -> int:
+    for i, prefixes in enumerate(LAYERS):
+        if any(module == p or module.startswith(p + ".") for p in prefixes):
+            return i
+    raise AssertionError(f"{module} is in no layer: add its folder to LAYERS")
 
 
 def _modules() -> dict[str, Path]:
     out = {}
-    for package, folder in FOLDERS.items():
-        for path in (ROOT / folder).rglob("*.py"):
-            if "checkpoints" in path.parts or "__pycache__" in path.parts:
-                continue
-            parts = list(path.relative_to(ROOT / folder).with_suffix("").parts)
-            if parts[-1] == "__init__":
-                parts = parts[:-1]
-            out[".".join([package, *parts])] = path
+    for path in PACKAGE.rglob("*.py"):
+        if "checkpoints" in path.parts or "__pycache__" in path.parts:
+            continue
+        parts = list(path.relative_to(ROOT).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = path
     return out
 
 
-def _module_level_imports(path: Path, known: set[str]) -> set[str]:
-    """Modules of this package imported when ``path`` is imported (not inside functions, not
-    under ``if TYPE_CHECKING:``)."""
+def _resolve(name: str, known: set[str]) -> str:
+    """The module an imported name belongs to (``a.b.c`` where ``c`` is a function of ``a.b``)."""
+    while name and name not in known:
+        name = name.rpartition(".")[0]
+    return name
+
+
+def _imports(path: Path, known: set[str], *, module_level: bool) -> set[str]:
+    """Modules of this package that ``path`` imports: at module level only (what importing it
+    runs, without ``if TYPE_CHECKING:`` blocks), or anywhere in it."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    if module_level:
+        nodes: list[ast.AST] = []
+        for node in tree.body:
+            nodes.extend(node.body if isinstance(node, ast.Try) else [node])
+    else:
+        nodes = list(ast.walk(tree))
     found: set[str] = set()
-    for node in ast.parse(path.read_text(encoding="utf-8")).body:
-        body = node.body if isinstance(node, ast.Try) else [node]
-        for n in body:
-            if isinstance(n, ast.Import):
-                found.update(a.name for a in n.names)
-            elif isinstance(n, ast.ImportFrom) and n.module and n.level == 0:
-                found.add(n.module)
-                found.update(f"{n.module}.{a.name}" for a in n.names)
-    return {m for m in found if m in known}
+    for n in nodes:
+        if isinstance(n, ast.Import):
+            found.update(_resolve(a.name, known) for a in n.names)
+        elif isinstance(n, ast.ImportFrom) and n.module and n.level == 0:
+            found.update(_resolve(f"{n.module}.{a.name}", known) for a in n.names)
+    return found & known
 
 
-def _graph() -> dict[str, set[str]]:
+def _graph(*, module_level: bool) -> dict[str, set[str]]:
     modules = _modules()
     known = set(modules)
-    return {m: _module_level_imports(p, known) - {m} for m, p in modules.items()}
+    return {m: _imports(p, known, module_level=module_level) - {m} for m, p in modules.items()}
 
 
 def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
@@ -91,39 +119,81 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return found
 
 
-def test_module_level_imports_have_no_cycle() -> None:
-    graph = _graph()
-    assert len(graph) > 80  # the walk found the package
-    assert _cycles(graph) == []
-
-
-def test_the_core_does_not_import_outer_packages_at_module_level() -> None:
-    graph = _graph()
-    core = [
-        m
-        for m in graph
-        if m.startswith("agl_bench.") and not m.startswith(OUTER) and not m.startswith(TOP)
-    ]
-    upward = sorted(
-        (m, d) for m in core for d in graph[m] if d.startswith(OUTER) and d not in ALLOWED_DOWN
+def _upward(graph: dict[str, set[str]]) -> list[tuple[str, str]]:
+    return sorted(
+        (m, d)
+        for m, deps in graph.items()
+        if m not in OUTSIDE
+        for d in deps
+        if d not in OUTSIDE and _rank(d) > _rank(m)
     )
-    assert upward == []
+
+
+def test_every_module_is_in_a_layer() -> None:
+    graph = _graph(module_level=True)
+    assert len(graph) > 90  # the walk found the package
+    for m in graph:
+        if m not in OUTSIDE:
+            _rank(m)
+
+
+def test_no_import_points_up_a_layer() -> None:
+    assert _upward(_graph(module_level=False)) == []
+
+
+def test_the_root_imports_only_what_it_registers() -> None:
+    """Importing any module runs ``agl_bench/__init__``: it may import the environment (to
+    register it) and the aliases, nothing else at module level."""
+    graph = _graph(module_level=True)
+    assert graph["agl_bench"] <= {"agl_bench._version", "agl_bench._moved", "agl_bench.run.env"}
+
+
+def test_module_level_imports_have_no_cycle() -> None:
+    assert _cycles(_graph(module_level=True)) == []
 
 
 def test_the_walk_sees_a_cycle_and_an_upward_edge(tmp_path: Path) -> None:
-    """The checks above can fail: a planted cycle and a planted upward edge are found."""
-    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}
-    assert _cycles(graph) == [["a", "b", "c"]]
-    known = {"agl_bench.agents.ppo", "agl_bench.errors"}
+    """The checks above can fail: a planted cycle, a planted upward edge inside a function."""
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == [["a", "b", "c"]]
+    known = {"agl_bench.agents.ppo", "agl_bench.core.errors"}
     planted = tmp_path / "_planted_import.py"
-    planted.write_text("import json\nfrom agl_bench.agents.ppo import DEFAULTS\n")
-    assert _module_level_imports(planted, known) == {"agl_bench.agents.ppo"}
+    planted.write_text(
+        "import json\nfrom agl_bench.core.errors import AglError\n\n"
+        "def f():\n    from agl_bench.agents.ppo import DEFAULTS\n"
+    )
+    assert _imports(planted, known, module_level=True) == {"agl_bench.core.errors"}
+    found = _imports(planted, known, module_level=False)
+    assert found == {"agl_bench.core.errors", "agl_bench.agents.ppo"}
+    assert _upward({"agl_bench.core.errors": found}) == [
+        ("agl_bench.core.errors", "agl_bench.agents.ppo")
+    ]
 
 
-def test_the_package_version_is_pyprojects() -> None:
-    from agl_bench import __version__
-
-    text = (ROOT / "pyproject.toml").read_text(encoding="utf-8")
-    declared = re.search(r'(?m)^version = "([^"]+)"$', text)  # (tomllib: Python >= 3.11 only)
-    assert declared is not None and declared.group(1) == __version__
-    assert re.fullmatch(r"\d+\.\d+\.\d+", __version__)
+def test_old_import_paths_still_work_with_a_deprecation_warning() -> None:
+    """Every moved module imports from its old path as the very same module object, with a
+    DeprecationWarning naming the new path; ``agl_bench.evaluate`` / ``agl_bench.reference``
+    stay the API functions."""
+    code = textwrap.dedent(
+        """
+        import importlib, json, warnings
+        import agl_bench
+        from agl_bench._moved import MOVED
+        out = {}
+        for old, new in MOVED.items():
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                module = importlib.import_module(old)
+            messages = [str(w.message) for w in caught if w.category is DeprecationWarning]
+            out[old] = [module is importlib.import_module(new), any(new in m for m in messages)]
+        from agl_bench import tracks
+        out["from-import"] = [tracks is importlib.import_module("agl_bench.core.tracks"), True]
+        out["api"] = [callable(agl_bench.evaluate) and callable(agl_bench.reference), True]
+        print(json.dumps(out))
+        """
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    got = json.loads(done.stdout)
+    assert len(got) == 29
+    bad = {k: v for k, v in got.items() if v != [True, True]}
+    assert not bad, bad

@@ -8,12 +8,12 @@ from pathlib import Path
 
 import pytest
 
+from agl_bench.core.errors import ManifestError, ManifestExistsError
+from agl_bench.core.protocol import Grid
+from agl_bench.data.episodes import TaskSampler, draw_area_episodes
+from agl_bench.data.manifest import load_manifest, manifest_id, parse_id, verify_manifest
 from agl_bench.dataset_builders import synthetic as synthetic_builder
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.episodes import TaskSampler, draw_area_episodes
-from agl_bench.errors import ManifestError, ManifestExistsError
-from agl_bench.manifest import load_manifest, manifest_id, parse_id, verify_manifest
-from agl_bench.protocol import Grid
 
 TINY = {"grid": 5, "n_train": 2, "n_val": 1, "n_test": 2, "cell_px": 16}
 

@@ -1,4 +1,4 @@
-"""``agl-bench plot`` / :func:`agl_bench.render.plot_results`: real PNG / PDF / SVG files, one
+"""``agl-bench plot`` / :func:`agl_bench.score.render.plot_results`: real PNG / PDF / SVG files, one
 panel per setting, privileged runs dashed, exact reference lines, sweep plots."""
 
 from __future__ import annotations
@@ -11,14 +11,14 @@ from typing import Any
 import pytest
 from PIL import Image
 
-from agl_bench import render
-from agl_bench.cli import main
-from agl_bench.errors import AglError
-from agl_bench.manifest import Manifest
-from agl_bench.protocol import Grid
-from agl_bench.reference import blind_reference, random_walk_sr
-from agl_bench.results import write_results
-from agl_bench.runner import run_agent
+from agl_bench.app.cli import main
+from agl_bench.core.errors import AglError
+from agl_bench.core.protocol import Grid
+from agl_bench.data.manifest import Manifest
+from agl_bench.run.runner import run_agent
+from agl_bench.score import render
+from agl_bench.score.reference import blind_reference, random_walk_sr
+from agl_bench.score.results import write_results
 
 SVG = "{http://www.w3.org/2000/svg}"
 
@@ -27,7 +27,7 @@ SVG = "{http://www.w3.org/2000/svg}"
 def runs(tmp_path_factory: pytest.TempPathFactory, manifest_path: Path) -> dict[str, Path]:
     """Results files on the small 5x5 world: random (B=10, twice), oracle, random at B=12 and
     random with text goals."""
-    from agl_bench.manifest import load_manifest
+    from agl_bench.data.manifest import load_manifest
 
     m = load_manifest(manifest_path)
     root = tmp_path_factory.mktemp("plot-runs")

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 from agl_bench.agents import AGENTS
-from agl_bench.errors import AglError, NotFoundError
-from agl_bench.registry import Registry
+from agl_bench.core.errors import AglError, NotFoundError
+from agl_bench.core.registry import Registry
 
 PYPROJECT = """
 [build-system]
@@ -96,7 +96,7 @@ def plugin_site(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def _cli(site: Path, home: Path, *argv: str) -> subprocess.CompletedProcess[str]:
     env = dict(os.environ, PYTHONPATH=str(site), AGL_BENCH_HOME=str(home))
     exe = shutil.which("agl-bench")
-    cmd = [exe] if exe else [sys.executable, "-m", "agl_bench.cli"]
+    cmd = [exe] if exe else [sys.executable, "-m", "agl_bench.app.cli"]
     return subprocess.run([*cmd, *argv], capture_output=True, text=True, env=env, check=False)
 
 

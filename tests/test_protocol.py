@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agl_bench.errors import ProtocolError
-from agl_bench.protocol import (
+from agl_bench.core.errors import ProtocolError
+from agl_bench.core.protocol import (
     DOWN,
     LEFT,
     REWARD_CLOSER,
@@ -150,7 +150,7 @@ def test_vector_kernel_matches_the_rule_list() -> None:
     """The one rule list, checked case by case against the protocol's order."""
     import itertools as it
 
-    from agl_bench.protocol import dense_rewards
+    from agl_bench.core.protocol import dense_rewards
 
     for reached, moved, revisit, closer in it.product([False, True], repeat=4):
         old, new = (5, 2) if closer else (2, 5)
@@ -160,7 +160,7 @@ def test_vector_kernel_matches_the_rule_list() -> None:
 
 
 def test_apply_actions_and_masks_agree() -> None:
-    from agl_bench.protocol import action_masks, apply_actions
+    from agl_bench.core.protocol import action_masks, apply_actions
 
     grid = Grid(3, 4)
     cells = np.array([(r, c) for r in range(3) for c in range(4)])
@@ -172,7 +172,7 @@ def test_apply_actions_and_masks_agree() -> None:
 
 
 def test_path_problem_names_what_is_wrong() -> None:
-    from agl_bench.protocol import path_problem
+    from agl_bench.core.protocol import path_problem
 
     grid = Grid.square(5)
     assert path_problem(grid, [0, 1, 2], (0, 0), (0, 2), 10) is None

@@ -6,8 +6,8 @@ import itertools
 
 import pytest
 
-from agl_bench.protocol import ACTION_DELTAS, Grid
-from agl_bench.reference import hit_probabilities, random_walk_sr, transition_matrix
+from agl_bench.core.protocol import ACTION_DELTAS, Grid
+from agl_bench.score.reference import hit_probabilities, random_walk_sr, transition_matrix
 
 PROTOCOL_TABLE = {4: 0.1446, 5: 0.0736, 6: 0.0544, 7: 0.0220, 8: 0.0177}
 

@@ -14,20 +14,20 @@ from typing import Any
 
 import pytest
 
-from agl_bench.agent_record import checkpoint_sha256, json_kwargs
-from agl_bench.cli import main
-from agl_bench.errors import AglError, ResultsError
-from agl_bench.manifest import Manifest
-from agl_bench.reproduce import compare_records, reproduce
-from agl_bench.results import rescore
-from agl_bench.runner import run_agent
+from agl_bench.app.cli import main
+from agl_bench.core.errors import AglError, ResultsError
+from agl_bench.data.manifest import Manifest
+from agl_bench.run.agent_record import checkpoint_sha256, json_kwargs
+from agl_bench.run.reproduce import compare_records, reproduce
+from agl_bench.run.runner import run_agent
+from agl_bench.score.results import rescore
 
 Doc = dict[str, Any]
 
 
 @pytest.fixture(scope="module")
 def genuine(manifest_path: Path) -> Doc:
-    from agl_bench.manifest import load_manifest
+    from agl_bench.data.manifest import load_manifest
 
     return dict(run_agent("random", load_manifest(manifest_path), trials=2, seed=3))
 
@@ -172,9 +172,9 @@ def test_seeds_that_one_run_cannot_have(doc: Doc, manifest: Manifest) -> None:
 
 
 def test_a_learned_agent_records_and_checks_its_checkpoint(doc: Doc, manifest: Manifest) -> None:
-    from agl_bench.agent_record import agent_block
     from agl_bench.agents import make_agent
     from agl_bench.agents.checkpoint import shipped_checkpoint
+    from agl_bench.run.agent_record import agent_block
 
     agent = make_agent("ppo")
     block = agent_block(agent, {}, "ppo")
@@ -229,7 +229,7 @@ def test_a_plugin_run_reproduces_and_names_its_distribution(
     site = install_plugin("zigzag", {"pyproject.toml": PYPROJECT, "zigzag_agent.py": MODULE})
     env = dict(os.environ, PYTHONPATH=str(site), AGL_BENCH_HOME=str(_data_home))
     exe = shutil.which("agl-bench")
-    cmd = [exe] if exe else [sys.executable, "-m", "agl_bench.cli"]
+    cmd = [exe] if exe else [sys.executable, "-m", "agl_bench.app.cli"]
 
     def cli(*argv: str) -> subprocess.CompletedProcess[str]:
         return subprocess.run([*cmd, *argv], capture_output=True, text=True, env=env, check=False)
@@ -276,7 +276,7 @@ def test_results_record_what_their_floats_depend_on(genuine: Doc) -> None:
 def test_a_learned_agent_elsewhere_is_consistent_not_identical(
     tmp_path: Path, manifest_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from agl_bench.manifest import load_manifest
+    from agl_bench.data.manifest import load_manifest
 
     doc = _other_numerics(dict(run_agent("ppo", load_manifest(manifest_path), trials=2)))
     report = reproduce(doc, load_manifest(manifest_path))
@@ -302,7 +302,7 @@ def test_an_agent_without_floats_is_never_merely_consistent(doc: Doc, manifest: 
 
 
 def test_a_learned_agent_with_the_same_numerics_is_not_consistent(manifest_path: Path) -> None:
-    from agl_bench.manifest import load_manifest
+    from agl_bench.data.manifest import load_manifest
 
     doc = dict(run_agent("ppo", load_manifest(manifest_path), trials=2))
     doc["episodes"][3]["path"] = [*doc["episodes"][3]["path"], 0]
@@ -313,7 +313,7 @@ def test_a_learned_agent_with_the_same_numerics_is_not_consistent(manifest_path:
 def test_a_forged_interval_does_not_make_a_run_consistent(manifest_path: Path) -> None:
     """The interval that decides "consistent" is the re-run's: a file that states a far-off SR
     with an interval of [0, 1] is not reproduced."""
-    from agl_bench.manifest import load_manifest
+    from agl_bench.data.manifest import load_manifest
 
     doc = _other_numerics(dict(run_agent("ppo", load_manifest(manifest_path), trials=2)))
     doc["metrics"].update(sr=1.0, sr_ci_low=0.0, sr_ci_high=1.0)

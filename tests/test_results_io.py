@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from agl_bench.manifest import Manifest
-from agl_bench.results import load_results, rescore, results_hash, results_json, write_results
-from agl_bench.runner import run_agent
+from agl_bench.data.manifest import Manifest
+from agl_bench.run.runner import run_agent
+from agl_bench.score.results import load_results, rescore, results_hash, results_json, write_results
 
 
 def test_results_text_parses_to_the_same_document(manifest: Manifest, tmp_path: Path) -> None:
@@ -52,7 +52,7 @@ def test_a_killed_writers_temporary_file_goes_with_the_next_write(tmp_path: Path
     import sys
     import time
 
-    from agl_bench.io import atomic_write_bytes, temp_files_of
+    from agl_bench.data.io import atomic_write_bytes, temp_files_of
 
     target = tmp_path / "page.html"
     script = (

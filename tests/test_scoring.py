@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from agl_bench.scoring import cluster_intervals, score, wilson, wilson_rate
+from agl_bench.score.scoring import cluster_intervals, score, wilson, wilson_rate
 
 
 def rec(distance: int, success: bool, steps: int, trial: int = 0, final: int = 0) -> dict:

@@ -14,13 +14,13 @@ from typing import Any
 import numpy as np
 import pytest
 
+from agl_bench.agent_api.base import Agent, BatchView, EpisodeRandom, TaskSpec, as_agent
 from agl_bench.agents import make_agent
-from agl_bench.agents.base import Agent, BatchView, EpisodeRandom, TaskSpec, as_agent
-from agl_bench.agents.check import check_agent
-from agl_bench.errors import AglError
-from agl_bench.evaluate import evaluate
-from agl_bench.manifest import Manifest
-from agl_bench.protocol import DOWN, LEFT, RIGHT, UP
+from agl_bench.core.errors import AglError
+from agl_bench.core.protocol import DOWN, LEFT, RIGHT, UP
+from agl_bench.data.manifest import Manifest
+from agl_bench.run.check import check_agent
+from agl_bench.run.evaluate import evaluate
 
 
 def _toward(pos: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -95,7 +95,7 @@ class ReadsManifest(Agent):
 def _refused(cause: type[BaseException], **kwargs: Any) -> None:
     """The run stops with the agent named (its own code raised) and ``cause`` attached: the
     channel it reached for does not exist."""
-    from agl_bench.evaluate import AgentCodeError
+    from agl_bench.run.evaluate import AgentCodeError
 
     with pytest.raises(AgentCodeError, match="that is the agent's code") as info:
         evaluate(**kwargs)
@@ -135,8 +135,8 @@ class Introspects(Agent):
     stochastic = False
 
     def _goals(self) -> dict[tuple[int, int], Any]:
-        from agl_bench.env import AGLEnv
-        from agl_bench.evaluate import _World
+        from agl_bench.run.env import AGLEnv
+        from agl_bench.run.evaluate import _World
 
         for obj in gc.get_objects():
             if isinstance(obj, _World):
@@ -271,7 +271,7 @@ def test_episode_random_streams_are_independent_of_their_neighbours() -> None:
 
 
 def test_episode_seeds_are_the_same_one_by_one_and_all_at_once() -> None:
-    from agl_bench.evaluate import episode_key, episode_seed, episode_seeds
+    from agl_bench.run.evaluate import episode_key, episode_seed, episode_seeds
 
     ids = [f"test/a{i}/C{4 + i % 5}/{i % 5}" for i in range(50)]
     keys = np.array([episode_key(e) for e in ids], dtype=np.uint64)
@@ -322,8 +322,8 @@ def test_the_blank_world_is_a_real_runs_size_with_a_balanced_design(manifest: Ma
     it is the exact one (a tiny manifest needs several runs to hold every pair once)."""
     from collections import Counter
 
-    from agl_bench.agents.check import all_pair_episodes, blank_world_episodes
-    from agl_bench.evaluate import select_episodes
+    from agl_bench.run.check import all_pair_episodes, blank_world_episodes
+    from agl_bench.run.evaluate import select_episodes
 
     pool, distances = select_episodes(manifest, "test", None)
     runs, scored = blank_world_episodes(manifest, "test", distances, pool)

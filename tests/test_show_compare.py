@@ -7,11 +7,11 @@ from pathlib import Path
 
 import pytest
 
-from agl_bench.cli import main
-from agl_bench.compare import group_runs, run_labels, setting_of
-from agl_bench.manifest import Manifest
-from agl_bench.results import write_results
-from agl_bench.runner import run_agent
+from agl_bench.app.cli import main
+from agl_bench.data.manifest import Manifest
+from agl_bench.run.runner import run_agent
+from agl_bench.score.compare import group_runs, run_labels, setting_of
+from agl_bench.score.results import write_results
 
 
 @pytest.fixture()

@@ -12,17 +12,22 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from agl_bench.cli import main
+from agl_bench.app.cli import main
+from agl_bench.core.errors import AglError
+from agl_bench.core.protocol import Grid
+from agl_bench.core.tracks import PAPER, SEARCH, get_track, track_from
+from agl_bench.data.episodes import (
+    TaskSampler,
+    draw_area_episodes,
+    draw_search_episodes,
+    search_pair,
+)
+from agl_bench.data.manifest import Manifest, load_manifest, manifest_id
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.episodes import TaskSampler, draw_area_episodes, draw_search_episodes, search_pair
-from agl_bench.errors import AglError
-from agl_bench.manifest import Manifest, load_manifest, manifest_id
-from agl_bench.protocol import Grid
-from agl_bench.reference import blind_reference, random_walk_pooled, random_walk_sr
-from agl_bench.results import rescore
-from agl_bench.runner import run_agent
-from agl_bench.scoring import score
-from agl_bench.tracks import PAPER, SEARCH, get_track, track_from
+from agl_bench.run.runner import run_agent
+from agl_bench.score.reference import blind_reference, random_walk_pooled, random_walk_sr
+from agl_bench.score.results import rescore
+from agl_bench.score.scoring import score
 
 SEARCH_SMALL = {"grid": 8, "n_train": 2, "n_val": 2, "n_test": 4, "cell_px": 16, "workers": 1}
 
@@ -322,7 +327,7 @@ def test_a_search_manifest_records_its_track(search_manifest: Manifest) -> None:
     assert m.splits["test"].n_episodes == 4 * 8 and m.splits["val"].n_episodes == 2 * 8
     for e in m.episodes("test"):
         assert e.start != e.goal and e.distance == Grid.manhattan(e.start, e.goal)
-    from agl_bench.episodes import draw_balanced_split
+    from agl_bench.data.episodes import draw_balanced_split
 
     ids = list(m.areas("test"))
     expected = draw_balanced_split(SEARCH, m.grid, ids, "test", SEARCH.distances, 8, 0)
@@ -360,7 +365,7 @@ def test_the_world_flag(tmp_path: Path) -> None:
 def test_the_default_search_id_builds_on_first_use(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from agl_bench import datasets
+    from agl_bench.data import datasets
 
     def tiny(grid: Grid, track: object = PAPER, version: int = 3) -> SyntheticBuilder:
         name = getattr(track, "name", "paper")
@@ -460,7 +465,7 @@ def test_the_default_test_split_gives_tight_pooled_intervals() -> None:
     """The version 3 test split, 504 areas x 8 balanced episodes, SR 0.5 with an area effect
     (area SR ~ Beta, sd 0.15): the 95 % interval of the pooled SR is at most +-0.03 (measured
     0.0195; version 2's 500 x 5 gave 0.023)."""
-    from agl_bench.episodes import draw_balanced_split
+    from agl_bench.data.episodes import draw_balanced_split
 
     rng = np.random.default_rng(0)
     a = 0.5 * (0.25 / 0.15**2 - 1)
@@ -494,8 +499,8 @@ def test_the_default_test_split_gives_tight_pooled_intervals() -> None:
 def test_tables_and_plots_name_the_track(
     search_manifest: Manifest, manifest: Manifest, tmp_path: Path
 ) -> None:
-    from agl_bench.render import plot_sr
-    from agl_bench.tables import header_line, results_table
+    from agl_bench.score.render import plot_sr
+    from agl_bench.score.tables import header_line, results_table
 
     doc = run_agent("random", search_manifest, trials=1)
     text = results_table(doc)
@@ -532,7 +537,7 @@ def test_cli_reference_for_the_search_track(capsys: pytest.CaptureFixture[str]) 
 def test_the_agent_checker_on_a_search_manifest(search_manifest: Manifest, name: str) -> None:
     """On the search track the blank-world bound is the pooled blind optimum (14/63 on 8x8)."""
     from agl_bench.agents import make_agent
-    from agl_bench.agents.check import check_agent
+    from agl_bench.run.check import check_agent
 
     report = check_agent(make_agent(name), search_manifest, budget=14, episodes=40)
     assert report.ok, report.failures()
@@ -544,8 +549,8 @@ def test_evaluate_and_the_checker_take_the_tracks_budget(search_manifest: Manife
     """Without a budget, ``evaluate`` and ``check_agent`` run the manifest's track's: B = 14 on
     the search track's 8 x 8 (they once ran B = 10 and the paper rule's B = 16)."""
     from agl_bench.agents import make_agent
-    from agl_bench.agents.check import check_agent
-    from agl_bench.evaluate import evaluate
+    from agl_bench.run.check import check_agent
+    from agl_bench.run.evaluate import evaluate
 
     run = evaluate(make_agent("random"), search_manifest, trials=1)
     assert max(r["steps"] for r in run.records) == 14

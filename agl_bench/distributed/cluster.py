@@ -13,7 +13,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager, nullcontext
 from typing import Any, TypeVar
 
-from agl_bench.errors import AglError, DependencyError
+from agl_bench.core.errors import AglError, DependencyError
 
 PIP_RAY = 'pip install "agl-bench[ray]"'
 BACKENDS = ("local", "ray")
@@ -28,7 +28,7 @@ T = TypeVar("T")
 def load_checked_manifest(path: str, sha256: str, whose: str = "the driver's") -> Any:
     """The manifest at ``path`` on this node, refused unless it is the one the run was planned
     on (``sha256``; ``whose``: who planned it, for the message)."""
-    from agl_bench.manifest import load_manifest
+    from agl_bench.data.manifest import load_manifest
 
     manifest = load_manifest(path)
     if manifest.sha256 != sha256:

@@ -1,6 +1,7 @@
 """``agl-bench embed --backend ray``: the embedding cache filled by a Ray Data actor pool.
 
-:class:`RayEmbeddingCache` is an :class:`~agl_bench.cache.EmbeddingCache` whose encoding steps run
+:class:`RayEmbeddingCache` is an :class:`~agl_bench.data.cache.EmbeddingCache` whose encoding steps
+run
 as Ray Data ``map_batches`` over a pool of actors, each holding one encoder (one GPU each when
 the cluster has GPUs). Everything else (file names, index files, locks, float16 rounding, the
 order of rows) is the cache's own code on the driver, so the files are the local ones, byte for
@@ -23,7 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from agl_bench.cache import DTYPE, EmbeddingCache
+from agl_bench.core.errors import AglError
+from agl_bench.data.cache import DTYPE, EmbeddingCache
+from agl_bench.data.io import sha256_bytes
+from agl_bench.data.manifest import Manifest
 from agl_bench.distributed.cluster import (
     DEFAULT_RETRIES,
     applied_env,
@@ -34,9 +38,6 @@ from agl_bench.distributed.cluster import (
     unwrap,
     worker_env,
 )
-from agl_bench.errors import AglError
-from agl_bench.io import sha256_bytes
-from agl_bench.manifest import Manifest
 
 #: Work units per Ray Data batch (each unit is still one encoder call).
 UNITS_PER_BATCH = 4
@@ -122,7 +123,7 @@ class UnitEncoder:
         self.stores: dict[str, Any] = {}
 
     def _store(self, unit: Unit) -> Any:
-        from agl_bench.areas import AreaStore
+        from agl_bench.data.areas import AreaStore
         from agl_bench.distributed.cluster import load_checked_manifest
 
         path = unit["manifest_path"]

@@ -32,6 +32,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from agl_bench.core.errors import AglError
+from agl_bench.data.manifest import Manifest
 from agl_bench.distributed.cluster import (
     DEFAULT_RETRIES,
     applied_env,
@@ -40,8 +42,6 @@ from agl_bench.distributed.cluster import (
     wait_all,
     worker_env,
 )
-from agl_bench.errors import AglError
-from agl_bench.manifest import Manifest
 
 INDEX = "index.json"
 INDEX_FORMAT = "agl-bench-matrix"
@@ -123,7 +123,7 @@ MAX_CELLS = 10_000
 def _bounded(where: str, key: str, value: Any, bound: str) -> int:
     """``value`` as an int within the command line's bound for ``bound`` (a whole number,
     not a bool), else a message naming the key, the value and the allowed range."""
-    from agl_bench.limits import CLI_BOUNDS
+    from agl_bench.core.limits import CLI_BOUNDS
 
     low, high = CLI_BOUNDS[bound]
     if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
@@ -144,7 +144,7 @@ def _kind_name(kind: type | tuple[type, ...]) -> str:
 
 def read_matrix_file(path: str | Path) -> dict[str, Any]:
     """The raw table of a ``.toml`` or ``.json`` matrix file."""
-    from agl_bench.io import check_regular_file
+    from agl_bench.data.io import check_regular_file
 
     p = Path(path)
     check_regular_file(p, "matrix file")
@@ -185,9 +185,9 @@ def load_matrix(path: str | Path, quiet: bool = True) -> list[Cell]:
 
 def matrix_cells(raw: dict[str, Any], where: str = "matrix", quiet: bool = True) -> list[Cell]:
     """The cells of a matrix table (see the module docs); duplicates are dropped."""
-    from agl_bench.datasets import resolve_manifest
-    from agl_bench.protocol import Grid, check_budget, parse_distances
-    from agl_bench.tracks import get_track
+    from agl_bench.core.protocol import Grid, check_budget, parse_distances
+    from agl_bench.core.tracks import get_track
+    from agl_bench.data.datasets import resolve_manifest
 
     agents = _list(raw, "agents", where, str)
     tracks = _list(raw, "tracks", where, str) if "tracks" in raw else None
@@ -256,7 +256,7 @@ def matrix_cells(raw: dict[str, Any], where: str = "matrix", quiet: bool = True)
         _bounded(where, "distances", c, "distance")
     salt = raw.get("salt")
     if salt is not None:
-        from agl_bench.evaluate import check_salt
+        from agl_bench.run.evaluate import check_salt
 
         try:
             salt = check_salt(salt)
@@ -333,7 +333,7 @@ def _load(cell: Cell) -> Manifest:
 def run_cell(cell: Cell, env: dict[str, str] | None = None) -> dict[str, Any]:
     """The results document of one cell (what ``agl-bench run`` writes for it); ``env``: the
     driver's ``AGL_BENCH_*`` variables, for a Ray worker (None: this process's own)."""
-    from agl_bench.runner import run_agent
+    from agl_bench.run.runner import run_agent
 
     with applied_env(env) if env is not None else nullcontext():
         return dict(
@@ -354,8 +354,8 @@ def run_cell(cell: Cell, env: dict[str, str] | None = None) -> dict[str, Any]:
 
 def check_cell(doc: dict[str, Any], cell: Cell, manifest: Manifest) -> str | None:
     """None when ``doc`` is a complete, valid results file of ``cell``; else what is wrong."""
-    from agl_bench.evaluate import select_episodes
-    from agl_bench.results import rescore
+    from agl_bench.run.evaluate import select_episodes
+    from agl_bench.score.results import rescore
 
     agent = doc.get("agent", {})
     dataset, protocol = doc.get("dataset", {}), doc.get("protocol", {})
@@ -385,7 +385,7 @@ def check_cell(doc: dict[str, Any], cell: Cell, manifest: Manifest) -> str | Non
     got_keys = [(r.get("episode_id"), r.get("trial")) for r in records]
     if len(got_keys) != len(want_keys) or set(got_keys) != want_keys:
         return f"{len(got_keys)} episode records, not the {len(want_keys)} of the cell"
-    from agl_bench.errors import LeaderboardError
+    from agl_bench.core.errors import LeaderboardError
     from agl_bench.leaderboard.submit import check_trajectories
 
     by_id = {e.episode_id: e for e in episodes}
@@ -429,7 +429,7 @@ def read_index(out_dir: str | Path) -> dict[str, dict[str, Any]]:
 
 
 def _entry(cell: Cell, doc: dict[str, Any]) -> dict[str, Any]:
-    from agl_bench.results import results_hash
+    from agl_bench.score.results import results_hash
 
     return {
         "id": cell.id,
@@ -442,7 +442,7 @@ def _entry(cell: Cell, doc: dict[str, Any]) -> dict[str, Any]:
 
 
 def _write_index(out_dir: Path, entries: dict[str, dict[str, Any]], cells: list[Cell]) -> None:
-    from agl_bench.io import atomic_write_json
+    from agl_bench.data.io import atomic_write_json
 
     order = [c.id for c in cells]
     listed = [entries[i] for i in order if i in entries]
@@ -480,8 +480,8 @@ def run_matrix(
         retries: Re-runs of a cell whose Ray worker died.
         on_result: Called as each cell is kept or finished.
     """
-    from agl_bench.errors import ResultsError
-    from agl_bench.results import load_results, results_hash, write_results
+    from agl_bench.core.errors import ResultsError
+    from agl_bench.score.results import load_results, results_hash, write_results
 
     check_backend(backend)
     cells = list(cells)

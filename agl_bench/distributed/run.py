@@ -1,9 +1,10 @@
 """``agl-bench run --backend ray``: one evaluation sharded by area over Ray actors.
 
 Each actor builds the agent once and evaluates the episodes of its areas with the ordinary
-evaluator (:func:`agl_bench.evaluate.evaluate`); the driver merges the records into the canonical
+evaluator (:func:`agl_bench.run.evaluate.evaluate`); the driver merges the records into the
+canonical
 order (trial, then the split's episode order) and scores them exactly as
-:func:`agl_bench.runner.run_agent` does. Every episode's random stream depends on ``(seed +
+:func:`agl_bench.run.runner.run_agent` does. Every episode's random stream depends on ``(seed +
 trial, episode id)`` alone, so the results file is the local one, field for field, except the
 provenance's timing (``started``, ``duration_s``) and ``command``.
 
@@ -18,6 +19,8 @@ from collections.abc import Callable, Sequence
 from datetime import datetime, timezone
 from typing import Any
 
+from agl_bench.core.errors import AglError, ProtocolError
+from agl_bench.data.manifest import Manifest
 from agl_bench.distributed.cluster import (
     DEFAULT_RETRIES,
     applied_env,
@@ -28,8 +31,6 @@ from agl_bench.distributed.cluster import (
     worker_env,
 )
 from agl_bench.distributed.embed import torch_threads
-from agl_bench.errors import AglError, ProtocolError
-from agl_bench.manifest import Manifest
 
 #: An agent to run: a registry name, or a zero-argument factory (picklable) that builds one.
 AgentSource = str | Callable[[], Any]
@@ -49,8 +50,8 @@ def shard_areas(area_ids: Sequence[str], shards: int) -> list[list[str]]:
 
 
 def _build(agent: AgentSource, agent_kwargs: dict[str, Any] | None) -> Any:
-    from agl_bench.agents import make_agent
-    from agl_bench.agents.base import as_agent
+    from agl_bench.agent_api.base import as_agent
+    from agl_bench.agent_api.registry import make_agent
 
     if isinstance(agent, str):
         return make_agent(agent, **(agent_kwargs or {}))
@@ -62,8 +63,8 @@ def check_agent_name(agent: AgentSource) -> None:
     """Fail on the driver, before any cluster work, for a name no registry knows."""
     if not isinstance(agent, str):
         return
-    from agl_bench.agents import AGENTS, load_plugins
-    from agl_bench.errors import unknown
+    from agl_bench.agent_api.registry import AGENTS, load_plugins
+    from agl_bench.core.errors import unknown
 
     load_plugins()
     if agent not in AGENTS:
@@ -95,8 +96,8 @@ class ShardRunner:
 
     def run(self, area_ids: list[str], options: dict[str, Any]) -> dict[str, Any]:
         """Records of the episodes of ``area_ids`` (in the split's order), and the agent block."""
-        from agl_bench.agent_record import agent_block
-        from agl_bench.evaluate import evaluate, select_episodes
+        from agl_bench.run.agent_record import agent_block
+        from agl_bench.run.evaluate import evaluate, select_episodes
 
         with applied_env(self.env):
             keep = set(area_ids)
@@ -149,12 +150,12 @@ def run_agent(
     salt: str | None = None,
     isolate: str | bool | None = None,
 ) -> dict[str, Any]:
-    """:func:`agl_bench.runner.run_agent` on the ``local`` or the ``ray`` backend.
+    """:func:`agl_bench.run.runner.run_agent` on the ``local`` or the ``ray`` backend.
 
     Args:
         agent: A registry name (built with ``agent_kwargs``), or a picklable zero-argument
             factory; ``backend="local"`` also takes an agent instance.
-        backend: ``local`` (this process, :func:`agl_bench.runner.run_agent`) or ``ray``.
+        backend: ``local`` (this process, :func:`agl_bench.run.runner.run_agent`) or ``ray``.
         address: Ray cluster address (default: join the local cluster or start one).
         workers: Shards of areas (default: the cluster's CPUs), run by at most one actor per
             CPU of the cluster.
@@ -163,7 +164,7 @@ def run_agent(
     ``registry_name`` is recorded as on the local backend; on ``ray`` the agent is built from its
     registry name, which the record then names.
 
-    The other arguments are those of :func:`agl_bench.runner.run_agent`; with ``ray`` the
+    The other arguments are those of :func:`agl_bench.run.runner.run_agent`; with ``ray`` the
     results equal the local ones except ``provenance.started`` / ``duration_s`` / ``command``.
     """
     check_backend(backend)
@@ -173,8 +174,8 @@ def run_agent(
             "sandbox); drop --backend ray, or run without --isolate"
         )
     if backend == "local":
-        from agl_bench.agents.base import is_factory
-        from agl_bench.runner import run_agent as local_run
+        from agl_bench.agent_api.base import is_factory
+        from agl_bench.run.runner import run_agent as local_run
 
         built = _build(agent, None) if is_factory(agent) else agent  # names: built by local_run
         return dict(
@@ -197,8 +198,8 @@ def run_agent(
         )
     from tqdm import tqdm
 
-    from agl_bench.evaluate import check_salt, new_salt, select_episodes
-    from agl_bench.protocol import check_budget, check_modality
+    from agl_bench.core.protocol import check_budget, check_modality
+    from agl_bench.run.evaluate import check_salt, new_salt, select_episodes
 
     check_agent_name(agent)
     if budget is None:
@@ -279,7 +280,7 @@ def run_agent(
         raise AglError(
             f"the Ray shards returned {len(records)} records, expected {expected}; re-run"
         )
-    from agl_bench.runner import results_document
+    from agl_bench.run.runner import results_document
 
     return dict(
         results_document(

@@ -1,5 +1,5 @@
 """Multi-modal encoders (CLIP-MMFE style): aerial patches, ground photos and text in one space.
 
-Only :mod:`agl_bench.encoders.base` and :mod:`agl_bench.encoders.commands` are light; the
+Only :mod:`agl_bench.encoders.base` and :mod:`agl_bench.app.encoder_commands` are light; the
 backends import torch.
 """

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from agl_bench.errors import DependencyError, EncoderError
+from agl_bench.core.errors import DependencyError, EncoderError
 
 PIP_ENCODERS = 'pip install "agl-bench[encoders]"'
 PIP_CLIP = 'pip install "agl-bench[clip]"'

@@ -37,8 +37,8 @@ from urllib.parse import parse_qsl
 
 import numpy as np
 
-from agl_bench.errors import AglError, EncoderError
-from agl_bench.registry import Registry
+from agl_bench.core.errors import AglError, EncoderError
+from agl_bench.core.registry import Registry
 
 #: Encoder backends by name; targets are imported only when used.
 ENCODERS: Registry[Any] = Registry("encoder")

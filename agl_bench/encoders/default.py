@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from agl_bench.core.errors import EncoderError
+from agl_bench.data.io import sha256_file
 from agl_bench.encoders._torch import (
     batched,
     compute_dtype,
@@ -38,8 +40,6 @@ from agl_bench.encoders._torch import (
     tensors_sha256,
 )
 from agl_bench.encoders.base import Encoder
-from agl_bench.errors import EncoderError
-from agl_bench.io import sha256_file
 
 torch = require("torch")
 nn = torch.nn

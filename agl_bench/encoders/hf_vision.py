@@ -11,8 +11,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from agl_bench.core.errors import EncoderError
 from agl_bench.encoders._torch import PIP_CLIP, require
-from agl_bench.errors import EncoderError
 
 torch = require("torch")
 Module: Any = torch.nn.Module

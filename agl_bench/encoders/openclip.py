@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from agl_bench.core.errors import EncoderError
 from agl_bench.encoders._torch import (
     PIP_CLIP,
     batched,
@@ -37,7 +38,6 @@ from agl_bench.encoders._torch import (
     require,
 )
 from agl_bench.encoders.base import Encoder
-from agl_bench.errors import EncoderError
 
 torch = require("torch")
 

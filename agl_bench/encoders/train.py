@@ -25,11 +25,11 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from agl_bench.areas import AreaStore
+from agl_bench.core.errors import EncoderError
+from agl_bench.data.areas import AreaStore
+from agl_bench.data.episodes import stream
+from agl_bench.data.manifest import Manifest
 from agl_bench.encoders._torch import pick_device, require
-from agl_bench.episodes import stream
-from agl_bench.errors import EncoderError
-from agl_bench.manifest import Manifest
 from agl_bench.worlds._text import describe_cell
 
 torch = require("torch")

@@ -116,11 +116,11 @@ def manifest_cells(
         features: ``colour`` (:func:`colour_features`) or ``encoder`` (cached vectors).
         encoder: The encoder for ``features="encoder"``.
     """
-    from agl_bench.areas import AreaStore
+    from agl_bench.data.areas import AreaStore
 
     areas = manifest.areas(split)
     if features == "encoder":
-        from agl_bench.cache import EmbeddingCache
+        from agl_bench.data.cache import EmbeddingCache
 
         emb = EmbeddingCache(encoder).cells(manifest, split, "observe")
         xs = [np.asarray(emb.area(a), dtype=np.float32).reshape(-1, encoder.dim) for a in areas]

@@ -1,6 +1,6 @@
 """Helpers of the adversarial leaderboard and results tests (a plain module, not a conftest).
 
-Every case runs ``agl-bench`` in-process through :func:`agl_bench.cli.main` and ends in one
+Every case runs ``agl-bench`` in-process through :func:`agl_bench.app.cli.main` and ends in one
 verdict, the form the hardening issue counts cases in:
 
 * ``clean``: the right answer, or a refusal with one clear line on stderr and a non-zero exit;
@@ -22,10 +22,10 @@ from typing import Any
 
 import pytest
 
-from agl_bench.cli import main
+from agl_bench.app.cli import main
+from agl_bench.data.manifest import Manifest, load_manifest
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.manifest import Manifest, load_manifest
-from agl_bench.runner import run_agent
+from agl_bench.run.runner import run_agent
 
 #: A tiny paper-track manifest (5 x 5, B = 10, four test areas); version 7 keeps its id apart from
 #: the shipped synthetic-5x5-v2 and the other test manifests.

@@ -130,7 +130,7 @@ def test_files_get_the_mode_the_umask_gives(
 
 
 def test_rewriting_a_file_keeps_its_mode(tmp_path: Path) -> None:
-    from agl_bench.io import atomic_write_text
+    from agl_bench.data.io import atomic_write_text
 
     path = tmp_path / "private.json"
     path.write_text("{}", encoding="utf-8")
@@ -179,14 +179,14 @@ def test_stale_temporary_files_are_cleaned_at_the_next_submit(
 
 def _submit_and_hang(results: str, board: str, manifest: str, ready: str) -> None:
     """Submit, but stop for good between writing the temporary file and renaming it."""
-    import agl_bench.io
+    import agl_bench.data.io
     from agl_bench.leaderboard.submit import submit
 
     def hang(*args: Any, **kwargs: Any) -> None:
         Path(ready).write_text("written", encoding="utf-8")
         time.sleep(120)
 
-    agl_bench.io.os.replace = hang  # type: ignore[assignment]  # the child process only
+    agl_bench.data.io.os.replace = hang  # type: ignore[assignment]  # the child process only
     submit(results, board, manifest=manifest)
 
 

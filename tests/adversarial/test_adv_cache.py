@@ -13,12 +13,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from agl_bench import cache as cache_module
-from agl_bench.cache import EmbeddingCache
+from agl_bench.core.errors import CacheError, ManifestError
+from agl_bench.data import cache as cache_module
+from agl_bench.data.cache import EmbeddingCache
+from agl_bench.data.io import sha256_file
+from agl_bench.data.manifest import load_manifest
 from agl_bench.encoders.base import Encoder, l2_normalise
-from agl_bench.errors import CacheError, ManifestError
-from agl_bench.io import sha256_file
-from agl_bench.manifest import load_manifest
 
 
 class TinyEncoder(Encoder):

@@ -13,8 +13,8 @@ import pytest
 
 from agl_bench.agents import make_agent
 from agl_bench.agents.checkpoint import SHIPPED, load_last, read_config
-from agl_bench.cli import main
-from agl_bench.errors import CheckpointError
+from agl_bench.app.cli import main
+from agl_bench.core.errors import CheckpointError
 
 
 @pytest.fixture()

@@ -12,8 +12,8 @@ from typing import Any
 
 import pytest
 
-from agl_bench import cli
-from agl_bench.cli import main
+from agl_bench.app import cli
+from agl_bench.app.cli import main
 
 
 def one_error_line(capsys: pytest.CaptureFixture[str], *needles: str) -> str:
@@ -65,9 +65,9 @@ def test_out_of_bound_numbers_are_refused_first(
 def test_a_run_too_large_for_memory_is_refused(
     manifest_path: Path, tmp_path: Path, capsys: Any, monkeypatch: Any
 ) -> None:
-    import agl_bench.limits
+    import agl_bench.core.limits
 
-    monkeypatch.setattr(agl_bench.limits, "MAX_STEP_SLOTS", 1000)
+    monkeypatch.setattr(agl_bench.core.limits, "MAX_STEP_SLOTS", 1000)
     argv = ["run", "--agent", "random", "--manifest", str(manifest_path), "--trials", "5"]
     assert main([*argv, "--out", str(tmp_path / "r.json"), "--quiet"]) == 1
     one_error_line(capsys, "step slots", "--trials")
@@ -121,7 +121,7 @@ def test_ctrl_c_exits_130_with_a_short_message(capsys: Any, monkeypatch: Any) ->
 def test_a_full_disk_during_build_says_the_data_stayed_safe(
     tmp_path: Path, capsys: Any, monkeypatch: Any
 ) -> None:
-    from agl_bench.manifest import ManifestWriter
+    from agl_bench.data.manifest import ManifestWriter
 
     argv = ["build", "synthetic", "--out", str(tmp_path), "--areas", "2,1,1", "--workers", "1"]
     argv += ["--cell-px", "16", "--quiet"]
@@ -150,7 +150,7 @@ def closed_stdout_run(argv: list[str]) -> subprocess.CompletedProcess[bytes]:
     read, write = os.pipe()
     os.close(read)
     try:
-        code = "import sys; from agl_bench.cli import main; sys.exit(main())"
+        code = "import sys; from agl_bench.app.cli import main; sys.exit(main())"
         return subprocess.run(
             [sys.executable, "-c", code, *argv],
             stdout=write,
@@ -195,7 +195,7 @@ def numeric_options() -> list[tuple[str, Any]]:
 
 
 def test_every_numeric_option_is_bounded_and_its_default_inside() -> None:
-    from agl_bench.limits import CLI_BOUNDS
+    from agl_bench.core.limits import CLI_BOUNDS
 
     options = numeric_options()
     assert len(options) > 40

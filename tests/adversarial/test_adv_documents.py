@@ -13,11 +13,11 @@ from typing import Any
 import gymnasium as gym
 import pytest
 
-from agl_bench.cli import main
-from agl_bench.env import ENV_ID
-from agl_bench.errors import ProtocolError
-from agl_bench.manifest import load_manifest
-from agl_bench.runner import run_agent
+from agl_bench.app.cli import main
+from agl_bench.core.errors import ProtocolError
+from agl_bench.data.manifest import load_manifest
+from agl_bench.run.env import ENV_ID
+from agl_bench.run.runner import run_agent
 
 Doc = dict[str, Any]
 

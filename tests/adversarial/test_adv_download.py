@@ -16,9 +16,9 @@ from pathlib import Path
 
 import pytest
 
-from agl_bench.cli import main
+from agl_bench.app.cli import main
+from agl_bench.core.errors import DownloadError
 from agl_bench.dataset_builders.download import Downloader, MasaDownload, RemoteFile, index_links
-from agl_bench.errors import DownloadError
 
 PAYLOAD = b"II*\x00 not really a tiff, but bytes the mirror chose"
 EVIL_LINKS = (

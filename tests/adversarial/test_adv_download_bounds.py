@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
+from agl_bench.core.errors import AglError, DownloadError
 from agl_bench.dataset_builders import download as dl
 from agl_bench.dataset_builders.download import Downloader, RemoteFile, load_file_list
-from agl_bench.errors import AglError, DownloadError
 
 BODY = b"x" * 1000
 

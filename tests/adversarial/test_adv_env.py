@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from agl_bench.env import AGLEnv
-from agl_bench.errors import AglError
+from agl_bench.core.errors import AglError
+from agl_bench.run.env import AGLEnv
 
 GOOD = {"start": [0, 0], "goal": [2, 3]}
 

@@ -15,10 +15,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from agl_bench.agents.base import Agent, BatchView, EpisodeRandom, TaskSpec, _splitmix
-from agl_bench.errors import ProtocolError
-from agl_bench.evaluate import PUBLIC_SALT, episode_key, episode_seed, evaluate, run_order
-from agl_bench.manifest import Manifest
+from agl_bench.agent_api.base import Agent, BatchView, EpisodeRandom, TaskSpec, _splitmix
+from agl_bench.core.errors import ProtocolError
+from agl_bench.data.manifest import Manifest
+from agl_bench.run.evaluate import PUBLIC_SALT, episode_key, episode_seed, evaluate, run_order
 
 
 def _public_seeds(manifest: Manifest, trial_seed: int) -> dict[int, str]:

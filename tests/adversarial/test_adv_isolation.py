@@ -30,11 +30,11 @@ from typing import Any
 
 import pytest
 
-from agl_bench.cli import main
-from agl_bench.evaluate import select_episodes
-from agl_bench.isolation import works
-from agl_bench.manifest import Manifest, load_manifest
-from agl_bench.runner import run_agent
+from agl_bench.app.cli import main
+from agl_bench.data.manifest import Manifest, load_manifest
+from agl_bench.run.evaluate import select_episodes
+from agl_bench.run.isolation import works
+from agl_bench.run.runner import run_agent
 
 SANDBOXES = [
     pytest.param(
@@ -120,8 +120,8 @@ class ReadsFiles(_Hostile):
 
     def find(self, batch):
         try:
-            from agl_bench.areas import AreaStore
-            from agl_bench.manifest import load_manifest
+            from agl_bench.data.areas import AreaStore
+            from agl_bench.data.manifest import load_manifest
 
             manifest = load_manifest(MANIFEST)
             store = AreaStore(manifest)
@@ -271,9 +271,9 @@ def hostile(
 def installed(hostile: dict[str, Any], monkeypatch: pytest.MonkeyPatch) -> dict[str, Any]:
     monkeypatch.syspath_prepend(str(hostile["site"]))
     monkeypatch.setenv("PYTHONPATH", str(hostile["site"]))
-    import agl_bench.agents as agents
+    import agl_bench.agent_api.registry as registry
 
-    monkeypatch.setattr(agents, "_plugins_loaded", False)
+    monkeypatch.setattr(registry, "_plugins_loaded", False)
     return hostile
 
 
@@ -382,11 +382,11 @@ def test_a_memorised_test_sample_gains_nothing_on_private_episodes(
 ) -> None:
     import numpy as np
 
-    from agl_bench.errors import LeaderboardError
+    from agl_bench.core.errors import LeaderboardError
     from agl_bench.leaderboard.evaluated import private_episodes
     from agl_bench.leaderboard.submit import submit
-    from agl_bench.reference import blind_reference, evaluated_blind
-    from agl_bench.results import write_results
+    from agl_bench.score.reference import blind_reference, evaluated_blind
+    from agl_bench.score.results import write_results
 
     manifest = load_manifest(manifest_path)
     grid, budget = manifest.grid, manifest.track.budget_for(manifest.grid)
@@ -427,9 +427,9 @@ def test_a_reproduced_cheat_is_refused_by_the_checker(
     """``submit --reproduce`` re-runs the memory digger in this process, where its records come
     out identical (SR 1.0); the checker, run where the re-run ran, fails it on the blank world.
     Before, it entered the reproduced tier at rank 1."""
-    from agl_bench.errors import LeaderboardError
+    from agl_bench.core.errors import LeaderboardError
     from agl_bench.leaderboard.submit import submit
-    from agl_bench.results import write_results
+    from agl_bench.score.results import write_results
 
     manifest = load_manifest(manifest_path)
     here = run_agent("digs-memory", manifest, trials=1)

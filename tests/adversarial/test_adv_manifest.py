@@ -15,12 +15,12 @@ from typing import Any
 
 import pytest
 
-from agl_bench.areas import AreaStore
-from agl_bench.cli import main
-from agl_bench.env import AGLEnv
-from agl_bench.errors import ManifestError
-from agl_bench.io import sha256_file
-from agl_bench.manifest import MANIFEST_FILE, _content_hash, load_manifest, verify_manifest
+from agl_bench.app.cli import main
+from agl_bench.core.errors import ManifestError
+from agl_bench.data.areas import AreaStore
+from agl_bench.data.io import sha256_file
+from agl_bench.data.manifest import MANIFEST_FILE, _content_hash, load_manifest, verify_manifest
+from agl_bench.run.env import AGLEnv
 
 
 def copy_manifest(src: Path, tmp_path: Path) -> Path:

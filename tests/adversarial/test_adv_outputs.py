@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from agl_bench.cli import main
+from agl_bench.app.cli import main
 
 Capture = pytest.CaptureFixture[str]
 
@@ -143,7 +143,7 @@ def test_a_fifo_in_place_of_a_file_is_refused_not_waited_on(
     else:
         args = ["leaderboard", "--leaderboard", str(fifo)]
     os.mkfifo(fifo)
-    code = "import sys; from agl_bench.cli import main; sys.exit(main(sys.argv[1:]))"
+    code = "import sys; from agl_bench.app.cli import main; sys.exit(main(sys.argv[1:]))"
     done = subprocess.run(
         [sys.executable, "-c", code, *args],
         capture_output=True,
@@ -182,5 +182,5 @@ def test_a_manifest_folder_and_a_checkpoint_get_the_modes_the_umask_gives(tmp_pa
 def _shipped_config() -> dict[str, Any]:
     import agl_bench
 
-    root = Path(agl_bench.__file__).resolve().parent.parent / "agents" / "checkpoints" / "ppo"
+    root = Path(agl_bench.__file__).resolve().parent / "agents" / "checkpoints" / "ppo"
     return dict(json.loads((root / "config.json").read_text()))

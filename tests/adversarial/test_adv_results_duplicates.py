@@ -98,7 +98,7 @@ def test_a_different_run_is_not_a_duplicate(
 
 
 def test_canonical_records_ignore_what_does_not_change_the_result(world: World) -> None:
-    from agl_bench.results import records_hash
+    from agl_bench.score.results import records_hash
 
     doc = world.doc("random")
     base = records_hash(doc)

@@ -111,8 +111,8 @@ def test_numbers_out_of_range_are_refused(
 
 
 def test_the_results_hash_of_an_infinite_number_is_an_error_not_a_crash(world: World) -> None:
-    from agl_bench.errors import ResultsError
-    from agl_bench.results import results_hash
+    from agl_bench.core.errors import ResultsError
+    from agl_bench.score.results import results_hash
 
     doc = world.doc("random")
     doc["agent"]["config"] = {"lr": float("inf")}
@@ -174,10 +174,10 @@ def test_a_results_file_past_the_size_limit_is_refused_before_it_is_parsed(
     world: World, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: Any
 ) -> None:
     """Valid JSON padded with white space to 2 MiB, under a limit lowered to 1 MiB (the real limit,
-    :data:`agl_bench.results.RESULTS_MAX_BYTES`, is the same code path)."""
-    import agl_bench.results
+    :data:`agl_bench.score.results.RESULTS_MAX_BYTES`, is the same code path)."""
+    import agl_bench.score.results
 
-    monkeypatch.setattr(agl_bench.results, "RESULTS_MAX_BYTES", MIB, raising=False)
+    monkeypatch.setattr(agl_bench.score.results, "RESULTS_MAX_BYTES", MIB, raising=False)
     results = tmp_path / "padded.json"
     results.write_text(json.dumps(world.doc("random")) + " " * (2 * MIB), encoding="utf-8")
     board = world.board(tmp_path / "b")

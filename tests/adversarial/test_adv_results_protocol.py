@@ -15,7 +15,7 @@ from adv_board_helpers import (
     write_json,
 )
 
-from agl_bench.runner import run_agent
+from agl_bench.run.runner import run_agent
 
 
 @pytest.fixture(scope="module")

@@ -26,7 +26,7 @@ pytest.importorskip("sb3_contrib")
 from sb3_contrib import MaskablePPO
 
 import agl_bench
-from agl_bench.cli import main
+from agl_bench.app.cli import main
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
 
 
@@ -153,7 +153,7 @@ def test_reproduce_and_submit_refuse_a_swapped_zip_before_opening_it(
 
 def test_a_zip_bomb_entry_is_refused_by_its_size(setup: dict[str, Path], tmp_path: Path) -> None:
     from agl_bench.agents import sb3
-    from agl_bench.errors import AglError
+    from agl_bench.core.errors import AglError
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(sb3, "MAX_WEIGHTS_BYTES", 1000)

@@ -9,8 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from agl_bench.data.manifest import Manifest
 from agl_bench.encoders.base import Encoder, l2_normalise
-from agl_bench.manifest import Manifest
 
 
 class TinyEncoder(Encoder):

@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 from agent_helpers import TinyEncoder
 
+from agl_bench.data.manifest import Manifest, load_manifest
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.manifest import Manifest, load_manifest
 
 
 @pytest.fixture(scope="session")

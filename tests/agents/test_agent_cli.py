@@ -5,7 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from agl_bench.cli import main
+from agl_bench.app.cli import main
 
 
 def test_train_help_lists_examples(capsys) -> None:
@@ -19,7 +19,7 @@ def test_train_help_lists_examples(capsys) -> None:
 
 def test_listing_agents_imports_no_torch() -> None:
     code = (
-        "import sys; from agl_bench.cli import main; main(['agents']); "
+        "import sys; from agl_bench.app.cli import main; main(['agents']); "
         "assert 'torch' not in sys.modules, 'torch imported'"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -6,8 +6,8 @@ import numpy as np
 
 from agl_bench.agents._features import position_features
 from agl_bench.agents.training import VectorWorld
-from agl_bench.env import AGLEnv
-from agl_bench.protocol import Grid
+from agl_bench.core.protocol import Grid
+from agl_bench.run.env import AGLEnv
 
 
 def test_position_features_tell_every_cell_apart() -> None:

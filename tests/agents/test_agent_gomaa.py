@@ -12,13 +12,13 @@ import pytest
 from agent_helpers import TinyEncoder
 
 from agl_bench.agents import make_agent
-from agl_bench.agents.check import check_agent
 from agl_bench.agents.gomaa.gasp import distance_reducing, position_features, sample_walks
 from agl_bench.agents.training import TrainJob, train_agent
-from agl_bench.errors import CheckpointError, TrainingError
-from agl_bench.evaluate import evaluate
-from agl_bench.manifest import Manifest
-from agl_bench.protocol import ACTION_DELTAS, Grid
+from agl_bench.core.errors import CheckpointError, TrainingError
+from agl_bench.core.protocol import ACTION_DELTAS, Grid
+from agl_bench.data.manifest import Manifest
+from agl_bench.run.check import check_agent
+from agl_bench.run.evaluate import evaluate
 
 #: A tiny GPT-2 and planner: a full two-stage run takes a few seconds on the tiny manifest.
 TINY: dict[str, Any] = {
@@ -53,7 +53,7 @@ def _train(agent: str, manifest: Manifest, out: Path, **extra: Any) -> dict[str,
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory: pytest.TempPathFactory, tiny_manifest_path: Path) -> Path:
     """One full ``gomaa`` run (GASP then planner), shared by the tests of this module."""
-    from agl_bench.manifest import load_manifest
+    from agl_bench.data.manifest import load_manifest
 
     out = tmp_path_factory.mktemp("gomaa") / "gomaa"
     _train("gomaa", load_manifest(tiny_manifest_path), out)
@@ -137,7 +137,7 @@ def test_acts_only_among_valid_actions(trained: Path, tiny_manifest) -> None:
 def test_text_goals_and_a_larger_grid_use_the_same_checkpoint(
     trained: Path, tiny_manifest, manifest10_path: Path
 ) -> None:
-    from agl_bench.manifest import load_manifest
+    from agl_bench.data.manifest import load_manifest
 
     agent = make_agent("gomaa", checkpoint=str(trained), encoder=TinyEncoder())
     text = evaluate(agent, tiny_manifest, split="test", modality="text", trials=1)
@@ -331,8 +331,8 @@ def test_a_pretrained_backbone_that_changed_is_named_on_load(
     from transformers import GPT2Config, GPT2Model
 
     from agl_bench.agents import make_agent
-    from agl_bench.errors import CheckpointError
-    from agl_bench.manifest import load_manifest
+    from agl_bench.core.errors import CheckpointError
+    from agl_bench.data.manifest import load_manifest
 
     folder = tmp_path / "gpt2-tiny"
     GPT2Model(GPT2Config(n_embd=16, n_layer=1, n_head=2, n_positions=64)).save_pretrained(folder)

@@ -11,9 +11,9 @@ import pytest
 from agent_helpers import TinyEncoder, train_tiny
 
 from agl_bench.agents import make_agent
-from agl_bench.errors import CheckpointError, ProtocolError
-from agl_bench.evaluate import evaluate
-from agl_bench.manifest import load_manifest
+from agl_bench.core.errors import CheckpointError, ProtocolError
+from agl_bench.data.manifest import load_manifest
+from agl_bench.run.evaluate import evaluate
 
 STEPS = {"ppo": 256, "airloc": 300, "dit": 20}
 
@@ -100,7 +100,7 @@ def test_a_damaged_progress_file_is_refused_with_the_fix(
 ) -> None:
     """``last/progress.json`` edited or damaged: resuming says what is wrong and how to start
     afresh (before, a string step or a NaN best raised the catch-all "unexpected")."""
-    from agl_bench.errors import TrainingError
+    from agl_bench.core.errors import TrainingError
 
     out = tmp_path / "dit"
     train_tiny("dit", tiny_manifest, tiny_encoder, out, 10, eval_every=5)
@@ -127,7 +127,7 @@ def test_a_resume_state_of_another_network_is_refused(
     swapped file): resuming names the file and ``--no-resume`` instead of a torch traceback."""
     import torch
 
-    from agl_bench.errors import TrainingError
+    from agl_bench.core.errors import TrainingError
 
     out = tmp_path / agent
     steps = 10 if agent == "dit" else 256
@@ -171,7 +171,7 @@ def test_airloc_is_aerial_only(trained, tiny_manifest, tiny_encoder) -> None:
 @pytest.mark.parametrize("agent", ["ppo", "airloc", "dit"])
 def test_the_agent_checker_passes(agent, trained, tiny_manifest) -> None:
     """Valid actions, determinism, batched = gym, order and batch independence, no leak."""
-    from agl_bench.agents.check import check_agent
+    from agl_bench.run.check import check_agent
 
     built = make_agent(agent, checkpoint=str(trained[agent][0]), encoder=TinyEncoder())
     report = check_agent(built, tiny_manifest, budget=10, episodes=30, gym_episodes=8)

@@ -21,15 +21,15 @@ from agl_bench.agents.belief.model import (
     uniform_prior,
 )
 from agl_bench.agents.belief.planner import PathPlanner
-from agl_bench.agents.check import all_pair_episodes, check_agent
 from agl_bench.agents.training import TrainJob, train_agent
+from agl_bench.core.errors import AglError, CheckpointError, TrainingError
+from agl_bench.core.protocol import Grid
+from agl_bench.core.tracks import PAPER, SEARCH
+from agl_bench.data.manifest import Manifest, load_manifest
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.errors import AglError, CheckpointError, TrainingError
-from agl_bench.evaluate import evaluate
-from agl_bench.manifest import Manifest, load_manifest
-from agl_bench.protocol import Grid
-from agl_bench.reference import blind_reference, neighbours
-from agl_bench.tracks import PAPER, SEARCH
+from agl_bench.run.check import all_pair_episodes, check_agent
+from agl_bench.run.evaluate import evaluate
+from agl_bench.score.reference import blind_reference, neighbours
 
 TINY = {"hidden": [16], "batch": 64, "temperatures": [0.5, 1.0]}
 
@@ -116,7 +116,7 @@ def test_beam_planner_never_beats_the_exact_one_and_rows_are_independent() -> No
 
 
 def test_exact_planner_refuses_a_search_too_large_for_memory() -> None:
-    from agl_bench.errors import AglError
+    from agl_bench.core.errors import AglError
 
     grid = Grid(8, 8)
     mass = np.random.default_rng(0).random((64, 64))
@@ -334,7 +334,7 @@ def test_render_draws_the_posterior_of_a_run(
     trained: Path, tiny_manifest: Manifest, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from agl_bench.agents.belief.render import posterior_frames, save_posterior_png
-    from agl_bench.areas import AreaStore
+    from agl_bench.data.areas import AreaStore
 
     agent = make_agent("belief", checkpoint=str(trained), encoder=TinyEncoder())
     episode = next(iter(tiny_manifest.episodes("test")))
@@ -363,7 +363,7 @@ class _SmallBatchRounding(TinyEncoder):
 
 def test_gym_loop_encodes_a_patch_as_the_cache_does(tiny_manifest: Manifest) -> None:
     from agl_bench.agents._features import Featuriser, as_cached
-    from agl_bench.areas import AreaStore
+    from agl_bench.data.areas import AreaStore
 
     encoder = _SmallBatchRounding()
     feats = Featuriser(encoder, tiny_manifest.grid, 10, "aerial")
@@ -378,7 +378,7 @@ def test_gym_loop_encodes_a_patch_as_the_cache_does(tiny_manifest: Manifest) -> 
 
 
 def _cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
-    from agl_bench.cli import main
+    from agl_bench.app.cli import main
 
     try:
         code = main(list(argv))

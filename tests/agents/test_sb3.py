@@ -16,13 +16,13 @@ pytest.importorskip("sb3_contrib")
 from sb3_contrib import MaskablePPO
 
 import agl_bench
-from agl_bench.agents.check import check_agent
 from agl_bench.agents.sb3 import SB3Agent
+from agl_bench.core.errors import AglError
+from agl_bench.data.manifest import Manifest, load_manifest
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.errors import AglError
-from agl_bench.evaluate import evaluate
-from agl_bench.manifest import Manifest, load_manifest
-from agl_bench.wrappers import EmbeddingObservation
+from agl_bench.run.check import check_agent
+from agl_bench.run.evaluate import evaluate
+from agl_bench.run.wrappers import EmbeddingObservation
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -148,7 +148,7 @@ def test_pixel_policy_batched_equals_gym(pixel_model: Any, pixel_manifest_path: 
 def test_a_saved_zip_runs_from_the_command_line_and_reproduces(
     pixel_model: Any, pixel_manifest_path: Path, tmp_path: Path, capsys: Any
 ) -> None:
-    from agl_bench.cli import main
+    from agl_bench.app.cli import main
 
     pixel_model.save(tmp_path / "model")  # SB3 adds .zip
     args = json.dumps({"path": str(tmp_path / "model"), "name": "my-ppo"})

@@ -34,8 +34,8 @@ def test_a_fresh_install_builds_the_released_world_and_submits_to_the_packaged_b
 ) -> None:
     """The README's first command, then a submission to the packaged board, as a new user does
     them: the world built here is the one the board knows, so no warning and an accepted entry."""
-    from agl_bench.cli import main
-    from agl_bench.datasets import reference_hashes, resolve_manifest
+    from agl_bench.app.cli import main
+    from agl_bench.data.datasets import reference_hashes, resolve_manifest
 
     monkeypatch.setenv("AGL_BENCH_HOME", str(fresh_home))
     assert main(["run", "--agent", "random"]) == 0
@@ -57,8 +57,8 @@ def test_shipped_checkpoints_reproduce_the_readme_table(
 ) -> None:
     pytest.importorskip("torch")
     from agl_bench.agents import make_agent
-    from agl_bench.datasets import resolve_manifest
-    from agl_bench.evaluate import evaluate
+    from agl_bench.data.datasets import resolve_manifest
+    from agl_bench.run.evaluate import evaluate
 
     monkeypatch.setenv("AGL_BENCH_HOME", str(fresh_home))
     doc = json.loads(TABLE.read_text(encoding="utf-8"))

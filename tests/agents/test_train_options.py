@@ -1,4 +1,5 @@
-"""Training options are checked before anything trains (``agents/options.py``): a misspelt key,
+"""Training options are checked before anything trains (``agl_bench/agents/options.py``): a
+misspelt key,
 a value of the wrong kind, an unbounded number or an unknown device is refused with the key, the
 value and the fix, and ``--out`` stays as it was."""
 
@@ -11,8 +12,8 @@ import pytest
 
 from agl_bench.agents.options import check_train_options, checked_options
 from agl_bench.agents.ppo import DEFAULTS as PPO_DEFAULTS
-from agl_bench.cli import main
-from agl_bench.errors import TrainingError
+from agl_bench.app.cli import main
+from agl_bench.core.errors import TrainingError
 
 BAD: list[tuple[str, dict[str, Any], str]] = [
     ("ppo", {"learning_rat": 1e-4}, r"unknown ppo option 'learning_rat'\. Did you mean 'learning_"),

@@ -9,7 +9,7 @@ import pytest
 from agent_helpers import TinyEncoder, train_tiny
 
 from agl_bench.agents.training import CSV_LOG, LOG_FOLDER, TrainJob, train_agent
-from agl_bench.manifest import Manifest
+from agl_bench.data.manifest import Manifest
 
 pytest.importorskip("stable_baselines3")
 

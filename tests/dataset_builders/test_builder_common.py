@@ -16,6 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agl_bench.core.errors import AglError, DependencyError
+from agl_bench.core.protocol import Grid
+from agl_bench.data.manifest import ManifestWriter
 from agl_bench.dataset_builders._common import SceneError, SceneResult, require
 from agl_bench.dataset_builders._files import is_junk, list_files
 from agl_bench.dataset_builders._images import plan_fit
@@ -27,9 +30,6 @@ from agl_bench.dataset_builders._options import (
 )
 from agl_bench.dataset_builders._run import SceneCache, build_lock, cache_key, stream_results
 from agl_bench.dataset_builders.base import paper_splits, stable_split
-from agl_bench.errors import AglError, DependencyError
-from agl_bench.manifest import ManifestWriter
-from agl_bench.protocol import Grid
 
 
 def test_paper_splits_are_70_15_15_in_expectation_and_seeded() -> None:
@@ -206,9 +206,9 @@ def test_an_option_outside_its_choices_is_refused_by_name(
     builder: str, kwargs: dict[str, str], flag: str
 ) -> None:
     """Options declared with choices are checked once, by the skeleton, for every builder."""
+    from agl_bench.core.errors import AglError
     from agl_bench.dataset_builders.masa import MasaBuilder
     from agl_bench.dataset_builders.xbd import XbdBuilder
-    from agl_bench.errors import AglError
 
     cls = {"xbd": XbdBuilder, "masa": MasaBuilder}[builder]
     with pytest.raises(AglError, match=f"{flag} must be one of"):

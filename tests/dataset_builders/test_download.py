@@ -14,7 +14,10 @@ from pathlib import Path
 
 import pytest
 
-from agl_bench.cli import main
+from agl_bench.app.cli import main
+from agl_bench.core.errors import DownloadError
+from agl_bench.data.io import sha256_file
+from agl_bench.data.manifest import load_manifest
 from agl_bench.dataset_builders.download import (
     Downloader,
     MasaDownload,
@@ -23,9 +26,6 @@ from agl_bench.dataset_builders.download import (
     load_file_list,
 )
 from agl_bench.dataset_builders.masa import MasaBuilder
-from agl_bench.errors import DownloadError
-from agl_bench.io import sha256_file
-from agl_bench.manifest import load_manifest
 
 PREFIX = "/mass_buildings/"
 

@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 from huggingface_hub import DatasetCard
 
-from agl_bench.areas import AreaStore, read_image
-from agl_bench.cli import main
+from agl_bench.app.cli import main
+from agl_bench.core.errors import AglError
+from agl_bench.data.areas import AreaStore, read_image
+from agl_bench.data.manifest import load_manifest
 from agl_bench.dataset_builders.export import export_manifest, meta_feature, push_to_hub
 from agl_bench.dataset_builders.mmgag import MmgagBuilder
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
 from agl_bench.dataset_builders.xbd import XbdBuilder
-from agl_bench.errors import AglError
-from agl_bench.manifest import load_manifest
 
 
 def _hub_load(folder: Path, config: str) -> datasets.DatasetDict:

@@ -16,13 +16,13 @@ import rasterio
 from affine import Affine
 from dsb_support import load_generator, no_partial
 
-from agl_bench.areas import AreaStore
+from agl_bench.core.errors import AglError
+from agl_bench.core.protocol import Grid
+from agl_bench.data.areas import AreaStore
+from agl_bench.data.manifest import ManifestWriter, load_manifest, verify_manifest
 from agl_bench.dataset_builders.masa import MasaBuilder
 from agl_bench.dataset_builders.mmgag import MmgagBuilder
 from agl_bench.dataset_builders.xbd import XbdBuilder
-from agl_bench.errors import AglError
-from agl_bench.manifest import ManifestWriter, load_manifest, verify_manifest
-from agl_bench.protocol import Grid
 
 CELL = 20
 MASA = load_generator("masa")

@@ -14,12 +14,12 @@ from dsb_support import no_partial, shared
 
 import agl_bench.dataset_builders.base as base_module
 import agl_bench.dataset_builders.masa as masa_module
-from agl_bench.areas import AreaStore
-from agl_bench.cli import main
+from agl_bench.app.cli import main
+from agl_bench.core.errors import AglError, DatasetNotFoundError
+from agl_bench.data.areas import AreaStore
+from agl_bench.data.manifest import load_manifest, verify_manifest
 from agl_bench.dataset_builders._run import SceneJob
 from agl_bench.dataset_builders.masa import MasaBuilder, detect_layout
-from agl_bench.errors import AglError, DatasetNotFoundError
-from agl_bench.manifest import load_manifest, verify_manifest
 
 CELL = 20  # fixture scenes are 100 x 100 px: 5 x 5 cells of 20 px
 

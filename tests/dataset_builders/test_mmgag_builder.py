@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from dsb_support import no_partial, shared
 
-from agl_bench.areas import AreaStore, read_image
-from agl_bench.cli import main
+from agl_bench.app.cli import main
+from agl_bench.core.errors import AglError, DatasetFormatError, DatasetNotFoundError
+from agl_bench.data.areas import AreaStore, read_image
+from agl_bench.data.manifest import load_manifest, verify_manifest
 from agl_bench.dataset_builders.mmgag import MmgagBuilder, window_for_goal
-from agl_bench.errors import AglError, DatasetFormatError, DatasetNotFoundError
-from agl_bench.manifest import load_manifest, verify_manifest
 
 CELL = 32  # fixture patches are 32 x 32 px
 

@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 import agl_bench.dataset_builders.synthetic as synthetic_module
+from agl_bench.core.errors import ManifestError, ManifestExistsError
+from agl_bench.data.manifest import load_manifest
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.errors import ManifestError, ManifestExistsError
-from agl_bench.manifest import load_manifest
 
 
 def test_unchanged_rebuild_renders_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

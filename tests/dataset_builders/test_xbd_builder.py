@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 from dsb_support import no_partial, shared
 
-from agl_bench.areas import AreaStore
-from agl_bench.cli import main
+from agl_bench.app.cli import main
+from agl_bench.core.errors import DatasetNotFoundError, NotFoundError
+from agl_bench.data.areas import AreaStore
+from agl_bench.data.manifest import load_manifest, verify_manifest
 from agl_bench.dataset_builders._images import plan_fit
 from agl_bench.dataset_builders.xbd import DAMAGE_CLASSES, XbdBuilder, cell_counts, parse_labels
-from agl_bench.errors import DatasetNotFoundError, NotFoundError
-from agl_bench.manifest import load_manifest, verify_manifest
 
 CELL = 20  # 128 px fixture images resized to 5 x 5 cells of 20 px
 

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from agl_bench.agents.base import BatchView
+from agl_bench.agent_api.base import BatchView
 from agl_bench.agents.random_agent import RandomAgent
 
 

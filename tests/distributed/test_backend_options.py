@@ -10,12 +10,12 @@ from typing import Any
 
 import pytest
 
-from agl_bench.cli import main
+from agl_bench.app.cli import main
+from agl_bench.core.errors import AglError, DependencyError
+from agl_bench.data.manifest import Manifest
 from agl_bench.distributed.cluster import _host_port, probe, require_ray
 from agl_bench.distributed.matrix import load_matrix, run_matrix
 from agl_bench.distributed.run import shard_areas
-from agl_bench.errors import AglError, DependencyError
-from agl_bench.manifest import Manifest
 
 
 def test_shards_are_contiguous_near_equal_and_cover_every_area() -> None:
@@ -92,7 +92,7 @@ def test_resume_keeps_nothing_a_broken_index_does_not_vouch_for_nor_a_forged_pat
 ) -> None:
     """Before, with index.json missing or broken, a forged cell (random at SR 1.0, teleporting
     paths and re-scored metrics) was kept as complete and valid."""
-    from agl_bench.results import rescore, results_hash
+    from agl_bench.score.results import rescore, results_hash
 
     spec = tmp_path / "m.toml"
     spec.write_text(
@@ -124,8 +124,8 @@ def test_resume_keeps_nothing_a_broken_index_does_not_vouch_for_nor_a_forged_pat
 
 
 def test_an_error_raised_in_a_worker_comes_back_as_itself() -> None:
+    from agl_bench.core.errors import ProtocolError
     from agl_bench.distributed.cluster import unwrap
-    from agl_bench.errors import ProtocolError
 
     class TaskError(Exception):  # the shape of ray.exceptions.RayTaskError
         def __init__(self, cause: BaseException) -> None:

@@ -12,8 +12,8 @@ from typing import Any
 
 import pytest
 
-from agl_bench.cli import main
-from agl_bench.manifest import load_manifest
+from agl_bench.app.cli import main
+from agl_bench.data.manifest import load_manifest
 
 #: What may differ between two runs of the same evaluation: when it ran, its command line, and
 #: the process's numerics (a Ray worker has its own threads and imports).
@@ -167,7 +167,7 @@ def test_matrix_cli_lists_and_runs_cells(
 def test_an_unreachable_address_fails_at_once_naming_it(tmp_path: Path, _data_home: Path) -> None:
     pytest.importorskip("ray", reason='ray is not importable; pip install "agl-bench[ray]"')
     # A fresh process: in this one Ray is already initialised (and would be used as it is).
-    command = [sys.executable, "-m", "agl_bench.cli", "run", "--agent", "random"]
+    command = [sys.executable, "-m", "agl_bench.app.cli", "run", "--agent", "random"]
     command += ["--backend", "ray", "--address", "127.0.0.1:1", "--quiet"]
     command += ["--out", str(tmp_path / "r.json"), "--manifest", "synthetic-5x5-v2"]
     proc = subprocess.run(  # --manifest is not built yet: the address fails first
@@ -213,7 +213,7 @@ def test_an_address_that_answers_but_is_not_ray_fails_quietly(
     thread = threading.Thread(target=answer, daemon=True)
     thread.start()
     try:
-        command = [sys.executable, "-m", "agl_bench.cli", "run", "--agent", "random"]
+        command = [sys.executable, "-m", "agl_bench.app.cli", "run", "--agent", "random"]
         command += ["--backend", "ray", "--address", f"127.0.0.1:{port}", "--quiet"]
         command += ["--out", str(tmp_path / "r.json")]
         t0 = time.monotonic()

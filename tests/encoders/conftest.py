@@ -7,8 +7,8 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from agl_bench.data.manifest import Manifest, load_manifest
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.manifest import Manifest, load_manifest
 
 
 @pytest.fixture(scope="session")

@@ -71,7 +71,7 @@ def encode_calls(log: Path) -> int:
 
 def goal_texts(manifest: Any, split: str) -> set[str]:
     """The texts a text-goal run of ``split`` encodes: its fixed episodes' goal descriptions."""
-    from agl_bench.areas import AreaStore
+    from agl_bench.data.areas import AreaStore
 
     store = AreaStore(manifest)
     return {e.text or store.text(e.area_id, *e.goal) for e in manifest.episodes(split)}

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from fakes import FakeEncoder
 
-from agl_bench.cli import build_parser
+from agl_bench.app.cli import build_parser
+from agl_bench.core.errors import EncoderError, NotFoundError
 from agl_bench.encoders.base import ENCODERS, check_images, l2_normalise, make_encoder, parse_spec
-from agl_bench.errors import EncoderError, NotFoundError
 
 
 def test_parse_spec() -> None:
@@ -60,8 +60,8 @@ def test_cli_has_commands_with_examples() -> None:
 
 def test_commands_module_imports_nothing_heavy() -> None:
     code = (
-        "import sys, agl_bench.cli, agl_bench.encoders.commands, agl_bench.encoders.base, "
-        "agl_bench.cache, agl_bench.wrappers; agl_bench.cli.build_parser(); "
+        "import sys, agl_bench.app.cli, agl_bench.app.encoder_commands, agl_bench.encoders.base, "
+        "agl_bench.data.cache, agl_bench.run.wrappers; agl_bench.app.cli.build_parser(); "
         "print(sorted(m for m in ('torch', 'open_clip', 'transformers') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

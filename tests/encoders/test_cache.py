@@ -12,10 +12,10 @@ import pytest
 from fakes import FakeEncoder, encode_calls
 
 import agl_bench
-from agl_bench.areas import AreaStore
-from agl_bench.cache import EmbeddingCache, SplitEmbeddings, cache_root
-from agl_bench.manifest import Manifest, load_manifest
-from agl_bench.wrappers import EmbeddingObservation
+from agl_bench.data.areas import AreaStore
+from agl_bench.data.cache import EmbeddingCache, SplitEmbeddings, cache_root
+from agl_bench.data.manifest import Manifest, load_manifest
+from agl_bench.run.wrappers import EmbeddingObservation
 
 
 def test_miss_then_hit_encodes_nothing(enc_manifest: Manifest, tmp_path: Path) -> None:

@@ -19,13 +19,13 @@ pytest.importorskip("safetensors")
 
 from fakes import goal_texts
 
-from agl_bench.areas import AreaStore
-from agl_bench.cli import main
+from agl_bench.app.cli import main
+from agl_bench.data.areas import AreaStore
+from agl_bench.data.manifest import load_manifest
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
 from agl_bench.encoders.base import make_encoder
 from agl_bench.encoders.default import WEIGHTS, DefaultEncoder
 from agl_bench.encoders.train import paraphrase, partial_description, within_area_top1
-from agl_bench.manifest import load_manifest
 
 
 @pytest.fixture(scope="module")
@@ -128,7 +128,7 @@ def test_embed_quiet_prints_no_progress_bar(enc_manifest_path: Path, tmp_path: P
     import subprocess
     import sys
 
-    cmd = [sys.executable, "-m", "agl_bench.cli", "embed", "--manifest", str(enc_manifest_path)]
+    cmd = [sys.executable, "-m", "agl_bench.app.cli", "embed", "--manifest", str(enc_manifest_path)]
     cmd += ["--split", "test", "--modality", "text", "--device", "cpu", "--quiet"]
     cmd += ["--cache-dir", str(tmp_path / "cache")]
     out = subprocess.run(cmd, capture_output=True, text=True, check=True)

@@ -14,12 +14,12 @@ open_clip = pytest.importorskip("open_clip")
 torch = pytest.importorskip("torch")
 pytest.importorskip("torchvision")
 
-from agl_bench.cli import main  # noqa: E402
+from agl_bench.app.cli import main  # noqa: E402
+from agl_bench.core.errors import EncoderError  # noqa: E402
+from agl_bench.data.manifest import load_manifest  # noqa: E402
 from agl_bench.encoders.base import make_encoder  # noqa: E402
 from agl_bench.encoders.openclip import OpenClipEncoder  # noqa: E402
 from agl_bench.encoders.train import train_satellite  # noqa: E402
-from agl_bench.errors import EncoderError  # noqa: E402
-from agl_bench.manifest import load_manifest  # noqa: E402
 
 TINY = "agl-tiny-clip"
 TINY_CFG: dict[str, Any] = {

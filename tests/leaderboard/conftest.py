@@ -9,10 +9,10 @@ from typing import Any
 import pytest
 from lb_helpers import TINY
 
+from agl_bench.data.manifest import Manifest, load_manifest
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
 from agl_bench.leaderboard.submit import register_manifest
-from agl_bench.manifest import Manifest, load_manifest
-from agl_bench.runner import run_agent
+from agl_bench.run.runner import run_agent
 
 
 @pytest.fixture(autouse=True)

@@ -40,7 +40,7 @@ def shortest_path(start: list[int], goal: list[int], cols: int) -> list[int]:
 def forge_shortest_paths(doc: dict[str, Any]) -> dict[str, Any]:
     """Rewrite every record as a shortest path to its recorded goal, and rescore: every record
     stays a legal episode and every metric agrees, but the agent never produced them."""
-    from agl_bench.results import rescore
+    from agl_bench.score.results import rescore
 
     cols = doc["protocol"]["grid"]["cols"]
     for rec in doc["episodes"]:

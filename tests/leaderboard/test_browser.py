@@ -18,12 +18,12 @@ from typing import Any
 import pytest
 from lb_helpers import write_json
 
+from agl_bench.data.manifest import Manifest
 from agl_bench.leaderboard.board import read_board
 from agl_bench.leaderboard.html import render_html
 from agl_bench.leaderboard.submit import submit
 from agl_bench.leaderboard.views import build_view
-from agl_bench.manifest import Manifest
-from agl_bench.results import rescore
+from agl_bench.score.results import rescore
 
 INJECTION = '<img src=x onerror="window.__pwned=1"><script>window.__pwned=1</script>'
 CHROMIUM_FLAGS = (
@@ -189,10 +189,10 @@ def test_a_search_track_page_shows_bins_and_pooled_references(
 ) -> None:
     from selenium.webdriver.common.by import By
 
+    from agl_bench.data.manifest import load_manifest
     from agl_bench.dataset_builders.synthetic import SyntheticBuilder
     from agl_bench.leaderboard.submit import register_manifest
-    from agl_bench.manifest import load_manifest
-    from agl_bench.runner import run_agent
+    from agl_bench.run.runner import run_agent
 
     builder = SyntheticBuilder(
         track="search", grid=8, n_train=1, n_val=1, n_test=3, cell_px=16, workers=1, version=9

@@ -12,10 +12,10 @@ from typing import Any
 import pytest
 from lb_helpers import write_json
 
-from agl_bench.errors import LeaderboardError
+from agl_bench.core.errors import LeaderboardError
+from agl_bench.data.manifest import Manifest
 from agl_bench.leaderboard.submit import submit
-from agl_bench.manifest import Manifest
-from agl_bench.results import rescore
+from agl_bench.score.results import rescore
 
 Doc = dict[str, Any]
 

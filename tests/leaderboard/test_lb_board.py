@@ -10,7 +10,8 @@ from typing import Any
 import pytest
 from lb_helpers import write_json
 
-from agl_bench.errors import LeaderboardError
+from agl_bench.core.errors import LeaderboardError
+from agl_bench.data.manifest import Manifest
 from agl_bench.leaderboard import reported
 from agl_bench.leaderboard.board import (
     PACKAGED_BOARD,
@@ -25,7 +26,6 @@ from agl_bench.leaderboard.board import (
 from agl_bench.leaderboard.defaults import DEFAULT_MANIFESTS, EARLIER_MANIFESTS, default_board
 from agl_bench.leaderboard.schema import leaderboard_schema, submission_schema
 from agl_bench.leaderboard.submit import submit
-from agl_bench.manifest import Manifest
 
 
 def test_schemas_are_valid_draft_2020_12() -> None:

@@ -11,15 +11,15 @@ from typing import Any
 import pytest
 from lb_helpers import forge_shortest_paths, write_json
 
-from agl_bench.cli import main
-from agl_bench.errors import LeaderboardError
-from agl_bench.isolation import works
+from agl_bench.app.cli import main
+from agl_bench.core.errors import LeaderboardError
+from agl_bench.data.manifest import Manifest
 from agl_bench.leaderboard.board import read_board
 from agl_bench.leaderboard.evaluated import private_episodes, private_world
 from agl_bench.leaderboard.schema import leaderboard_schema, validate
 from agl_bench.leaderboard.submit import submit
 from agl_bench.leaderboard.views import build_view, render
-from agl_bench.manifest import Manifest
+from agl_bench.run.isolation import works
 
 Doc = dict[str, Any]
 

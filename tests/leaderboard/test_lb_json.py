@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 from lb_helpers import write_json
 
-from agl_bench.cli import main
+from agl_bench.app.cli import main
 
 
 def test_submit_json(

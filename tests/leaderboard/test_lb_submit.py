@@ -9,13 +9,13 @@ import pytest
 from lb_helpers import TINY
 from lb_helpers import write_json as _write
 
+from agl_bench.core.errors import LeaderboardError
+from agl_bench.data.datasets import manifests_dir
+from agl_bench.data.manifest import Manifest, load_manifest
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.datasets import manifests_dir
-from agl_bench.errors import LeaderboardError
 from agl_bench.leaderboard.board import packaged_board, read_board
 from agl_bench.leaderboard.submit import register_manifest, submit
-from agl_bench.manifest import Manifest, load_manifest
-from agl_bench.results import results_hash
+from agl_bench.score.results import results_hash
 
 
 def test_accepted_entry_is_verified_and_recomputed(

@@ -11,13 +11,13 @@ from typing import Any
 import pytest
 from lb_helpers import forge_shortest_paths, write_json
 
-from agl_bench.cli import main
-from agl_bench.errors import LeaderboardError
+from agl_bench.app.cli import main
+from agl_bench.core.errors import LeaderboardError
+from agl_bench.data.manifest import Manifest
 from agl_bench.leaderboard.board import read_board
 from agl_bench.leaderboard.html import render_html
 from agl_bench.leaderboard.submit import submit
 from agl_bench.leaderboard.views import build_view, render
-from agl_bench.manifest import Manifest
 
 Doc = dict[str, Any]
 

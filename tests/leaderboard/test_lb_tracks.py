@@ -9,13 +9,13 @@ from typing import Any
 import pytest
 from lb_helpers import write_json
 
+from agl_bench.core.errors import LeaderboardError
+from agl_bench.data.manifest import Manifest, load_manifest
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.errors import LeaderboardError
 from agl_bench.leaderboard.board import read_board
 from agl_bench.leaderboard.submit import register_manifest, submit
 from agl_bench.leaderboard.views import build_view, render
-from agl_bench.manifest import Manifest, load_manifest
-from agl_bench.runner import run_agent
+from agl_bench.run.runner import run_agent
 
 
 @pytest.fixture(scope="session")

@@ -11,13 +11,13 @@ from typing import Any
 import pytest
 from lb_helpers import write_json
 
-from agl_bench.cli import build_parser, main
-from agl_bench.errors import LeaderboardError, NotFoundError
+from agl_bench.app.cli import build_parser, main
+from agl_bench.core.errors import LeaderboardError, NotFoundError
+from agl_bench.data.manifest import Manifest
 from agl_bench.leaderboard.board import read_board, serialise
 from agl_bench.leaderboard.html import render_html, script_json
 from agl_bench.leaderboard.submit import submit
 from agl_bench.leaderboard.views import build_view, md_escape, plain, ranked, render
-from agl_bench.manifest import Manifest
 
 INJECTION = '<img src=x onerror="window.__pwned=1"><script>window.__pwned=1</script>'
 

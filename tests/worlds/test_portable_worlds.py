@@ -38,7 +38,7 @@ _SCRIPT = """
 import json, sys
 from numpy._core._multiarray_umath import __cpu_features__ as features
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
-from agl_bench.manifest import load_manifest
+from agl_bench.data.manifest import load_manifest
 out = {"features": {k: bool(v) for k, v in features.items()}}
 for track in ("paper", "search"):
     b = SyntheticBuilder(track=track, n_train=20, n_val=10, n_test=10, workers=1)
