@@ -22,6 +22,9 @@ from agl_bench.core.protocol import (
     dense_reward,
     parse_distances,
     sparse_reward,
+    squared_distance,
+    step_batch,
+    step_one,
 )
 
 G = Grid.square(5)
@@ -182,3 +185,113 @@ def test_path_problem_names_what_is_wrong() -> None:
     assert "starts at" in str(path_problem(grid, [1, 2], (0, 0), (0, 2), 10))
     assert "budget" in str(path_problem(grid, [0, 1, 0, 1], (0, 0), (4, 4), 2))
     assert "goes from" in str(path_problem(grid, [0, 2], (0, 0), (4, 4), 10))
+
+
+def _one_step(
+    grid: Grid,
+    pos: tuple[int, int],
+    goal: tuple[int, int],
+    action: int,
+    steps: int,
+    limit: int,
+    seen: set[tuple[int, int]],
+) -> tuple[tuple[int, int], bool, int, bool, bool, float]:
+    """The rules written out for one episode, from the scalar forms (PROTOCOL.md's order)."""
+    r, c, valid = grid.move(pos[0], pos[1], action)
+    new = (r, c)
+    reached = new == goal
+    reward = dense_reward(
+        reached, valid, new in seen, squared_distance(pos, goal), squared_distance(new, goal)
+    )
+    return new, valid, steps + 1, reached, not reached and steps + 1 >= limit, reward
+
+
+def test_step_batch_follows_the_rules_episode_by_episode() -> None:
+    """The one transition (env, evaluator, trainers) against the rules written for one episode:
+    2,000 random states on a 4 x 6 grid, live and finished rows mixed, per-row limits."""
+    grid = Grid(4, 6)
+    rng = np.random.default_rng(0)
+    n = 2000
+    pos = np.stack([rng.integers(0, 4, n), rng.integers(0, 6, n)], axis=1)
+    goals = np.stack([rng.integers(0, 4, n), rng.integers(0, 6, n)], axis=1)
+    actions = rng.integers(0, 4, n)
+    steps = rng.integers(0, 8, n)
+    limit = rng.integers(1, 9, n)
+    live = rng.random(n) < 0.8
+    visited = rng.random((n, grid.n_cells)) < 0.3
+    visited[np.arange(n), pos[:, 0] * 6 + pos[:, 1]] = True
+    seen_before, pos_before, steps_before = visited.copy(), pos.copy(), steps.copy()
+    got = step_batch(
+        grid, pos, goals, actions, steps, limit, live=live, visited=visited, reward="dense"
+    )
+    assert got.positions is pos and got.steps is steps  # updated in place
+    pos, steps = pos_before, steps_before
+    assert got.reward is not None and got.revisit is not None
+    for i in range(n):
+        if not live[i]:
+            assert tuple(got.positions[i]) == tuple(pos[i]) and got.steps[i] == steps[i]
+            assert not got.terminated[i] and not got.truncated[i]
+            continue
+        seen = {grid.coords(k) for k in np.flatnonzero(seen_before[i])}
+        want = _one_step(
+            grid,
+            tuple(pos[i]),
+            tuple(goals[i]),
+            int(actions[i]),
+            int(steps[i]),
+            int(limit[i]),
+            seen,
+        )
+        new, valid, count, reached, truncated, reward = want
+        assert tuple(got.positions[i]) == new and bool(got.valid[i]) == valid
+        assert got.steps[i] == count and bool(got.terminated[i]) == reached
+        assert bool(got.truncated[i]) == truncated and float(got.reward[i]) == reward
+        assert bool(got.revisit[i]) == (new in seen) and visited[i, new[0] * 6 + new[1]]
+    assert got.done.tolist() == (got.terminated | got.truncated).tolist()
+    assert (got.terminated & got.truncated).sum() == 0
+
+
+def test_step_batch_sparse_reward_and_bad_requests() -> None:
+    grid = Grid.square(3)
+
+    def one(steps: int = 0) -> dict[str, np.ndarray]:
+        return {
+            "positions": np.array([[0, 0]], dtype=np.int64),
+            "goals": np.array([[0, 1]]),
+            "steps": np.array([steps], dtype=np.int64),
+        }
+
+    got = step_batch(grid, actions=np.array([RIGHT]), limit=5, reward="sparse", **one())
+    assert got.terminated.tolist() == [True] and got.reward is not None
+    assert got.reward.tolist() == [1.0] and got.revisit is None
+    with pytest.raises(ProtocolError, match="needs the visited cells"):
+        step_batch(grid, actions=np.array([RIGHT]), limit=5, reward="dense", **one())
+    with pytest.raises(ProtocolError, match="reward must be"):
+        step_batch(grid, actions=np.array([RIGHT]), limit=5, reward="shaped", **one())  # type: ignore[arg-type]
+    with pytest.raises(ProtocolError, match="int64 array"):
+        step_batch(grid, actions=np.array([RIGHT]), limit=5, **{**one(), "positions": [[0, 0]]})  # type: ignore[arg-type]
+    # The last step of the budget: truncated unless it reaches the goal.
+    assert step_batch(grid, actions=np.array([DOWN]), limit=5, **one(4)).truncated.tolist() == [
+        True
+    ]
+    assert step_batch(grid, actions=np.array([RIGHT]), limit=5, **one(4)).truncated.tolist() == [
+        False
+    ]
+
+
+def test_step_one_is_step_batch_for_one_episode() -> None:
+    """The environment's scalar step, remembered per case, against the rules written for one
+    episode on 3,000 random states (every case of a 3 x 4 grid several times over)."""
+    grid = Grid(3, 4)
+    rng = np.random.default_rng(1)
+    cells = [(r, c) for r in range(3) for c in range(4)]
+    for _ in range(3000):
+        pos, goal = cells[rng.integers(12)], cells[rng.integers(12)]
+        seen = {cells[k] for k in np.flatnonzero(rng.random(12) < 0.4)} | {pos}
+        action, steps, limit = int(rng.integers(4)), int(rng.integers(0, 6)), 6
+        want = _one_step(grid, pos, goal, action, steps, limit, set(seen))
+        kept = set(seen)
+        got = step_one(grid, pos, goal, action, steps, limit, kept, "dense")
+        assert got == want and kept == seen | {want[0]}
+        sparse = step_one(grid, pos, goal, action, steps, limit, set(seen), "sparse")
+        assert sparse[:5] == want[:5] and sparse[5] == (1.0 if want[3] else 0.0)

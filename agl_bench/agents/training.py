@@ -37,9 +37,7 @@ from agl_bench.core.errors import TrainingError
 from agl_bench.core.protocol import (
     Grid,
     action_masks,
-    apply_actions,
-    dense_rewards,
-    squared_distances,
+    step_batch,
 )
 from agl_bench.core.registry import Registry
 from agl_bench.data.episodes import TaskSampler
@@ -205,18 +203,18 @@ class VectorWorld:
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Apply ``actions``; returns ``(reward, terminated, truncated)`` (no automatic reset)."""
-        g = self.grid
-        new, inside = apply_actions(g, self.pos, actions)
-        old_d = squared_distances(self.pos, self.goal)
-        new_d = squared_distances(new, self.goal)
-        flat = new[:, 0] * g.cols + new[:, 1]
-        revisit = self.visited[np.arange(self.n), flat]
-        reached = (new == self.goal).all(axis=1)
-        reward = dense_rewards(reached, inside, revisit, old_d, new_d)
-        self.pos = new
-        self.visited[np.arange(self.n), flat] = True
-        self.steps += 1
-        truncated = ~reached & (self.steps >= self.limit)
+        step = step_batch(
+            self.grid,
+            self.pos,
+            self.goal,
+            actions,
+            self.steps,
+            self.limit,
+            visited=self.visited,
+            reward="dense",
+        )
+        assert step.reward is not None  # self.pos and self.steps were updated in place
+        reward, reached, truncated = step.reward, step.terminated, step.truncated
         return reward, reached, truncated
 
 

@@ -228,6 +228,159 @@ def squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (d * d).sum(axis=1)
 
 
+@dataclass(frozen=True)
+class Transition:
+    """What one step did to ``n`` episodes: the result of :func:`step_batch`.
+
+    Attributes:
+        positions: ``(n, 2)`` cells after the step (unchanged where the episode was not live);
+            the caller's array, updated in place.
+        valid: ``(n,)`` the action was valid (an invalid one leaves the agent in place).
+        steps: ``(n,)`` steps taken so far, this one included where the episode was live (the
+            caller's array, updated in place).
+        terminated: ``(n,)`` a live episode reached its goal with this step.
+        truncated: ``(n,)`` a live episode did not reach its goal and has used its step limit.
+        revisit: ``(n,)`` the new cell had been visited before (None without ``visited``).
+        reward: ``(n,)`` float32 reward of the step (None unless asked for).
+    """
+
+    positions: np.ndarray
+    valid: np.ndarray
+    steps: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    revisit: np.ndarray | None = None
+    reward: np.ndarray | None = None
+
+    @property
+    def done(self) -> np.ndarray:
+        """``(n,)`` the episode ended with this step (terminated or truncated)."""
+        return self.terminated | self.truncated
+
+
+def step_batch(
+    grid: Grid,
+    positions: np.ndarray,
+    goals: np.ndarray,
+    actions: np.ndarray,
+    steps: np.ndarray,
+    limit: int | np.ndarray,
+    *,
+    live: np.ndarray | None = None,
+    visited: np.ndarray | None = None,
+    reward: RewardKind | None = None,
+) -> Transition:
+    """The protocol's one step transition, for ``n`` episodes at once.
+
+    The gymnasium environment (``n = 1``), the batched evaluator and the training worlds all
+    step through here: the move (:func:`apply_actions`), the step count, termination (the new
+    cell is the goal), truncation (not the goal, and ``steps`` has reached ``limit``), the
+    revisit test and the reward.
+
+    ``positions`` and ``steps`` are updated in place (the evaluator's view and the training
+    worlds hold these very arrays); the returned :class:`Transition` refers to them.
+
+    Args:
+        grid: The grid.
+        positions: ``(n, 2)`` int64 cells before the step; the cells after it on return.
+        goals: ``(n, 2)`` goal cells.
+        actions: ``(n,)`` actions in 0..3.
+        steps: ``(n,)`` int64 steps taken before this one; including it on return.
+        limit: The step limit B (or ``(n,)`` limits, as the training worlds draw them).
+        live: ``(n,)`` episodes still running (default: all); the others do not move, count no
+            step and neither terminate nor truncate again.
+        visited: ``(n, rows * cols)`` cells visited so far (the start counts); updated in place
+            with the new cells. Needed for the revisit test and so for the dense reward.
+        reward: ``"dense"`` or ``"sparse"`` to compute the step's reward (None: not computed).
+    """
+    pos = positions
+    if not (isinstance(pos, np.ndarray) and pos.dtype == np.int64 and pos.ndim == 2):
+        raise ProtocolError("step_batch updates positions in place: pass an (n, 2) int64 array")
+    if not (isinstance(steps, np.ndarray) and steps.dtype == np.int64):
+        raise ProtocolError("step_batch updates steps in place: pass an (n,) int64 array")
+    goal = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+    old_sq = squared_distances(pos, goal) if reward == "dense" else None
+    moved, valid = apply_actions(grid, pos, actions)
+    if live is None:
+        pos[:] = moved
+        steps += 1
+        reached = (pos[:, 0] == goal[:, 0]) & (pos[:, 1] == goal[:, 1])
+        truncated = ~reached & (steps >= limit)
+    else:
+        live = np.asarray(live, dtype=bool)
+        np.copyto(pos, moved, where=live[:, None])
+        steps += live
+        reached = live & (pos[:, 0] == goal[:, 0]) & (pos[:, 1] == goal[:, 1])
+        truncated = live & ~reached & (steps >= limit)
+    revisit = None
+    if visited is not None:
+        rows = np.arange(len(pos))
+        flat = pos[:, 0] * grid.cols + pos[:, 1]
+        revisit = visited[rows, flat]
+        visited[rows, flat] = True  # a row that did not move stays on a visited cell
+    rewards = None
+    if reward == "dense":
+        if revisit is None or old_sq is None:
+            raise ProtocolError("the dense reward needs the visited cells (visited=...)")
+        rewards = dense_rewards(reached, valid, revisit, old_sq, squared_distances(pos, goal))
+    elif reward == "sparse":
+        rewards = sparse_rewards(reached)
+    elif reward is not None:
+        raise ProtocolError(f"reward must be 'dense', 'sparse' or None, got reward={reward!r}")
+    return Transition(pos, valid, steps, reached, truncated, revisit, rewards)
+
+
+def step_one(
+    grid: Grid,
+    position: tuple[int, int],
+    goal: tuple[int, int],
+    action: int,
+    steps: int,
+    limit: int,
+    visited: set[tuple[int, int]],
+    reward: RewardKind | None = None,
+) -> tuple[tuple[int, int], bool, int, bool, bool, float]:
+    """:func:`step_batch` for one episode, as plain Python values (the environment's step).
+
+    Returns ``(new_position, valid, steps, terminated, truncated, reward)`` and adds the new cell
+    to ``visited``. Each distinct case (cell, action, goal, last step or not, new cell seen or
+    not, reward kind) is computed once by :func:`step_batch` and remembered, so the one
+    definition of the transition holds for the scalar form too at a dictionary look-up's cost.
+    """
+    row, col, _ = grid.move(position[0], position[1], action)
+    last = steps + 1 >= limit
+    case = _one_case(
+        grid, tuple(position), tuple(goal), int(action), last, (row, col) in visited, reward
+    )
+    visited.add((row, col))
+    return (row, col), case[0], steps + 1, case[1], case[2], case[3]
+
+
+@functools.lru_cache(maxsize=1 << 16)
+def _one_case(
+    grid: Grid,
+    position: tuple[int, int],
+    goal: tuple[int, int],
+    action: int,
+    last: bool,
+    seen: bool,
+    reward: RewardKind | None,
+) -> tuple[bool, bool, bool, float]:
+    """``(valid, terminated, truncated, reward)`` of one case, computed by :func:`step_batch`."""
+    step = step_batch(
+        grid,
+        np.array([position], dtype=np.int64),
+        np.array([goal], dtype=np.int64),
+        np.array([action], dtype=np.int64),
+        np.zeros(1, dtype=np.int64),
+        1 if last else 2,
+        visited=np.full((1, grid.n_cells), seen),
+        reward=reward,
+    )
+    value = 0.0 if step.reward is None else float(step.reward[0])
+    return bool(step.valid[0]), bool(step.terminated[0]), bool(step.truncated[0]), value
+
+
 def path_problem(
     grid: Grid, path: Sequence[int], start: tuple[int, int], goal: tuple[int, int], budget: int
 ) -> str | None:

@@ -41,9 +41,7 @@ from agl_bench.core.protocol import (
     RewardKind,
     check_budget,
     check_modality,
-    dense_reward,
-    sparse_reward,
-    squared_distance,
+    step_one,
 )
 from agl_bench.core.specs import Episode
 from agl_bench.data.areas import AreaStore
@@ -199,27 +197,19 @@ class AGLEnv(gym.Env[dict[str, Any], int]):
         ):
             raise ProtocolError(f"action must be 0..3 (up, right, down, left), got {action!r}")
         task = self._task
-        old = self._pos
-        row, col, valid = self.grid.move(old[0], old[1], int(action))
-        new = (row, col)
-        self._step += 1
-        reached = new == task.goal
-        revisit = new in self._visited
-        if self.reward_kind == "dense":
-            reward = dense_reward(
-                reached,
-                valid,
-                revisit,
-                squared_distance(old, task.goal),
-                squared_distance(new, task.goal),
-            )
-        else:
-            reward = sparse_reward(reached)
+        new, valid, self._step, reached, truncated, reward = step_one(
+            self.grid,
+            self._pos,
+            task.goal,
+            int(action),
+            self._step,
+            self.budget,
+            self._visited,
+            self.reward_kind,
+        )
         self._pos = new
-        self._visited.add(new)
         self._path.append(self._cell_index(new))
         terminated = reached
-        truncated = not reached and self._step >= self.budget
         self._done = terminated or truncated
         info = self._info()
         info["valid_action"] = valid

@@ -55,7 +55,7 @@ from agl_bench.agent_api.base import (
     supports_batch,
 )
 from agl_bench.core.errors import AglError, ProtocolError
-from agl_bench.core.protocol import action_masks, apply_actions, check_budget, check_modality
+from agl_bench.core.protocol import action_masks, check_budget, check_modality, step_batch
 from agl_bench.core.specs import Episode
 from agl_bench.data.areas import AreaStore
 from agl_bench.data.manifest import Manifest
@@ -722,17 +722,14 @@ def run_batched_arrays(
                 f"actions in 0..3, got shape {actions.shape} dtype {actions.dtype}"
             )
         actions = actions.astype(np.int64)
-        moved, _valid = apply_actions(grid, pos, actions)
         live = active.copy()
-        # Whole-array updates (np.where / in place), no boolean gather-scatter.
-        np.copyto(pos, moved, where=live[:, None])
-        steps += live
+        # In place: the view's arrays are these very arrays.
+        step = step_batch(grid, pos, goals, actions, steps, budget, live=live)
         np.copyto(arrays["last_actions"], actions, where=live)
         arrays["actions"][:, t] = np.where(live, actions, -1)
         paths[:, t + 1] = np.where(live, pos[:, 0] * grid.cols + pos[:, 1], -1)
-        reached = live & (pos[:, 0] == goals[:, 0]) & (pos[:, 1] == goals[:, 1])
-        success |= reached
-        active &= ~reached
+        success |= step.terminated
+        active &= ~step.done
         arrays["action_mask"][:] = action_masks(grid, pos)
         if not active.any():
             break
