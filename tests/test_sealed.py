@@ -323,7 +323,7 @@ def test_the_blank_world_is_a_real_runs_size_with_a_balanced_design(manifest: Ma
     from collections import Counter
 
     from agl_bench.run.check import all_pair_episodes, blank_world_episodes
-    from agl_bench.run.evaluate import select_episodes
+    from agl_bench.run.spec import select_episodes
 
     pool, distances = select_episodes(manifest, "test", None)
     runs, scored = blank_world_episodes(manifest, "test", distances, pool)

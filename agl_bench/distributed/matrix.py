@@ -256,7 +256,7 @@ def matrix_cells(raw: dict[str, Any], where: str = "matrix", quiet: bool = True)
         _bounded(where, "distances", c, "distance")
     salt = raw.get("salt")
     if salt is not None:
-        from agl_bench.run.evaluate import check_salt
+        from agl_bench.run.spec import check_salt
 
         try:
             salt = check_salt(salt)
@@ -354,7 +354,7 @@ def run_cell(cell: Cell, env: dict[str, str] | None = None) -> dict[str, Any]:
 
 def check_cell(doc: dict[str, Any], cell: Cell, manifest: Manifest) -> str | None:
     """None when ``doc`` is a complete, valid results file of ``cell``; else what is wrong."""
-    from agl_bench.run.evaluate import select_episodes
+    from agl_bench.run.spec import select_episodes
     from agl_bench.score.results import rescore
 
     agent = doc.get("agent", {})

@@ -19,7 +19,7 @@ from collections.abc import Callable, Sequence
 from datetime import datetime, timezone
 from typing import Any
 
-from agl_bench.core.errors import AglError, ProtocolError
+from agl_bench.core.errors import AglError
 from agl_bench.data.manifest import Manifest
 from agl_bench.distributed.cluster import (
     DEFAULT_RETRIES,
@@ -94,37 +94,24 @@ class ShardRunner:
             self.registry_name = agent if isinstance(agent, str) else None
             self.agent_kwargs = agent_kwargs
 
-    def run(self, area_ids: list[str], options: dict[str, Any]) -> dict[str, Any]:
-        """Records of the episodes of ``area_ids`` (in the split's order), and the agent block."""
+    def run(self, area_ids: list[str], spec_json: dict[str, Any]) -> dict[str, Any]:
+        """Records of the episodes of ``area_ids`` (in the split's order) under the driver's
+        :class:`~agl_bench.run.spec.RunSpec` (as JSON), the spec as settled for this worker's
+        agent, and the agent block."""
         from agl_bench.run.agent_record import agent_block
-        from agl_bench.run.evaluate import evaluate, select_episodes
+        from agl_bench.run.evaluate import run_spec
+        from agl_bench.run.spec import RunSpec
 
         with applied_env(self.env):
             keep = set(area_ids)
-            episodes, wanted = select_episodes(
-                self.manifest, options["split"], options["distances"]
-            )
-            mine = [e for e in episodes if e.area_id in keep]
-            run = evaluate(
-                self.agent,
-                self.manifest,
-                split=options["split"],
-                budget=options["budget"],
-                modality=options["modality"],
-                trials=options["trials"],
-                seed=options["seed"],
-                mode=options["mode"],
-                episodes=mine,
-                distances=wanted,
-                salt=options["salt"],
-            )
+            spec = RunSpec.from_json(spec_json)
+            mine = [e for e in spec.episodes(self.manifest) if e.area_id in keep]
+            run = run_spec(self.agent, self.manifest, spec, episodes=mine)
             block = agent_block(self.agent, self.agent_kwargs, self.registry_name)
+        assert run.settings is not None
         return {
             "records": run.records,
-            "trials": run.trials,
-            "seeds": run.seeds,
-            "mode": run.mode,
-            "salt": run.salt,
+            "spec": run.settings.to_json(),
             "vectors": run.vectors or {},
             "agent": block,
         }
@@ -198,19 +185,23 @@ def run_agent(
         )
     from tqdm import tqdm
 
-    from agl_bench.core.protocol import check_budget, check_modality
-    from agl_bench.run.evaluate import check_salt, new_salt, select_episodes
+    from agl_bench.run.spec import RunSpec
 
     check_agent_name(agent)
-    if budget is None:
-        budget = manifest.track.budget_for(manifest.grid)
-    check_budget(budget)
-    check_modality(modality)
-    if modality not in manifest.modalities:  # here, before any worker starts
-        raise ProtocolError(
-            f"manifest {manifest.id} has no {modality!r} goals; it has {list(manifest.modalities)}"
-        )
-    episodes, wanted = select_episodes(manifest, split, distances)
+    # Resolved once, here, before any worker starts: one secret salt for every shard, so that
+    # records do not depend on the sharding; each worker settles trials and mode for its agent.
+    spec = RunSpec.resolve(
+        manifest,
+        split=split,
+        budget=budget,
+        distances=distances,
+        modality=modality,
+        trials=trials,
+        seed=seed,
+        mode=mode,
+        salt=salt,
+    )
+    episodes = spec.episodes(manifest)
     if not episodes:
         raise AglError(f"no episodes to run in split {split!r} of manifest {manifest.id}")
     areas = list(dict.fromkeys(e.area_id for e in episodes))
@@ -228,20 +219,9 @@ def run_agent(
         actor_cls.remote(agent, agent_kwargs, str(manifest.path), manifest.sha256, env, threads)
         for _ in range(n_actors)
     ]
-    options = {
-        "split": split,
-        "budget": budget,
-        "distances": list(wanted),
-        "modality": modality,
-        "trials": trials,
-        "seed": seed,
-        "mode": mode,
-        # One secret for every shard, so that records do not depend on the sharding.
-        "salt": new_salt() if salt is None else check_salt(salt),
-    }
     started = datetime.now(timezone.utc).isoformat(timespec="seconds")
     t0 = time.perf_counter()
-    refs = [actors[i % n_actors].run.remote(s, options) for i, s in enumerate(shards)]
+    refs = [actors[i % n_actors].run.remote(s, spec.to_json()) for i, s in enumerate(shards)]
     parts: list[dict[str, Any] | None] = [None] * len(refs)
     name = agent if isinstance(agent, str) else getattr(agent, "__name__", "agent")
     bar = tqdm(total=len(areas), unit="area", disable=not progress, desc=f"{name} (ray)")
@@ -260,22 +240,19 @@ def run_agent(
     results = [p for p in parts if p is not None]
     first = results[0]
     for p in results[1:]:
-        if (p["agent"], p["trials"], p["seeds"], p["mode"]) != (
-            first["agent"],
-            first["trials"],
-            first["seeds"],
-            first["mode"],
-        ):
+        if (p["agent"], p["spec"]) != (first["agent"], first["spec"]):
             raise AglError(
                 "the Ray workers built different agents (another agent block, trials or "
                 "evaluator); install the same agl-bench and checkpoints on every node"
             )
+    settled = RunSpec.from_json(first["spec"])
+    assert settled.trials is not None
     order = {e.episode_id: i for i, e in enumerate(episodes)}
     records = sorted(
         (r for p in results for r in p["records"]),
         key=lambda r: (r["trial"], order[r["episode_id"]]),
     )
-    expected = len(episodes) * int(first["trials"])
+    expected = len(episodes) * settled.trials
     if len(records) != expected:
         raise AglError(
             f"the Ray shards returned {len(records)} records, expected {expected}; re-run"
@@ -285,14 +262,11 @@ def run_agent(
     return dict(
         results_document(
             manifest,
-            split,
-            budget,
-            wanted,
-            modality,
+            settled,
             episodes,
             records,
             first["agent"],
-            first,
+            {"vectors": first["vectors"], "isolation": "none"},
             started,
             duration,
         )

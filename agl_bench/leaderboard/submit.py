@@ -248,7 +248,7 @@ def _resolve(doc: dict[str, Any], manifest: Manifest | str | None, where: str) -
 
 def check_episodes(doc: dict[str, Any], manifest: Manifest, where: str) -> None:
     """Step 3: the records are exactly the manifest's episodes for the split and protocol."""
-    from agl_bench.run.evaluate import select_episodes
+    from agl_bench.run.spec import select_episodes
 
     protocol, split = doc["protocol"], doc["dataset"]["split"]
     stated = results_track(doc, where)

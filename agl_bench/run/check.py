@@ -222,7 +222,7 @@ def check_agent(
         agent: An agent object (built, e.g. by :func:`~agl_bench.agents.make_agent`).
         manifest: A manifest to run on (the tiny ones the tests build are enough).
         split: Split whose episodes (and areas) are used.
-        budget: Step budget (default: the protocol's for the grid).
+        budget: Step budget (default: the manifest's track's for its grid).
         modality: Goal modality.
         trials: Trials of the record checks (stochastic agents).
         episodes: Episodes of the record checks.
@@ -230,7 +230,8 @@ def check_agent(
         leak_trials: Trials of a stochastic agent on the blank world (the split's episodes).
         name: The agent's name for messages (default: its ``name``).
     """
-    from agl_bench.run.evaluate import evaluate, new_salt, select_episodes
+    from agl_bench.run.evaluate import evaluate
+    from agl_bench.run.spec import RunSpec, select_episodes
 
     label = name or str(getattr(agent, "name", type(agent).__name__))
     for what, value in (("episodes", episodes), ("gym_episodes", gym_episodes)):
@@ -260,10 +261,19 @@ def check_agent(
             f"stochastic)",
         )
     )
-    budget = budget if budget is not None else manifest.track.budget_for(manifest.grid)
+    # The run's settings with their defaults (the budget: the track's for the grid), resolved
+    # where every run resolves them; one secret salt for every run of the check, since records
+    # are compared across runs.
+    settings = RunSpec.resolve(manifest, split=split, budget=budget, modality=modality)
+    budget = settings.budget
     pool, distances = select_episodes(manifest, split, None)
     chosen = _subset(pool, episodes)
-    kw: dict[str, Any] = {"budget": budget, "modality": modality, "split": split}
+    kw: dict[str, Any] = {
+        "budget": budget,
+        "modality": modality,
+        "split": split,
+        "salt": settings.salt,
+    }
     n_trials = trials if full.stochastic else 1
 
     def attempt(check: str, body: Callable[[], tuple[str, str]]) -> None:
@@ -274,8 +284,6 @@ def check_agent(
         add(CheckResult(check, status, message))
 
     base: dict[str, Any] = {}
-    # One secret salt for every run of the check: records are compared across runs.
-    kw["salt"] = new_salt()
 
     def run(**extra: Any) -> list[dict[str, Any]]:
         args = {**kw, "episodes": chosen, "trials": n_trials, "seed": 3, **extra}

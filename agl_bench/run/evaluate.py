@@ -32,7 +32,6 @@ from __future__ import annotations
 import gc
 import hashlib
 import os
-import secrets
 import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -52,14 +51,14 @@ from agl_bench.agent_api.base import (
     _splitmix,
     as_agent,
     splitmix_int,
-    supports_batch,
 )
 from agl_bench.core.errors import AglError, ProtocolError
-from agl_bench.core.protocol import action_masks, check_budget, check_modality, step_batch
+from agl_bench.core.protocol import action_masks, step_batch
 from agl_bench.core.specs import Episode
 from agl_bench.data.areas import AreaStore
 from agl_bench.data.manifest import Manifest
 from agl_bench.run.env import AGLEnv
+from agl_bench.run.spec import RunSpec
 
 Record = dict[str, Any]
 
@@ -84,24 +83,6 @@ def gc_paused() -> Iterator[None]:
 #: The salt of runs before salts existed (and of a caller who passes ``salt=""`` on purpose): the
 #: episode seeds are then public functions of the episode ids, and results say so.
 PUBLIC_SALT = ""
-
-
-def new_salt() -> str:
-    """A fresh per-run secret: 128 random bits from the operating system, as hex."""
-    return secrets.token_hex(16)
-
-
-def check_salt(salt: Any) -> str:
-    """``salt`` if it is a valid run salt (``""`` or up to 64 hex digits), else a ProtocolError."""
-    if not isinstance(salt, str) or len(salt) > 64 or any(c not in _HEX for c in salt):
-        raise ProtocolError(
-            f"a run salt is a string of at most 64 hex digits (as results record it under "
-            f"protocol.salt), got {salt!r}"
-        )
-    return salt
-
-
-_HEX = frozenset("0123456789abcdef")
 
 
 def episode_key(episode_id: str, salt: str = PUBLIC_SALT) -> int:
@@ -399,26 +380,8 @@ class Run:
     salt: str = PUBLIC_SALT
     #: How the batched view's vectors were computed, per encoder id (``cache`` / ``observed``).
     vectors: dict[str, str] | None = None
-
-
-def select_episodes(
-    manifest: Manifest, split: str, distances: Sequence[int] | None
-) -> tuple[list[Episode], tuple[int, ...]]:
-    """The split's fixed episodes at ``distances`` (default: the manifest's distance set)."""
-    episodes = manifest.episodes(split)
-    available = manifest.distances
-    wanted = tuple(distances) if distances is not None else available
-    for d in wanted:
-        manifest.grid.check_distance(d)
-    missing = sorted(set(wanted) - set(available))
-    if missing:
-        raise ProtocolError(
-            f"manifest {manifest.id} holds no episodes at C={missing}; its distance set is "
-            f"{list(available)} (build a manifest with other distances, or pass --distances "
-            f"{available[0]}-{available[-1]})"
-        )
-    keep = set(wanted)
-    return [e for e in episodes if e.distance in keep], wanted
+    #: The run's settings, settled for the agent (:meth:`RunSpec.for_agent`).
+    settings: RunSpec | None = None
 
 
 def evaluate(
@@ -469,47 +432,58 @@ def evaluate(
             given (the agent checker's order test). Records come back in the given order.
     """
     agent = as_agent(agent, str(getattr(agent, "name", type(agent).__name__)))
-    if budget is None:
-        budget = manifest.track.budget_for(manifest.grid)
-    check_budget(budget)
-    check_modality(modality)
-    if modality not in manifest.modalities:
-        raise ProtocolError(
-            f"manifest {manifest.id} has no {modality!r} goals; it has {list(manifest.modalities)}"
-        )
-    allowed = getattr(agent, "modalities", None)
-    if allowed is not None and modality not in allowed:
-        raise ProtocolError(
-            f"agent {agent.name!r} does not apply to {modality!r} goals (it takes "
-            f"{', '.join(allowed)}): not applicable"
-        )
-    if episodes is None:
-        episodes, wanted = select_episodes(manifest, split, distances)
-    else:
-        wanted = tuple(distances) if distances is not None else ()
-    if not episodes:
-        raise ProtocolError(f"no episodes to run in split {split!r}")
-    if not wanted:
-        wanted = tuple(sorted({e.distance for e in episodes}))
-    if batch_size is None:
-        batch_size = int(getattr(agent, "eval_batch_size", None) or 1 << 16)
-    if batch_size < 1:
-        raise ProtocolError(f"batch_size must be >= 1, got batch_size={batch_size}")
-    n_trials = trials if trials is not None else (5 if agent.stochastic else 1)
-    if n_trials < 1:
-        raise ProtocolError(f"trials must be >= 1, got trials={n_trials}")
-    if mode == "auto":
-        mode = "batched" if supports_batch(agent) else "gym"
-    if mode == "batched" and not supports_batch(agent):
-        raise AglError(f"agent {agent.name!r} has no act_batch/reset_batch; use mode='gym'")
-    if mode not in ("batched", "gym"):
-        raise ProtocolError(f"mode must be auto, batched or gym, got mode={mode!r}")
+    spec = RunSpec.resolve(
+        manifest,
+        split=split,
+        budget=budget,
+        distances=distances,
+        modality=modality,
+        trials=trials,
+        seed=seed,
+        mode=mode,
+        salt=salt,
+        batch_size=batch_size,
+        episodes=episodes,
+    )
+    return run_spec(
+        agent,
+        manifest,
+        spec,
+        episodes=episodes,
+        progress=progress,
+        blank_observations=blank_observations,
+        encoders=encoders,
+        shuffle=shuffle,
+    )
 
-    salt = new_salt() if salt is None else check_salt(salt)
+
+def run_spec(
+    agent: AgentProtocol,
+    manifest: Manifest,
+    spec: RunSpec,
+    *,
+    episodes: Sequence[Episode] | None = None,
+    progress: bool = False,
+    blank_observations: bool = False,
+    encoders: Sequence[Any] = (),
+    shuffle: bool = True,
+) -> Run:
+    """Run ``agent`` as ``spec`` says (:class:`~agl_bench.run.spec.RunSpec`, resolved once by
+    the caller); :func:`evaluate` is this with the spec built from its keyword arguments.
+    ``episodes``, ``progress``, ``blank_observations``, ``encoders`` and ``shuffle`` are as in
+    :func:`evaluate`."""
+    agent = as_agent(agent, str(getattr(agent, "name", type(agent).__name__)))
+    spec = spec.for_agent(agent)
+    episodes = spec.episodes(manifest) if episodes is None else list(episodes)
+    if not episodes:
+        raise ProtocolError(f"no episodes to run in split {spec.split!r}")
+    assert spec.trials is not None and spec.batch_size is not None
+    split, budget, modality, wanted = spec.split, spec.budget, spec.modality, spec.distances
+    n_trials, mode, batch_size, salt = spec.trials, spec.mode, spec.batch_size, spec.salt
     privileged = bool(agent.privileged)
     store = AreaStore(manifest)
     first = store.area(episodes[0].area_id)
-    spec = TaskSpec(
+    task = TaskSpec(
         manifest.grid,
         budget,
         modality,
@@ -519,8 +493,8 @@ def evaluate(
         manifest.track.name,
     )
     with agent_code(agent):
-        agent.setup(spec)
-    seeds = [seed + t for t in range(n_trials)]
+        agent.setup(task)
+    seeds = spec.seeds
     # The run meets its episodes in a salt-keyed order; records go back to manifest order below.
     order = run_order(episodes, salt) if shuffle else list(range(len(episodes)))
     listed = list(episodes)
@@ -540,7 +514,7 @@ def evaluate(
                             agent,
                             chunk,
                             store,
-                            spec,
+                            task,
                             trial,
                             trial_seed,
                             chunk_seeds,
@@ -564,7 +538,7 @@ def evaluate(
     rank = np.empty(n, dtype=np.int64)
     rank[np.asarray(order, dtype=np.int64)] = np.arange(n)
     records = [records[t * n + int(rank[i])] for t in range(n_trials) for i in range(n)]
-    return Run(records, n_trials, seeds, mode, spec, salt, dict(vectors.used))
+    return Run(records, n_trials, seeds, mode, task, salt, dict(vectors.used), spec)
 
 
 class AgentCodeError(AglError):

@@ -42,7 +42,8 @@ from agl_bench.run.agent_record import (
     normalise_distribution,
     package_of,
 )
-from agl_bench.run.evaluate import PUBLIC_SALT, check_salt
+from agl_bench.run.evaluate import PUBLIC_SALT
+from agl_bench.run.spec import check_salt
 
 #: Keys of the ``agent`` block that a re-run needs.
 NEEDED = ("origin", "package", "kwargs")

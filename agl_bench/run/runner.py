@@ -8,9 +8,11 @@ from datetime import datetime, timezone
 from typing import Any
 
 from agl_bench.agent_api.registry import make_agent
+from agl_bench.core.errors import AglError
 from agl_bench.data.manifest import Manifest
 from agl_bench.run.agent_record import agent_block
-from agl_bench.run.evaluate import evaluate, select_episodes
+from agl_bench.run.evaluate import run_spec
+from agl_bench.run.spec import RunSpec
 from agl_bench.score.reference import reference_section, score_blind
 from agl_bench.score.results import RESULTS_SCHEMA_VERSION, ResultsDoc, provenance
 from agl_bench.score.scoring import score
@@ -69,22 +71,19 @@ def run_agent(
         registry_name = agent
         agent = make_agent(agent, **(agent_kwargs or {}))
     try:
-        return _run(
-            agent,
+        # The run's settings, resolved once here and passed down whole.
+        spec = RunSpec.resolve(
             manifest,
-            split,
-            budget,
-            distances,
-            modality,
-            trials,
-            seed,
-            mode,
-            progress,
-            agent_kwargs,
-            registry_name,
-            salt,
-            isolation,
+            split=split,
+            budget=budget,
+            distances=distances,
+            modality=modality,
+            trials=trials,
+            seed=seed,
+            mode=mode,
+            salt=salt,
         )
+        return _run(agent, manifest, spec, progress, agent_kwargs, registry_name, isolation)
     finally:
         if proxy is not None:
             proxy.close()
@@ -93,17 +92,10 @@ def run_agent(
 def _run(
     agent: Any,
     manifest: Manifest,
-    split: str,
-    budget: int | None,
-    distances: Sequence[int] | None,
-    modality: str,
-    trials: int | None,
-    seed: int,
-    mode: str,
+    spec: RunSpec,
     progress: bool,
     agent_kwargs: dict[str, Any] | None,
     registry_name: str | None,
-    salt: str | None,
     isolation: str,
 ) -> ResultsDoc:
     from agl_bench.agent_api.base import as_agent
@@ -111,46 +103,21 @@ def _run(
     # A minimal plug-in (only ``act``) runs with the documented defaults, here as in evaluate():
     # the results' agent block reads the same name, privilege and stochasticity.
     agent = as_agent(agent, str(getattr(agent, "name", type(agent).__name__)))
-    track = manifest.track
-    if budget is None:
-        budget = track.budget_for(manifest.grid)
-    episodes, wanted = select_episodes(manifest, split, distances)
+    spec = spec.for_agent(agent)
+    episodes = spec.episodes(manifest)
     started = datetime.now(timezone.utc).isoformat(timespec="seconds")
     t0 = time.perf_counter()
-    run = evaluate(
-        agent,
-        manifest,
-        split=split,
-        budget=budget,
-        modality=modality,
-        trials=trials,
-        seed=seed,
-        mode=mode,
-        episodes=episodes,
-        distances=wanted,  # the run's distance set (a search split may lack some C)
-        progress=progress,
-        salt=salt,
-    )
+    run = run_spec(agent, manifest, spec, episodes=episodes, progress=progress)
     duration = time.perf_counter() - t0
     return results_document(
         manifest,
-        split,
-        budget,
-        wanted,
-        modality,
+        spec,
         episodes,
         run.records,
         # name, privileged, stochastic, config, and what a re-run needs: origin, package, kwargs,
         # checkpoint_sha256 (see agl_bench.run.agent_record).
         agent_block(agent, agent_kwargs, registry_name),
-        {
-            "trials": run.trials,
-            "seeds": run.seeds,
-            "mode": run.mode,
-            "salt": run.salt,
-            "vectors": run.vectors or {},
-            "isolation": isolation,
-        },
+        {"vectors": run.vectors or {}, "isolation": isolation},
         started,
         duration,
     )
@@ -158,10 +125,7 @@ def _run(
 
 def results_document(
     manifest: Manifest,
-    split: str,
-    budget: int,
-    wanted: Sequence[int],
-    modality: str,
+    spec: RunSpec,
     episodes: Sequence[Any],
     records: list[dict[str, Any]],
     agent: dict[str, Any],
@@ -170,8 +134,11 @@ def results_document(
     duration: float,
 ) -> ResultsDoc:
     """The results document of a run's records: references and metrics for the manifest's
-    track, the protocol (``run``: ``trials``, ``seeds``, ``mode``) and provenance. The local and
-    the Ray runners both build their documents here."""
+    track, the protocol (the settled ``spec``; ``run``: ``vectors``, ``isolation``) and
+    provenance. The local and the Ray runners both build their documents here."""
+    if spec.trials is None or spec.mode == "auto":
+        raise AglError("results_document needs a spec settled for the agent (RunSpec.for_agent)")
+    split, budget, wanted, modality = spec.split, spec.budget, spec.distances, spec.modality
     track = manifest.track
     grid = manifest.grid
     reference = reference_section(grid, budget, wanted, episodes, track=track)
@@ -195,11 +162,11 @@ def results_document(
             "budget": budget,
             "distances": list(wanted),
             "modality": modality,
-            "trials": run["trials"],
-            "seeds": run["seeds"],
+            "trials": spec.trials,
+            "seeds": spec.seeds,
             # Secret during the run (seeds and episode order depend on it); public from now on.
-            "salt": run.get("salt", ""),
-            "evaluator": run["mode"],
+            "salt": spec.salt,
+            "evaluator": spec.mode,
             # How the batched view's vectors were computed, per encoder id: "cache" (the
             # evaluator's own encoder and cache) or "observed" (the agent's encoder on its own
             # observations only).
@@ -211,5 +178,5 @@ def results_document(
         "metrics": metrics,
         "reference": reference,
         "episodes": records,
-        "provenance": provenance(started, duration, run["seeds"]),
+        "provenance": provenance(started, duration, spec.seeds),
     }

@@ -32,9 +32,9 @@ import pytest
 
 from agl_bench.app.cli import main
 from agl_bench.data.manifest import Manifest, load_manifest
-from agl_bench.run.evaluate import select_episodes
 from agl_bench.run.isolation import works
 from agl_bench.run.runner import run_agent
+from agl_bench.run.spec import select_episodes
 
 SANDBOXES = [
     pytest.param(
