@@ -380,6 +380,12 @@ class LearnedAgent(Agent):
     #: run another agent's checkpoint set it.
     checkpoint_agent: ClassVar[str | None] = None
 
+    #: The agent loads weights: results record ``checkpoint_sha256`` (None for an in-memory
+    #: model) and ``reproduce`` checks it. False for a variant that uses no model.
+    loads_checkpoint: bool = True
+    #: The folder the weights came from; None for an in-memory model.
+    checkpoint_folder: Path | None = None
+
     def __init__(
         self,
         checkpoint: str | Path | None = None,
@@ -390,30 +396,35 @@ class LearnedAgent(Agent):
         #: No checkpoint given: the shipped one of the run's track is used (see ``setup``).
         self.default_checkpoint = checkpoint is None and model is None
         self.loaded_track = "paper"
+        self._encoder = encoder
+        self.featuriser: Any = None
         if model is not None:
             if config is None:
                 raise CheckpointError("an in-memory model needs its CheckpointConfig")
-            self.where = IN_MEMORY
-            self.ckpt_config = config
-            self.model = model
-            self.model.eval()
+            self.adopt(model, config)
         else:
             folder = shipped_checkpoint(self.shipped or self.name)
             self.load(Path(checkpoint) if checkpoint is not None else folder)
-        self._encoder = encoder
-        self.featuriser: Any = None
+
+    @property
+    def where(self) -> str:
+        """Where the weights came from, for messages: the folder, or ``(in memory)``."""
+        return IN_MEMORY if self.checkpoint_folder is None else str(self.checkpoint_folder)
+
+    def adopt(self, model: Any, config: CheckpointConfig) -> None:
+        """Use an in-memory network (while training) with its checkpoint config."""
+        self.checkpoint_folder, self.ckpt_config, self.model = None, config, model
+        self.check_config(self.where)
+        self.model.eval()
+        self.loaded()
 
     def load(self, folder: Path) -> None:
         """Load the checkpoint in ``folder`` (weights and config), checking it is this agent's."""
-        self.where = str(folder)
+        self.checkpoint_folder = Path(folder)
         self.ckpt_config, state = load_weights(folder)
+        self.check_config(str(folder))
         expected = self.checkpoint_agent or self.name
         retrain = f"retrain it with `agl-bench train --agent {expected}`"
-        if self.ckpt_config.agent != expected:
-            raise CheckpointError(
-                f"checkpoint {folder} is for agent {self.ckpt_config.agent!r}, not a {expected} "
-                f"agent; run it with --agent {self.ckpt_config.agent}"
-            )
         try:
             self.model = self.build(self.ckpt_config)
         except (KeyError, TypeError, ValueError, IndexError) as exc:
@@ -426,8 +437,8 @@ class LearnedAgent(Agent):
         except RuntimeError as exc:  # tensors of other shapes
             first = str(exc).strip().splitlines()[-1].strip()[:160]
             raise CheckpointError(
-                f"{folder}/model.safetensors does not fit the network its config.json describes "
-                f"({first}); the two files come from different checkpoints: retrain it"
+                f"{folder}/model.safetensors does not fit the {self.name} network its config "
+                f"describes ({first}): {self.mismatch_reason()}; {retrain}"
             ) from None
         if missing or unexpected:
             raise CheckpointError(
@@ -435,12 +446,30 @@ class LearnedAgent(Agent):
                 f"unexpected {list(unexpected)[:3]}); {retrain}"
             )
         self.model.eval()
+        self.loaded()
+
+    # -- hooks of a subclass -----------------------------------------------------------------------
+    def check_config(self, where: str) -> None:
+        """Refuse a checkpoint config (``self.ckpt_config``) this agent cannot run."""
+        expected = self.checkpoint_agent or self.name
+        if self.ckpt_config.agent != expected:
+            raise CheckpointError(
+                f"checkpoint {where} is for agent {self.ckpt_config.agent!r}, not a {expected} "
+                f"agent; run it with --agent {self.ckpt_config.agent}"
+            )
+
+    def mismatch_reason(self) -> str:
+        """Why the weights may not fit the network the config describes (for the message)."""
+        return "model.safetensors and config.json come from different checkpoints"
+
+    def loaded(self) -> None:
+        """Called once the network and its config are in place (loaded or adopted)."""
 
     def checkpoint_label(self) -> str:
         """The checkpoint for results: ``search/gomaa`` for a shipped one, else its folder name."""
-        if self.where == IN_MEMORY:
-            return self.where
-        path = Path(self.where).resolve()
+        if self.checkpoint_folder is None:
+            return IN_MEMORY
+        path = self.checkpoint_folder.resolve()
         try:
             return path.relative_to(SHIPPED).as_posix()
         except ValueError:

@@ -93,13 +93,20 @@ def checkpoint_sha256(folder: str | os.PathLike[str]) -> dict[str, str]:
 def loaded_checkpoint(agent: Any) -> tuple[bool, Path | None]:
     """``(loads a checkpoint, the folder it loaded)``; the folder is None for in-memory models.
 
-    An agent loads a checkpoint when it has a string attribute ``where`` (what
-    :class:`~agl_bench.agents.checkpoint.LearnedAgent` and the GOMAA-Geo agents set).
+    An agent loads a checkpoint when its ``loads_checkpoint`` is True; its ``checkpoint_folder``
+    (a path, or None for an in-memory model) is what it loaded. That is what
+    :class:`~agl_bench.agents.checkpoint.LearnedAgent` (and so every built-in learned agent)
+    sets; a plug-in may set the two as well to have its checkpoint hashed into its results.
     """
-    where = getattr(agent, "where", None)
-    if not isinstance(where, str):
+    if getattr(agent, "loads_checkpoint", False) is not True:
         return False, None
-    return True, (None if where == IN_MEMORY else Path(where))
+    folder = getattr(agent, "checkpoint_folder", None)
+    if folder is not None and not isinstance(folder, str | os.PathLike):
+        raise CheckpointError(
+            f"agent {getattr(agent, 'name', agent)!r}: checkpoint_folder must be a path or None, "
+            f"got {type(folder).__name__}"
+        )
+    return True, (None if folder is None else Path(folder))
 
 
 def json_kwargs(kwargs: dict[str, Any] | None) -> dict[str, Any] | None:

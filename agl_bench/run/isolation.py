@@ -458,9 +458,10 @@ class IsolatedAgent:
         if modalities is not None:
             self.modalities = tuple(str(m) for m in modalities)
         self.eval_batch_size = int(hello.get("eval_batch_size") or 1 << 16) if self.batched else 1
-        where = hello.get("where")
-        if isinstance(where, str):
-            self.where = where
+        # What the agent loaded (its checkpoint folder, hashed into the results by the parent).
+        self.loads_checkpoint = hello.get("loads_checkpoint") is True
+        folder = hello.get("checkpoint_folder")
+        self.checkpoint_folder = Path(folder) if isinstance(folder, str) else None
         if self.privileged:
             self.close()
             raise PrivilegedAgentError(
@@ -703,7 +704,9 @@ class _Child:
         protocol = ("name", "privileged", "stochastic", "setup", "reset")
         inner = getattr(self.agent, "inner", self.agent)  # a minimal plug-in, wrapped
         defaults = [a for a in protocol if not hasattr(inner, a)]
-        where = getattr(self.agent, "where", None)
+        from agl_bench.run.agent_record import loaded_checkpoint
+
+        loads, folder = loaded_checkpoint(self.agent)
         modalities = getattr(self.agent, "modalities", None)
         return {
             "name": str(getattr(self.agent, "name", name)),
@@ -712,7 +715,8 @@ class _Child:
             "batched": batched,
             "eval_batch_size": getattr(self.agent, "eval_batch_size", None),
             "modalities": list(modalities) if modalities is not None else None,
-            "where": where if isinstance(where, str) else None,
+            "loads_checkpoint": loads,
+            "checkpoint_folder": None if folder is None else str(folder),
             "defaults": defaults,
         }
 

@@ -108,8 +108,10 @@ class BeliefAgent(LearnedAgent):
         elif checkpoint is not None or model is not None:
             raise CheckpointError(f"{self.name} uses no model: it takes no checkpoint")
         else:
-            # Loads nothing: no ``where``, so results record no checkpoint for it.
+            # Loads nothing, so results record no checkpoint for it.
+            self.loads_checkpoint = False
             self.default_checkpoint = False
+            self.loaded_track = "paper"
             self._encoder = encoder
             self.featuriser = None
         self._beam = beam

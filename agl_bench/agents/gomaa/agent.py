@@ -31,15 +31,12 @@ import numpy as np
 
 from agl_bench.agent_api.base import EpisodeRandom, TaskSpec
 from agl_bench.agents.checkpoint import (
-    SHIPPED,
     CheckpointConfig,
     LearnedAgent,
     check_encoder,
-    load_weights,
     sample_masked,
 )
 from agl_bench.core.errors import CheckpointError
-from agl_bench.run.agent_record import IN_MEMORY
 
 #: Variant settings by agent name.
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -139,49 +136,20 @@ class GomaaAgent(LearnedAgent):
         device: str = "cpu",
     ) -> None:
         self.device = device
-        self.default_checkpoint = checkpoint is None and model is None
-        self.loaded_track = "paper"
-        if model is not None:
-            if config is None:
-                raise CheckpointError("an in-memory model needs its CheckpointConfig")
-            self.where, self.ckpt_config, self.model = IN_MEMORY, config, model
-            self.model.eval()
-            self._check_config(Path(self.where))
-            self._set_context_mode()
-        else:
-            self.load(Path(checkpoint) if checkpoint is not None else SHIPPED / self.shipped)
-        self._encoder = encoder
-        self.featuriser: Any = None
+        super().__init__(checkpoint, model, config, encoder)
 
-    def load(self, folder: Path) -> None:
-        """Load the checkpoint in ``folder``, checking it fits this agent."""
-        self.where = str(folder)
-        self.ckpt_config, state = load_weights(folder)
-        self._check_config(folder)
-        self.model = gomaa_network(self.ckpt_config).to(self.device)
-        try:
-            missing, unexpected = self.model.load_state_dict(state, strict=False)
-        except RuntimeError as exc:  # tensors of other shapes
-            first = str(exc).strip().splitlines()[-1].strip()[:160]
-            source = self.ckpt_config.model.get("gasp", {}).get("backbone", {}).get("pretrained")
-            why = (
+    def mismatch_reason(self) -> str:
+        source = self.ckpt_config.model.get("gasp", {}).get("backbone", {}).get("pretrained")
+        if source:
+            return (
                 f"the backbone is rebuilt from pretrained={source!r}, which now holds another "
                 f"model than the one it was trained from"
-                if source
-                else "model.safetensors and config.json come from different checkpoints"
             )
-            raise CheckpointError(
-                f"{folder}/model.safetensors does not fit the {self.name} network its config "
-                f"describes ({first}): {why}; retrain it with `agl-bench train --agent "
-                f"{self.name}`"
-            ) from None
-        if missing or unexpected:
-            raise CheckpointError(
-                f"{folder} does not fit the {self.name} network (missing {list(missing)[:3]}, "
-                f"unexpected {list(unexpected)[:3]}); retrain it with "
-                f"`agl-bench train --agent {self.name}`"
-            )
-        self.model.eval()
+        return super().mismatch_reason()
+
+    def loaded(self) -> None:
+        if self.checkpoint_folder is not None:  # an in-memory (training) model stays put
+            self.model = self.model.to(self.device)
         self._set_context_mode()
 
     def _set_context_mode(self) -> None:
@@ -191,7 +159,8 @@ class GomaaAgent(LearnedAgent):
             else VARIANTS[self.name]["context"]
         )
 
-    def _check_config(self, folder: Path) -> None:
+    def check_config(self, where: str) -> None:
+        folder = where
         c = self.ckpt_config
         if c.agent not in VARIANTS:
             raise CheckpointError(
