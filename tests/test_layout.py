@@ -197,3 +197,15 @@ def test_old_import_paths_still_work_with_a_deprecation_warning() -> None:
     assert len(got) == 29
     bad = {k: v for k, v in got.items() if v != [True, True]}
     assert not bad, bad
+
+
+def test_the_manifest_goes_down_the_layers_without_coming_back() -> None:
+    """``tools/call_path.py``: the manifest ``agl_bench.evaluate`` is given goes runner -> spec
+    -> evaluator -> areas and never back to a module it has left (the checkout before the
+    layered folders went back once: runner -> evaluate -> runner's episode choice -> evaluate)."""
+    tool = Path(__file__).resolve().parents[1] / "tools" / "call_path.py"
+    done = subprocess.run([sys.executable, str(tool), "--json"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    got = json.loads(done.stdout)
+    assert got["returns"] == 0, got["sequence"]
+    assert got["sequence"][0] == "agl_bench.run.runner" and got["modules"] <= 4

@@ -28,13 +28,19 @@ import re
 import shutil
 import stat
 import tempfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 from typing import Any
 
-from agl_bench.core.errors import ManifestError, ManifestExistsError, NotFoundError, unknown
+from agl_bench.core.errors import (
+    ManifestError,
+    ManifestExistsError,
+    NotFoundError,
+    ProtocolError,
+    unknown,
+)
 from agl_bench.core.limits import MAX_AREA_CELLS, MAX_CELL_PX, MAX_GRID, MAX_JSON_DEPTH, json_depth
 from agl_bench.core.protocol import Grid
 from agl_bench.core.specs import SPLITS, Area, Episode
@@ -156,6 +162,31 @@ class Manifest:
     def episodes(self, split: str) -> list[Episode]:
         """The split's fixed evaluation episodes, in file order."""
         return list(self._episodes(split))
+
+    def run_distances(self, distances: Sequence[int] | None = None) -> tuple[int, ...]:
+        """A run's distance set: ``distances`` checked against the grid and against the
+        distances this manifest holds episodes at (default: all of them)."""
+        available = self.distances
+        wanted = tuple(int(d) for d in distances) if distances is not None else available
+        for d in wanted:
+            self.grid.check_distance(d)
+        missing = sorted(set(wanted) - set(available))
+        if missing:
+            raise ProtocolError(
+                f"manifest {self.id} holds no episodes at C={missing}; its distance set is "
+                f"{list(available)} (build a manifest with other distances, or pass --distances "
+                f"{available[0]}-{available[-1]})"
+            )
+        return wanted
+
+    def select(
+        self, split: str, distances: Sequence[int] | None = None
+    ) -> tuple[list[Episode], tuple[int, ...]]:
+        """The split's fixed episodes at ``distances`` (checked by :meth:`run_distances`), in
+        file order, and the distance set."""
+        wanted = self.run_distances(distances)
+        keep = set(wanted)
+        return [e for e in self._episodes(split) if e.distance in keep], wanted
 
     def with_episodes(self, split: str, episodes: Iterable[Episode]) -> Manifest:
         """This manifest with ``episodes`` in place of ``split``'s fixed ones (the evaluated

@@ -382,6 +382,8 @@ class Run:
     vectors: dict[str, str] | None = None
     #: The run's settings, settled for the agent (:meth:`RunSpec.for_agent`).
     settings: RunSpec | None = None
+    #: The run's episodes, in the order its records follow (within each trial).
+    episodes: list[Episode] | None = None
 
 
 def evaluate(
@@ -474,7 +476,9 @@ def run_spec(
     :func:`evaluate`."""
     agent = as_agent(agent, str(getattr(agent, "name", type(agent).__name__)))
     spec = spec.for_agent(agent)
-    episodes = spec.episodes(manifest) if episodes is None else list(episodes)
+    if episodes is None:
+        episodes = manifest.select(spec.split, spec.distances)[0]
+    given = list(episodes)  # the run's episodes in the order given (records come back in it)
     if not episodes:
         raise ProtocolError(f"no episodes to run in split {spec.split!r}")
     assert spec.trials is not None and spec.batch_size is not None
@@ -538,7 +542,7 @@ def run_spec(
     rank = np.empty(n, dtype=np.int64)
     rank[np.asarray(order, dtype=np.int64)] = np.arange(n)
     records = [records[t * n + int(rank[i])] for t in range(n_trials) for i in range(n)]
-    return Run(records, n_trials, seeds, mode, task, salt, dict(vectors.used), spec)
+    return Run(records, n_trials, seeds, mode, task, salt, dict(vectors.used), spec, given)
 
 
 class AgentCodeError(AglError):

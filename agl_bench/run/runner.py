@@ -103,16 +103,15 @@ def _run(
     # A minimal plug-in (only ``act``) runs with the documented defaults, here as in evaluate():
     # the results' agent block reads the same name, privilege and stochasticity.
     agent = as_agent(agent, str(getattr(agent, "name", type(agent).__name__)))
-    spec = spec.for_agent(agent)
-    episodes = spec.episodes(manifest)
     started = datetime.now(timezone.utc).isoformat(timespec="seconds")
     t0 = time.perf_counter()
-    run = run_spec(agent, manifest, spec, episodes=episodes, progress=progress)
+    run = run_spec(agent, manifest, spec, progress=progress)
     duration = time.perf_counter() - t0
+    assert run.settings is not None and run.episodes is not None
     return results_document(
         manifest,
-        spec,
-        episodes,
+        run.settings,
+        run.episodes,
         run.records,
         # name, privileged, stochastic, config, and what a re-run needs: origin, package, kwargs,
         # checkpoint_sha256 (see agl_bench.run.agent_record).

@@ -50,21 +50,9 @@ def check_salt(salt: Any) -> str:
 def select_episodes(
     manifest: Manifest, split: str, distances: Sequence[int] | None
 ) -> tuple[list[Episode], tuple[int, ...]]:
-    """The split's fixed episodes at ``distances`` (default: the manifest's distance set)."""
-    episodes = manifest.episodes(split)
-    available = manifest.distances
-    wanted = tuple(int(d) for d in distances) if distances is not None else available
-    for d in wanted:
-        manifest.grid.check_distance(d)
-    missing = sorted(set(wanted) - set(available))
-    if missing:
-        raise ProtocolError(
-            f"manifest {manifest.id} holds no episodes at C={missing}; its distance set is "
-            f"{list(available)} (build a manifest with other distances, or pass --distances "
-            f"{available[0]}-{available[-1]})"
-        )
-    keep = set(wanted)
-    return [e for e in episodes if e.distance in keep], wanted
+    """The split's fixed episodes at ``distances`` (default: the manifest's distance set), and
+    that set: :meth:`Manifest.select <agl_bench.data.manifest.Manifest.select>`."""
+    return manifest.select(split, distances)
 
 
 @dataclass(frozen=True)
@@ -116,6 +104,7 @@ class RunSpec:
         ``episodes``: the run's own episodes instead of the split's (their distances are then
         the default distance set, and ``distances`` is not checked against the manifest).
         """
+        manifest.check_split(split)
         if budget is None:
             budget = manifest.track.budget_for(manifest.grid)
         check_budget(budget)
@@ -126,7 +115,7 @@ class RunSpec:
                 f"{list(manifest.modalities)}"
             )
         if episodes is None:
-            wanted = select_episodes(manifest, split, distances)[1]
+            wanted = manifest.run_distances(distances)
         elif distances is not None:
             wanted = tuple(int(d) for d in distances)
         else:
@@ -183,7 +172,7 @@ class RunSpec:
 
     def episodes(self, manifest: Manifest) -> list[Episode]:
         """The split's fixed episodes at this spec's distances."""
-        return select_episodes(manifest, self.split, self.distances)[0]
+        return manifest.select(self.split, self.distances)[0]
 
     def to_json(self) -> dict[str, Any]:
         """The spec as plain JSON values (it crosses to Ray workers this way)."""
