@@ -76,3 +76,16 @@ def test_the_results_document_states_the_spec_the_run_used(manifest: Manifest) -
     assert (p["budget"], p["distances"], p["trials"], p["seeds"]) == (10, [5, 7], 2, [1, 2])
     assert p["evaluator"] == "batched" and len(p["salt"]) == 32
     assert {r["distance"] for r in doc["episodes"]} == {5, 7}
+
+
+def test_a_misspelt_setting_is_refused_with_the_closest(manifest: Manifest) -> None:
+    """Every entry point passes its settings to RunSpec.resolve unread, so a misspelt one is
+    refused there by name, not silently dropped."""
+    from agl_bench.core.errors import NotFoundError
+
+    with pytest.raises(NotFoundError, match="unknown run setting 'budjet'.*'budget'"):
+        RunSpec.resolve(manifest, budjet=5)  # type: ignore[call-arg]
+    with pytest.raises(NotFoundError, match="'budjet'"):
+        run_agent("random", manifest, budjet=5)  # type: ignore[call-arg]
+    with pytest.raises(NotFoundError, match="'trails'"):
+        evaluate(make_agent("random"), manifest, trails=2)  # type: ignore[call-arg]

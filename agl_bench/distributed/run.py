@@ -17,7 +17,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from datetime import datetime, timezone
-from typing import Any
+from typing import TYPE_CHECKING, Any, Unpack
 
 from agl_bench.core.errors import AglError
 from agl_bench.data.manifest import Manifest
@@ -31,6 +31,9 @@ from agl_bench.distributed.cluster import (
     worker_env,
 )
 from agl_bench.distributed.embed import torch_threads
+
+if TYPE_CHECKING:
+    from agl_bench.run.spec import RunSettings
 
 #: An agent to run: a registry name, or a zero-argument factory (picklable) that builds one.
 AgentSource = str | Callable[[], Any]
@@ -120,13 +123,7 @@ class ShardRunner:
 def run_agent(
     agent: AgentSource,
     manifest: Manifest,
-    split: str = "test",
-    budget: int | None = None,
-    distances: Sequence[int] | None = None,
-    modality: str = "aerial",
-    trials: int | None = None,
-    seed: int = 0,
-    mode: str = "auto",
+    *,
     progress: bool = False,
     agent_kwargs: dict[str, Any] | None = None,
     registry_name: str | None = None,
@@ -134,8 +131,8 @@ def run_agent(
     address: str | None = None,
     workers: int | None = None,
     retries: int = DEFAULT_RETRIES,
-    salt: str | None = None,
     isolate: str | bool | None = None,
+    **settings: Unpack[RunSettings],
 ) -> dict[str, Any]:
     """:func:`agl_bench.run.runner.run_agent` on the ``local`` or the ``ray`` backend.
 
@@ -169,18 +166,11 @@ def run_agent(
             local_run(
                 built,
                 manifest,
-                split=split,
-                budget=budget,
-                distances=distances,
-                modality=modality,
-                trials=trials,
-                seed=seed,
-                mode=mode,
                 progress=progress,
                 agent_kwargs=agent_kwargs,
                 registry_name=registry_name,
-                salt=salt,
                 isolate=isolate,
+                **settings,
             )
         )
     from tqdm import tqdm
@@ -190,20 +180,10 @@ def run_agent(
     check_agent_name(agent)
     # Resolved once, here, before any worker starts: one secret salt for every shard, so that
     # records do not depend on the sharding; each worker settles trials and mode for its agent.
-    spec = RunSpec.resolve(
-        manifest,
-        split=split,
-        budget=budget,
-        distances=distances,
-        modality=modality,
-        trials=trials,
-        seed=seed,
-        mode=mode,
-        salt=salt,
-    )
+    spec = RunSpec.resolve(manifest, **settings)
     episodes = spec.episodes(manifest)
     if not episodes:
-        raise AglError(f"no episodes to run in split {split!r} of manifest {manifest.id}")
+        raise AglError(f"no episodes to run in split {spec.split!r} of manifest {manifest.id}")
     areas = list(dict.fromkeys(e.area_id for e in episodes))
     ray = connect(address)
     n = workers if workers is not None else cluster_cpus(ray)

@@ -37,7 +37,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Unpack
 
 import numpy as np
 from tqdm import tqdm
@@ -58,7 +58,7 @@ from agl_bench.core.specs import Episode
 from agl_bench.data.areas import AreaStore
 from agl_bench.data.manifest import Manifest
 from agl_bench.run.env import AGLEnv
-from agl_bench.run.spec import RunSpec
+from agl_bench.run.spec import RunSettings, RunSpec
 
 Record = dict[str, Any]
 
@@ -389,22 +389,19 @@ class Run:
 def evaluate(
     agent: AgentProtocol,
     manifest: Manifest,
-    split: str = "test",
-    budget: int | None = None,
-    distances: Sequence[int] | None = None,
-    modality: str = "aerial",
-    trials: int | None = None,
-    seed: int = 0,
-    mode: str = "auto",
+    *,
     episodes: Sequence[Episode] | None = None,
-    batch_size: int | None = None,
     progress: bool = False,
     blank_observations: bool = False,
-    salt: str | None = None,
     encoders: Sequence[Any] = (),
     shuffle: bool = True,
+    **settings: Unpack[RunSettings],
 ) -> Run:
     """Run ``agent`` on the split's fixed episodes, ``trials`` times with seeds ``seed + t``.
+
+    The run's settings (``split`` ... ``batch_size``, :class:`~agl_bench.run.spec.RunSettings`)
+    go, unread, to :meth:`RunSpec.resolve <agl_bench.run.spec.RunSpec.resolve>`, which decides
+    their defaults; :func:`run_spec` runs a spec already resolved.
 
     Args:
         agent: Any object following the agent protocol (or a minimal one with ``act``).
@@ -434,19 +431,7 @@ def evaluate(
             given (the agent checker's order test). Records come back in the given order.
     """
     agent = as_agent(agent, str(getattr(agent, "name", type(agent).__name__)))
-    spec = RunSpec.resolve(
-        manifest,
-        split=split,
-        budget=budget,
-        distances=distances,
-        modality=modality,
-        trials=trials,
-        seed=seed,
-        mode=mode,
-        salt=salt,
-        batch_size=batch_size,
-        episodes=episodes,
-    )
+    spec = RunSpec.resolve(manifest, episodes=episodes, **settings)
     return run_spec(
         agent,
         manifest,

@@ -5,14 +5,14 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from datetime import datetime, timezone
-from typing import Any
+from typing import Any, Unpack
 
 from agl_bench.agent_api.registry import make_agent
 from agl_bench.core.errors import AglError
 from agl_bench.data.manifest import Manifest
 from agl_bench.run.agent_record import agent_block
 from agl_bench.run.evaluate import run_spec
-from agl_bench.run.spec import RunSpec
+from agl_bench.run.spec import RunSettings, RunSpec
 from agl_bench.score.reference import reference_section, score_blind
 from agl_bench.score.results import RESULTS_SCHEMA_VERSION, ResultsDoc, provenance
 from agl_bench.score.scoring import score
@@ -21,20 +21,18 @@ from agl_bench.score.scoring import score
 def run_agent(
     agent: Any | str,
     manifest: Manifest,
-    split: str = "test",
-    budget: int | None = None,
-    distances: Sequence[int] | None = None,
-    modality: str = "aerial",
-    trials: int | None = None,
-    seed: int = 0,
-    mode: str = "auto",
+    *,
     progress: bool = False,
     agent_kwargs: dict[str, Any] | None = None,
     registry_name: str | None = None,
-    salt: str | None = None,
     isolate: str | bool | None = None,
+    **settings: Unpack[RunSettings],
 ) -> ResultsDoc:
     """Evaluate an agent (an instance or a registered name) and return the results document.
+
+    ``settings`` (split, budget, distances, modality, trials, seed, mode, salt: see
+    :class:`~agl_bench.run.spec.RunSettings`) go, unread, to
+    :meth:`RunSpec.resolve <agl_bench.run.spec.RunSpec.resolve>`.
 
     ``agent_kwargs`` are the constructor arguments: with a name, the agent is built with them;
     with an instance, pass the ones it was built with. Either way the results record them
@@ -72,17 +70,7 @@ def run_agent(
         agent = make_agent(agent, **(agent_kwargs or {}))
     try:
         # The run's settings, resolved once here and passed down whole.
-        spec = RunSpec.resolve(
-            manifest,
-            split=split,
-            budget=budget,
-            distances=distances,
-            modality=modality,
-            trials=trials,
-            seed=seed,
-            mode=mode,
-            salt=salt,
-        )
+        spec = RunSpec.resolve(manifest, **settings)
         return _run(agent, manifest, spec, progress, agent_kwargs, registry_name, isolation)
     finally:
         if proxy is not None:

@@ -14,15 +14,15 @@ from __future__ import annotations
 import secrets
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
-from typing import Any
+from typing import Any, TypedDict, Unpack
 
 from agl_bench.agent_api.base import supports_batch
-from agl_bench.core.errors import AglError, ProtocolError
+from agl_bench.core.errors import AglError, ProtocolError, unknown
 from agl_bench.core.protocol import check_budget, check_modality
 from agl_bench.core.specs import Episode
 from agl_bench.data.manifest import Manifest
 
-__all__ = ["MODES", "RunSpec", "check_salt", "new_salt", "select_episodes"]
+__all__ = ["MODES", "RunSettings", "RunSpec", "check_salt", "new_salt", "select_episodes"]
 
 #: How the evaluator drives the agent: ``auto`` picks ``batched`` when the agent supports it.
 MODES = ("auto", "batched", "gym")
@@ -53,6 +53,37 @@ def select_episodes(
     """The split's fixed episodes at ``distances`` (default: the manifest's distance set), and
     that set: :meth:`Manifest.select <agl_bench.data.manifest.Manifest.select>`."""
     return manifest.select(split, distances)
+
+
+class RunSettings(TypedDict, total=False):
+    """The keyword arguments every entry point takes for a run and passes on, unread, to
+    :meth:`RunSpec.resolve` (the one place that lists their defaults): ``evaluate(...)``,
+    ``runner.run_agent(...)`` and the Ray runner take ``**settings`` of this shape."""
+
+    split: str
+    budget: int | None
+    distances: Sequence[int] | None
+    modality: str
+    trials: int | None
+    seed: int
+    mode: str
+    salt: str | None
+    batch_size: int | None
+
+
+#: Every setting's default: what a run without it does (budget, distances, trials, salt and
+#: batch size are decided by the manifest's track, the manifest, the agent and a fresh secret).
+DEFAULTS: RunSettings = {
+    "split": "test",
+    "budget": None,
+    "distances": None,
+    "modality": "aerial",
+    "trials": None,
+    "seed": 0,
+    "mode": "auto",
+    "salt": None,
+    "batch_size": None,
+}
 
 
 @dataclass(frozen=True)
@@ -88,22 +119,22 @@ class RunSpec:
         cls,
         manifest: Manifest,
         *,
-        split: str = "test",
-        budget: int | None = None,
-        distances: Sequence[int] | None = None,
-        modality: str = "aerial",
-        trials: int | None = None,
-        seed: int = 0,
-        mode: str = "auto",
-        salt: str | None = None,
-        batch_size: int | None = None,
         episodes: Sequence[Episode] | None = None,
+        **settings: Unpack[RunSettings],
     ) -> RunSpec:
         """The spec of a run on ``manifest``: every default decided here, every value checked.
 
         ``episodes``: the run's own episodes instead of the split's (their distances are then
         the default distance set, and ``distances`` is not checked against the manifest).
+        ``settings``: :class:`RunSettings` (a key not among them is refused by name).
         """
+        unknown_keys = sorted(set(settings) - set(DEFAULTS))
+        if unknown_keys:
+            raise unknown("run setting", unknown_keys[0], list(DEFAULTS))
+        given: RunSettings = {**DEFAULTS, **settings}
+        split, budget, distances = given["split"], given["budget"], given["distances"]
+        modality, trials, seed = given["modality"], given["trials"], given["seed"]
+        mode, salt, batch_size = given["mode"], given["salt"], given["batch_size"]
         manifest.check_split(split)
         if budget is None:
             budget = manifest.track.budget_for(manifest.grid)
