@@ -83,7 +83,7 @@ def test_a_misspelt_setting_is_refused_with_the_closest(manifest: Manifest) -> N
     refused there by name, not silently dropped."""
     from agl_bench.core.errors import NotFoundError
 
-    with pytest.raises(NotFoundError, match="unknown run setting 'budjet'.*'budget'"):
+    with pytest.raises(NotFoundError, match=r"unknown run setting 'budjet'.*'budget'"):
         RunSpec.resolve(manifest, budjet=5)  # type: ignore[call-arg]
     with pytest.raises(NotFoundError, match="'budjet'"):
         run_agent("random", manifest, budjet=5)  # type: ignore[call-arg]

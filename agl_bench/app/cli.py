@@ -26,7 +26,7 @@ from agl_bench.app.cli_support import (
 from agl_bench.core.errors import AglError
 
 Handler = Callable[[argparse.Namespace], int]
-JSON_HELP = "print one JSON object instead of the table (keys: README, Output for scripts)"
+JSON_HELP = "print one JSON object instead of the table (keys: docs/cli.md)"
 
 #: Modules that add subcommands with ``add_subcommands(sub, make_parser)``; each imports nothing
 #: heavy at module level.

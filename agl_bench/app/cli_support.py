@@ -5,7 +5,7 @@
   knows; the exit status stays argparse's 2. (Python 3.14's ``suggest_on_error`` does the
   same for choices; this works on every supported Python and also for flags.)
 * :func:`print_json` is the one form every ``--json`` output takes: an object, indented,
-  keys in a documented order (see "Output for scripts" in the README).
+  keys in a documented order (see docs/cli.md, "Output for scripts").
 * :func:`refuse_overwrite` makes writing over an existing results file an explicit choice
   (``--force``), checked before anything is evaluated.
 

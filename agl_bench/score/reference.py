@@ -1078,7 +1078,7 @@ class ExactReference:
     method: str | None = None
 
     def to_json(self) -> dict[str, Any]:
-        """``reference --json``: the keys documented under "Output for scripts" (README)."""
+        """``reference --json``: the keys documented in ``docs/cli.md``."""
         return {
             "reference": self.kind,
             "track": self.track.name,

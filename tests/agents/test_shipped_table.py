@@ -1,12 +1,13 @@
-"""The shipped checkpoints still give the README's table (and the belief agents' paper-track rows).
+"""The shipped checkpoints still give the paper track's results table (and the belief agents'
+paper-track rows), as docs/results/README.md shows it.
 
-`python scripts/paper_tables.py` writes `docs/results/paper_tables.json`; the README's agents x C
+`python scripts/paper_tables.py` writes `docs/results/paper_tables.json`; that page's agents x C
 table is copied from it. Here the default world is built from scratch (as a user's first run does),
 every agent of that table is evaluated with its shipped checkpoint, and each SR(C) must come out as
 the table states. The world and the encoder's vectors are the same bytes on every CPU; the learned
 agents' float32 networks are not (docs/protocol.md, "Reproducibility"), and the margin of 0.01 per C
 (12 of 1,250 records) leaves room for another CPU's kernels flipping a few sampled actions; it is
-far below the gaps the README discusses.
+far below the gaps that page discusses.
 """
 
 from __future__ import annotations
