@@ -209,3 +209,13 @@ def test_the_manifest_goes_down_the_layers_without_coming_back() -> None:
     got = json.loads(done.stdout)
     assert got["returns"] == 0, got["sequence"]
     assert got["sequence"][0] == "agl_bench.run.runner" and got["modules"] <= 4
+
+
+def test_the_tests_mirror_the_package() -> None:
+    """Every test folder is named after the package folder it tests (``adversarial`` holds the
+    attacks, which cross layers); no core test lies loose in ``tests/`` but this one."""
+    package = {p.name for p in (ROOT / "agl_bench").iterdir() if (p / "__init__.py").is_file()}
+    folders = {p.name for p in (ROOT / "tests").iterdir() if p.is_dir() and p.name != "__pycache__"}
+    assert folders - package == {"adversarial"}, folders - package
+    loose = sorted(p.name for p in (ROOT / "tests").glob("test_*.py"))
+    assert loose == ["test_layout.py"], loose

@@ -6,9 +6,9 @@ from agl_bench.agents import AGENTS
 
 #: Where each built-in agent meets the checker.
 CHECKED = {
-    "random": "tests/test_sealed.py",
-    "oracle": "tests/test_sealed.py",
-    "blind": "tests/test_sealed.py",
+    "random": "tests/run/test_sealed.py",
+    "oracle": "tests/run/test_sealed.py",
+    "blind": "tests/run/test_sealed.py",
     "ppo": "tests/agents/test_agent_roundtrip.py",
     "airloc": "tests/agents/test_agent_roundtrip.py",
     "dit": "tests/agents/test_agent_roundtrip.py",

@@ -276,6 +276,7 @@ def test_the_agent_checker_passes(name: str, trained: Path, tiny_manifest: Manif
     assert {r.name: r.status for r in report.results}["no-leak"] == "pass"
 
 
+@pytest.mark.slow
 def test_records_do_not_depend_on_batch_size_or_order(
     trained: Path, tiny_manifest: Manifest
 ) -> None:
@@ -293,7 +294,14 @@ def test_records_do_not_depend_on_batch_size_or_order(
     # the distance set is a rule of the run (it shapes the prior): the same for this subset
     some = episodes[::9]
     gym = evaluate(
-        agent, tiny_manifest, "test", 10, (2, 4, 6), episodes=some, mode="gym", batch_size=1
+        agent,
+        tiny_manifest,
+        split="test",
+        budget=10,
+        distances=(2, 4, 6),
+        episodes=some,
+        mode="gym",
+        batch_size=1,
     )
     assert gym.records == whole.records[::9]
 

@@ -30,6 +30,7 @@ def fresh_home(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("fresh-home")
 
 
+@pytest.mark.slow
 def test_a_fresh_install_builds_the_released_world_and_submits_to_the_packaged_board(
     fresh_home: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -53,6 +54,7 @@ def test_a_fresh_install_builds_the_released_world_and_submits_to_the_packaged_b
 
 
 @pytest.mark.skipif(not TABLE.is_file(), reason="docs/results/paper_tables.json is not in the tree")
+@pytest.mark.slow
 def test_shipped_checkpoints_reproduce_the_readme_table(
     fresh_home: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -39,6 +39,7 @@ def _files(root: Path) -> dict[str, bytes]:
     }
 
 
+@pytest.mark.slow
 def test_run_gomaa_on_ray_writes_the_local_results_file(
     ray_cluster: Any, dist_manifest_path: Path, tmp_path: Path
 ) -> None:
@@ -52,6 +53,7 @@ def test_run_gomaa_on_ray_writes_the_local_results_file(
     _same_but_timing(local, ray_doc)
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_run_is_retried_and_changes_nothing(
     ray_cluster: Any, dist_manifest_path: Path, tmp_path: Path
 ) -> None:
@@ -70,6 +72,7 @@ def test_a_worker_killed_mid_run_is_retried_and_changes_nothing(
     _same_but_timing(local, on_ray)
 
 
+@pytest.mark.slow
 def test_embed_on_ray_writes_the_local_cache_byte_for_byte(
     ray_cluster: Any, dist_manifest_path: Path, tmp_path: Path
 ) -> None:

@@ -68,11 +68,13 @@ def _retrieval(encoder: DefaultEncoder, cells: np.ndarray, texts: list[list[str]
     return within_area_top1(_texts(encoder, texts, keys.shape), keys)
 
 
+@pytest.mark.slow
 def test_goal_text_retrieves_its_cell(encoder: DefaultEncoder, world: tuple) -> None:
     cells, texts = world
     assert _retrieval(encoder, cells, texts) >= 0.46  # measured 0.51
 
 
+@pytest.mark.slow
 def test_partial_and_paraphrased_text(encoder: DefaultEncoder, world: tuple) -> None:
     cells, texts = world
     rng = np.random.default_rng(0)
@@ -122,6 +124,7 @@ def test_embed_cli_second_run_encodes_nothing(
     assert f"items   0 encoded, {total} read from the cache" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_embed_quiet_prints_no_progress_bar(enc_manifest_path: Path, tmp_path: Path) -> None:
     """--quiet silences the weight-loading bars of transformers too (a fresh process: the text
     model is loaded there for the first time)."""

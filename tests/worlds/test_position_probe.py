@@ -37,12 +37,14 @@ def _probe(world: str, grid: int) -> dict[str, float]:
     return probe_positions(train_x, train_y, test_x, test_y, grid, grid).to_json()
 
 
+@pytest.mark.slow
 def test_world_v2_hides_the_absolute_position() -> None:
     r = _probe("v2", 8)
     assert r["ratio"] <= 1.25, r
     assert r["manhattan"] >= r["constant_manhattan"], r
 
 
+@pytest.mark.slow
 def test_world_v1_shows_it_so_the_probe_can_fail() -> None:
     r = _probe("v1", 5)
     assert r["ratio"] >= 1.6, r

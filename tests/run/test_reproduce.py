@@ -223,6 +223,7 @@ class Zigzag:
 '''
 
 
+@pytest.mark.slow
 def test_a_plugin_run_reproduces_and_names_its_distribution(
     tmp_path: Path, manifest_path: Path, _data_home: Path, install_plugin: Any
 ) -> None:

@@ -119,6 +119,7 @@ def test_outside_agent_is_listed_and_runs(
     assert doc["protocol"]["trials"] == 1  # deterministic agent
 
 
+@pytest.mark.slow
 def test_a_minimal_act_only_plugin_runs_and_checks(
     plugin_site: Path, manifest_path: Path, tmp_path: Path, _data_home: Path
 ) -> None:

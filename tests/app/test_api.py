@@ -21,7 +21,7 @@ from agl_bench.core.errors import AglError, ManifestError
 from agl_bench.dataset_builders.synthetic import SyntheticBuilder
 from agl_bench.run.runner import run_agent
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture()
