@@ -38,12 +38,10 @@ class BlindAgent(Agent):
         )
         self.grid = grid
         track = get_track(str(getattr(spec, "track", "paper") or "paper"))
-        if track.pooled:
-            self.reference: BlindReference = blind_reference(
-                grid, int(spec.budget), distances, objective=track.aggregation
-            )
-        else:
-            self.reference = blind_reference(grid, int(spec.budget), distances)
+        # The track decides the objective (mean over C, or pooled).
+        self.reference: BlindReference = blind_reference(
+            grid, int(spec.budget), distances, track=track
+        )
         budget = int(spec.budget)
         # (cells, B) table of the open-loop action sequence of every start.
         self.table = np.array(

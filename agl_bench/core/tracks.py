@@ -20,6 +20,7 @@ before tracks existed, and the default paper manifests, whose bytes stay as they
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -121,6 +122,22 @@ class Track:
             bin_label(lo, hi): tuple(sorted(int(d) for d in distances if lo <= int(d) <= hi))
             for lo, hi in self.bins_for(distances)
         }
+
+    def aggregate_sr(
+        self,
+        success: Sequence[bool] | np.ndarray,
+        distance: Sequence[int] | np.ndarray,
+        distances: Sequence[int],
+    ) -> float:
+        """The track's SR of episode outcomes (``success`` and ``distance`` per record): pooled,
+        successes / records; mean over C, the mean over ``distances`` of each C's SR (a C
+        without a record counts 0)."""
+        wins = np.asarray(success, dtype=bool)
+        if self.aggregation == POOLED:
+            return float(wins.mean()) if wins.size else 0.0
+        at = np.asarray(distance, dtype=np.int64)
+        per_c = [float(wins[at == c].mean()) if (at == c).any() else 0.0 for c in distances]
+        return math.fsum(per_c) / len(per_c) if per_c else 0.0
 
     def pair_weights(self, grid: Grid, distances: Sequence[int] | None = None) -> np.ndarray:
         """``P[s, g]``: the probability of the ordered pair ``(s, g)`` (cell indices) under the

@@ -406,17 +406,11 @@ def check_agent(
                 blank_observations=True,
             )
             records += [x for j, x in enumerate(got.records) if r * n + j % n < scored]
-        track = getattr(manifest, "track", None)
-        pooled = bool(getattr(track, "pooled", False))
-        wins = np.array([bool(r["success"]) for r in records])
-        if pooled:  # the search track: successes over records
-            mean = float(wins.mean())
-        else:  # the paper track: the mean over C of SR(C)
-            at = np.array([int(r["distance"]) for r in records])
-            mean = math.fsum(float(wins[at == c].mean()) for c in distances) / len(distances)
-        ref = blind_reference(
-            manifest.grid, budget, tuple(distances), objective="pooled" if pooled else None
-        )
+        track = manifest.track
+        pooled = track.pooled
+        wins = [bool(r["success"]) for r in records]
+        mean = track.aggregate_sr(wins, [int(r["distance"]) for r in records], distances)
+        ref = blind_reference(manifest.grid, budget, tuple(distances), track=track)
         exact = ref.upper_mean if not ref.exact and ref.upper_mean is not None else ref.mean
         grid = manifest.grid
         here = evaluated_blind(

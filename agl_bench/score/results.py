@@ -376,18 +376,12 @@ def blind_refs_for(protocol: dict[str, Any]) -> dict[str, Any]:
     track = track_from(protocol)
     grid = Grid(int(protocol["grid"]["rows"]), int(protocol["grid"]["cols"]))
     distances = tuple(int(c) for c in protocol["distances"])
-    if not track.pooled:
-        ref = blind_reference(grid, int(protocol["budget"]), distances)
-        return {
-            "sr": {str(c): round(v, 6) for c, v in ref.sr.items()},
-            "pooled": None,
-            "bins": None,
-        }
-    ref = blind_reference(grid, int(protocol["budget"]), distances, objective=track.aggregation)
+    ref = blind_reference(grid, int(protocol["budget"]), distances, track=track)
+    bins = ref.bin_sr(track.bin_labels(distances))  # empty on a track without bins
     return {
         "sr": {str(c): round(v, 6) for c, v in ref.sr.items()},
-        "pooled": round(ref.mean, 6),
-        "bins": {k: round(v, 6) for k, v in ref.bin_sr(track.bin_labels(distances)).items()},
+        "pooled": round(ref.mean, 6) if track.pooled else None,
+        "bins": {k: round(v, 6) for k, v in bins.items()} if track.pooled else None,
     }
 
 
