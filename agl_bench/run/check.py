@@ -26,7 +26,7 @@ the evaluator's frames to learn that it is being checked, nor the data home to c
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,6 +36,7 @@ from agl_bench.agent_api.base import BatchView, PrivilegedBatchView, as_agent, s
 from agl_bench.core.errors import AglError
 from agl_bench.core.specs import Episode
 from agl_bench.data.manifest import Manifest
+from agl_bench.score.results import EpisodeRecord
 
 #: Keys of ``info`` that only a privileged agent may see.
 PRIVILEGED_INFO = ("episode_id", "area_id", "goal_position", "distance", "goal", "window")
@@ -78,11 +79,11 @@ class CheckReport:
         return [r for r in self.results if r.status == "fail"]
 
 
-def _canonical(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+def _canonical(records: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
     return sorted(records, key=lambda r: (r["trial"], r["episode_id"]))
 
 
-def _first_difference(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]]) -> str:
+def _first_difference(a: Sequence[Mapping[str, Any]], b: Sequence[Mapping[str, Any]]) -> str:
     if len(a) != len(b):
         return f"{len(a)} records vs {len(b)}"
     for x, y in zip(_canonical(a), _canonical(b), strict=True):
@@ -93,7 +94,9 @@ def _first_difference(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]]) 
     return "identical"
 
 
-def _own_noise(records: Sequence[dict[str, Any]], distances: Sequence[int], pooled: bool) -> float:
+def _own_noise(
+    records: Sequence[Mapping[str, Any]], distances: Sequence[int], pooled: bool
+) -> float:
     """The standard error of a stochastic agent's SR from its own randomness alone, on fixed
     episodes (each record a Bernoulli draw of variance at most 1/4): the SR pooled over the
     records, or the mean over C of SR(C). Not the area bootstrap of results, which measures
@@ -285,7 +288,7 @@ def check_agent(
 
     base: dict[str, Any] = {}
 
-    def run(**extra: Any) -> list[dict[str, Any]]:
+    def run(**extra: Any) -> list[EpisodeRecord]:
         args = {**kw, "episodes": chosen, "trials": n_trials, "seed": 3, **extra}
         return evaluate(full, manifest, **args).records
 

@@ -59,8 +59,9 @@ from agl_bench.data.areas import AreaStore
 from agl_bench.data.manifest import Manifest
 from agl_bench.run.env import AGLEnv
 from agl_bench.run.spec import RunSettings, RunSpec
+from agl_bench.score.results import EpisodeRecord
 
-Record = dict[str, Any]
+Record = EpisodeRecord
 
 
 @contextmanager
@@ -724,7 +725,7 @@ def _run_batched(
         final % grid.cols - goals[:, 1]
     )
     rows, wins = paths.tolist(), success.tolist()
-    out = []
+    out: list[Record] = []
     for episode, row, n_steps, win, dist in zip(
         episodes, rows, steps.tolist(), wins, final_distance.tolist(), strict=True
     ):

@@ -14,7 +14,12 @@ from agl_bench.run.agent_record import agent_block
 from agl_bench.run.evaluate import run_spec
 from agl_bench.run.spec import RunSettings, RunSpec
 from agl_bench.score.reference import reference_section, score_blind
-from agl_bench.score.results import RESULTS_SCHEMA_VERSION, ResultsDoc, provenance
+from agl_bench.score.results import (
+    RESULTS_SCHEMA_VERSION,
+    EpisodeRecord,
+    ResultsDoc,
+    provenance,
+)
 from agl_bench.score.scoring import score
 
 
@@ -114,7 +119,7 @@ def results_document(
     manifest: Manifest,
     spec: RunSpec,
     episodes: Sequence[Any],
-    records: list[dict[str, Any]],
+    records: list[EpisodeRecord],
     agent: dict[str, Any],
     run: dict[str, Any],
     started: str,

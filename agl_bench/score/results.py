@@ -7,15 +7,14 @@ Top-level keys (``ResultsDoc``):
   ``origin``, ``package``, ``kwargs``, ``checkpoint_sha256`` (:mod:`agl_bench.run.agent_record`).
 * ``dataset``: ``name``, ``version``, ``manifest_id``, ``manifest_sha256``, ``split``.
 * ``protocol``: ``track`` {``name``, ``version``} (a file without it is a paper-track run),
-  ``grid`` (rows, cols), ``budget``, ``distances``, ``modality``, ``reward``, ``trials``,
-  ``seeds``, ``protocol_version``.
+  ``grid`` (rows, cols), ``budget``, ``distances``, ``modality``, ``trials``, ``seeds``,
+  ``salt``, ``evaluator``, ``vectors``, ``isolation``, ``protocol_version``.
 * ``metrics``: see :func:`agl_bench.score.scoring.score`: ``per_distance`` {"<C>": {``sr``, ``n``,
   ``ci_low``, ``ci_high``, ``spl``, ...}}, ``sr`` (the track's aggregation: the mean over C, or
   pooled with ``aggregation`` = ``pooled`` and ``per_bin``), per-trial numbers.
 * ``reference``: the exact random-walk SR and blind optimum for this grid, budget and track
   (:func:`agl_bench.score.reference.reference_section`).
-* ``episodes``: one record per episode and trial (``episode_id``, ``distance``, ``success``,
-  ``steps``, ``path``, ``trial``, ...).
+* ``episodes``: one :class:`EpisodeRecord` per episode and trial.
 * ``provenance``: package version, git commit when known, python / numpy / gymnasium / torch
   versions, platform, ``numerics`` (processor, numpy SIMD level, torch threads and kernel level,
   kernel-overriding variables: what a learned agent's floats depend on), command, seeds, start
@@ -68,14 +67,31 @@ def results_limits() -> JsonLimits:
     return JsonLimits(RESULTS_MAX_BYTES, RESULTS_DEPTH, RESULTS_STRING, RESULTS_KEY)
 
 
+class EpisodeRecord(TypedDict):
+    """One episode of one trial, as the evaluator writes it and results files hold it (the
+    keys of :data:`RECORD_KEYS`; a typed dict, so the evaluator builds hundreds of thousands a
+    second as plain dicts and type checkers still see every key)."""
+
+    episode_id: str
+    area_id: str
+    distance: int
+    start: list[int]  # [row, col]
+    goal: list[int]  # [row, col]
+    success: bool
+    steps: int
+    path: list[int]  # cell indices visited, the start first
+    final_distance: int  # Manhattan distance to the goal at the end
+    trial: int
+
+
 class ResultsDoc(TypedDict):
     schema_version: int
-    agent: dict[str, Any]  # name, privileged, stochastic, config
+    agent: dict[str, Any]  # name, privileged, stochastic, config, origin, package, kwargs
     dataset: dict[str, Any]  # name, version, manifest_id, manifest_sha256, split
-    protocol: dict[str, Any]  # grid, budget, distances, modality, reward, trials, seeds
+    protocol: dict[str, Any]  # track, grid, budget, distances, modality, trials, seeds, salt
     metrics: dict[str, Any]  # per_distance, sr, spl, trials, trial_sr_mean, trial_sr_std
-    reference: dict[str, Any]  # random_walk_sr per C (exact)
-    episodes: list[dict[str, Any]]  # one record per episode and trial
+    reference: dict[str, Any]  # exact random walk and blind optimum, these episodes' blind
+    episodes: list[EpisodeRecord]  # one record per episode and trial
     provenance: dict[str, Any]  # versions, git commit, command, start time, duration
 
 

@@ -86,7 +86,7 @@ def _round(x: float | None, digits: int = 6) -> float | None:
     return None if x is None else round(float(x), digits)
 
 
-def cluster_of(record: dict[str, Any], index: int) -> str:
+def cluster_of(record: Mapping[str, Any], index: int) -> str:
     """The independent unit (cluster) a record belongs to: its area.
 
     ``area_id`` when the record has one; for older files without it, the area part of an episode id
@@ -103,7 +103,7 @@ def cluster_of(record: dict[str, Any], index: int) -> str:
     return f"record:{index}"
 
 
-def score_distance(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
+def score_distance(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """Pooled metrics of one distance from its records.
 
     ``wilson_low`` / ``wilson_high`` is the Wilson interval of all records pooled as independent
@@ -318,7 +318,7 @@ def _group(
 
 
 def score(
-    records: Iterable[dict[str, Any]],
+    records: Iterable[Mapping[str, Any]],
     distances: Sequence[int],
     blind: Mapping[Any, float] | None = None,
     *,
@@ -355,7 +355,7 @@ def score(
 
 
 def _score_mean_over_c(
-    records: list[dict[str, Any]],
+    records: list[Mapping[str, Any]],
     distances: Sequence[int],
     blind: Mapping[Any, float] | None,
     replicates: int,
@@ -363,7 +363,7 @@ def _score_mean_over_c(
     blind_mean: float | None = None,
 ) -> dict[str, Any]:
     """The paper track's metrics (SR = the mean of SR(C)); also the per-C part of every track."""
-    by_distance: dict[int, list[dict[str, Any]]] = defaultdict(list)
+    by_distance: dict[int, list[Mapping[str, Any]]] = defaultdict(list)
     by_trial: dict[int, dict[int, list[bool]]] = defaultdict(lambda: defaultdict(list))
     column = {int(d): j for j, d in enumerate(distances)}
     clusters: dict[str, list[int]] = {}
@@ -440,7 +440,7 @@ def _score_mean_over_c(
 
 def _score_pooled(
     metrics: dict[str, Any],
-    records: list[dict[str, Any]],
+    records: list[Mapping[str, Any]],
     distances: Sequence[int],
     track: Track,
     blind_pooled: float | None,
@@ -456,7 +456,7 @@ def _score_pooled(
     kept = [(i, r) for i, r in enumerate(records) if int(r["distance"]) in wanted]
     k = len(labels)
     clusters: dict[str, list[int]] = {}
-    by_bin: dict[int, list[dict[str, Any]]] = defaultdict(list)
+    by_bin: dict[int, list[Mapping[str, Any]]] = defaultdict(list)
     by_trial: dict[int, list[bool]] = defaultdict(list)
     by_trial_bin: dict[int, dict[int, list[bool]]] = defaultdict(lambda: defaultdict(list))
     for i, r in kept:

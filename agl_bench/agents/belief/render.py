@@ -19,6 +19,7 @@ import numpy as np
 from agl_bench.core.errors import AglError
 from agl_bench.core.protocol import Grid
 from agl_bench.core.specs import Episode
+from agl_bench.score.results import EpisodeRecord
 
 BELIEF_AGENTS = ("belief", "belief-noprior", "belief-nolikelihood", "belief-greedy")
 
@@ -31,7 +32,7 @@ def posterior_frames(
     budget: int,
     modality: str = "aerial",
     distances: Sequence[int] | None = None,
-) -> tuple[dict[str, Any], list[tuple[int, np.ndarray]]]:
+) -> tuple[EpisodeRecord, list[tuple[int, np.ndarray]]]:
     """Run ``episode`` once with a recording belief agent: ``(record, frames)``, one frame
     ``(cell, posterior)`` per move. ``distances``: the run's distance set (it shapes the track
     prior; default the manifest's), so that the episode is the one of that run."""
