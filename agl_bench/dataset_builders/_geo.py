@@ -15,7 +15,8 @@ Rules (recorded in every manifest that uses them, see ``docs/datasets.md``):
   white (the dtype's maximum in every band, integer dtypes). Pixels that the stretch saturates
   are valid pixels.
 * **Maps.** A building map's band 1 is read as 0/1 when its largest value is 1 (building = 1),
-  else as 0/255 (building = above 127); the encoding found is recorded.
+  as 0/1 with an ignore value when it holds 0, 1 and one other value (a border of 255: not a
+  building), else as 0/255 (building = above 127); the encoding found is recorded.
 * **Footprints.** A cell's footprint is the polygon of its four corners through the area's affine
   transform, in the source CRS (rounded to 1 mm for metric CRSs) and in lon/lat (EPSG:4326,
   x = lon, y = lat, rounded to 1e-7 degrees) through pyproj. A file without a CRS has no
@@ -217,9 +218,23 @@ def read_raster(data: bytes, name: str) -> Raster:
     return Raster(out, nodata, crs, transform, dtype, count, indexes, rescale, rule)
 
 
+def mask_encoding(band: np.ndarray) -> tuple[np.ndarray, str]:
+    """``(building, encoding)`` of a map's band 1: ``0/1`` when its values are 0 and 1
+    (building = 1), ``0/1, ignore V`` when it holds 0, 1 and one more value V (an ignore border:
+    not a building; before, such a map was read as 0/255 and only V counted), else ``0/255``
+    (building = above 127)."""
+    values = np.unique(band)
+    if band.size and values.max() == 1:
+        return np.asarray(band == 1), "0/1"
+    if 1 in values and len(values) == 3 and 0 in values:
+        other = int(values[values > 1][0])
+        return np.asarray(band == 1), f"0/1, ignore {other}"
+    return np.asarray(band > 127), "0/255"
+
+
 def read_mask(data: bytes, name: str) -> tuple[np.ndarray, str]:
-    """A building map (GeoTIFF or PNG): ``(H, W)`` bool and its encoding, ``0/1`` (band 1's
-    largest value is 1: building = 1) or ``0/255`` (building = above 127)."""
+    """A building map (GeoTIFF or PNG): ``(H, W)`` bool and its encoding
+    (:func:`mask_encoding`)."""
     from rasterio.errors import RasterioError
 
     memfile, ds = _open(data, name)
@@ -230,9 +245,7 @@ def read_mask(data: bytes, name: str) -> tuple[np.ndarray, str]:
             raise SceneError(
                 f"{name}: its pixels cannot be read (truncated or corrupt file)", _why(exc)
             ) from None
-    if band.size and band.max() == 1:
-        return np.asarray(band == 1), "0/1"
-    return np.asarray(band > 127), "0/255"
+    return mask_encoding(band)
 
 
 @lru_cache(maxsize=16)

@@ -70,8 +70,12 @@ class SceneJob:
     derive: Derive
 
     def name(self, role: str) -> str:
-        """The file name (no folder) of one source, as skip reasons name it."""
-        return Path(self.scene.files[role]).name
+        """The file name (no folder) of one source, as skip reasons name it; its path in the
+        source when another file of the scene has the same name (a map named as its image), so
+        that a message never names one file twice."""
+        path = Path(self.scene.files[role])
+        twins = [r for r, p in self.scene.files.items() if r != role and Path(p).name == path.name]
+        return path.as_posix() if twins else path.name
 
 
 _THREADS: ThreadPoolExecutor | None = None

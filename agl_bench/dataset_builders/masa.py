@@ -340,8 +340,9 @@ class MasaBuilder(SceneBuilder):
             "maps": (
                 "not read"
                 if self.ignore_maps
-                else "band 1: 0/1 when its largest value is 1, else 0/255 (building above 127); "
-                "encoding recorded per area"
+                else "band 1: 0/1 when its largest value is 1, 0/1 with one ignore value (not "
+                "a building) when it holds 0, 1 and one other value, else 0/255 (building "
+                "above 127); encoding recorded per area"
             ),
             "split": (
                 f"70/15/15 in expectation: sha256 of split seed {self.split_seed} and the scene "

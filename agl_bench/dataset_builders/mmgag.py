@@ -179,6 +179,7 @@ def discover(root: Path) -> tuple[list[Scene], list[Skip], dict[str, str]]:
     folders = {Path(p.name).stem: p for p in list_dirs(root / "sat_images_patches")}
     found: list[Scene] = []
     skipped: list[Skip] = []
+    patches: dict[str, dict[str, str]] = {}  # per photo stem: patch name -> file name
     for stem in sorted(set(photos) | set(folders)):
         reason = None
         if stem not in photos:
@@ -193,8 +194,10 @@ def discover(root: Path) -> tuple[list[Scene], list[Skip], dict[str, str]]:
         elif not captions.get(stem, {}).get("caption"):
             reason = f"ground_images_jpg/{photos[stem].name} has no caption in coords_captions.csv"
         else:
-            have = {p.name for p in list_files(folders[stem], (".jpg",))}
-            missing = [f"{n}.jpg" for n in PATCH_NAMES if f"{n}.jpg" not in have]
+            # ``sat_0_0.JPG`` is as good as ``sat_0_0.jpg`` (photos are matched the same way).
+            have = {p.stem: p.name for p in list_files(folders[stem], PHOTO_SUFFIXES)}
+            patches[stem] = have
+            missing = [f"{n}.jpg" for n in PATCH_NAMES if n not in have]
             if missing:
                 reason = (
                     f"sat_images_patches/{folders[stem].name}/ lacks {len(missing)} of "
@@ -207,7 +210,7 @@ def discover(root: Path) -> tuple[list[Scene], list[Skip], dict[str, str]]:
         where = {**captions.get(stem, {}), **coords.get(stem, {})}
         folder = folders[stem].relative_to(root).as_posix()
         photo = photos[stem].relative_to(root).as_posix()
-        files = {name: f"{folder}/{name}.jpg" for name in PATCH_NAMES}
+        files = {name: f"{folder}/{patches[stem][name]}" for name in PATCH_NAMES}
         files["ground"] = photo
         info = {
             "photo": photo,
@@ -241,14 +244,13 @@ def _jpeg_size(data: bytes, name: str, draft: bool = False) -> tuple[int, int]:
 def derive_photo(job: SceneJob, blobs: dict[str, bytes]) -> SceneResult:
     """Check one photo and its 121 patches (runs in a worker process): every patch decodes and
     is ``cell_px`` square, as the environment serves it."""
-    folder = job.scene.info["sat_folder"]
     cell = job.params["cell_px"]
-    sizes = {n: _jpeg_size(blobs[n], f"{folder}/{n}.jpg") for n in PATCH_NAMES}
+    sizes = {n: _jpeg_size(blobs[n], job.scene.files[n]) for n in PATCH_NAMES}
     wrong = [n for n in PATCH_NAMES if sizes[n] != (cell, cell)]
     if wrong:
         h, w = sizes[wrong[0]]
         raise SceneError(
-            f"{folder}/{wrong[0]}.jpg is {w}x{h} px, not --cell-px {cell} square ({len(wrong)} "
+            f"{job.scene.files[wrong[0]]} is {w}x{h} px, not --cell-px {cell} square ({len(wrong)} "
             f"of {len(PATCH_NAMES)} patches differ); pass --cell-px with the release's patch size"
         )
     photo_px = _jpeg_size(blobs["ground"], job.scene.info["photo"], True)

@@ -41,7 +41,7 @@ from agl_bench.dataset_builders._common import (
     Skip,
     require,
 )
-from agl_bench.dataset_builders._files import JUNK_RULE, list_files, listing
+from agl_bench.dataset_builders._files import JUNK_RULE, list_dirs, list_files, listing
 from agl_bench.dataset_builders._images import (
     IMAGE_FORMATS,
     MAX_UPSCALE,
@@ -57,7 +57,8 @@ from agl_bench.dataset_builders._run import SceneJob
 from agl_bench.dataset_builders.base import Discovery, SceneBuilder
 
 #: Official folders and the split each one feeds.
-FOLDERS = {"train": "train", "tier3": "train", "hold": "val", "test": "test"}
+#: ``tier1`` is what the xView2 GeoTIFF release calls the train folder (``geotiffs/tier1``).
+FOLDERS = {"train": "train", "tier1": "train", "tier3": "train", "hold": "val", "test": "test"}
 NAME_RE = re.compile(
     r"^(?P<prefix>(?P<disaster>[a-z0-9-]+)_(?P<id>\d+))_(?P<phase>pre|post)_disaster$"
 )
@@ -94,7 +95,20 @@ def discover(source: Path) -> tuple[list[Scene], list[Skip]]:
     pairs: list[Scene] = []
     skipped: list[Skip] = []
     seen: dict[str, str] = {}
-    for folder, split in _folders(source):
+    folders = _folders(source)
+    if folders and folders[0][0]:  # the official layout: a folder it does not know is named
+        for extra in list_dirs(source):
+            if extra.name not in FOLDERS and (extra / "images").is_dir():
+                skipped.append(
+                    Skip(
+                        extra.name,
+                        f"{extra.name}/images: {extra.name} is not an xBD folder "
+                        f"({', '.join(FOLDERS)}), so its images were not read; rename it to "
+                        f"the split it holds",
+                        extra.name,
+                    )
+                )
+    for folder, split in folders:
         images = source / folder / "images"
         labels = source / folder / "labels"
         by_prefix: dict[str, dict[str, Path]] = {}
