@@ -150,6 +150,13 @@ class Manifest:
 
     def check_split(self, split: str) -> SplitInfo:
         splits = self.splits
+        if split in SPLITS and split not in splits:  # a split its build left empty
+            held = ", ".join(f"{name} {info.n_areas} areas" for name, info in splits.items())
+            raise ManifestError(
+                f"manifest {self.id} has no {split} split (it holds {held or 'none'}): its "
+                f"build put no scene there (see builder.warnings in its manifest.json); rebuild "
+                f"it from more scenes, or with another split policy (--split-policy official)"
+            )
         if split not in splits:
             raise unknown("split", split, splits)
         return splits[split]

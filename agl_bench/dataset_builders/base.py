@@ -430,6 +430,17 @@ class SceneBuilder:
                     evaluation = episodes[split] if split != "train" else None
                     writer.add_split(split, areas[split], evaluation)
             writer.doc["builder"]["skipped"] = [s.record() for s in skipped]
+            held = {s: len(areas[s]) for s in SPLIT_ORDER}
+            for split in SPLIT_ORDER:
+                if not areas[split]:  # said, never silent: `run --split` would find nothing
+                    counts = ", ".join(f"{s} {n}" for s, n in held.items())
+                    warnings.append(
+                        {
+                            "scene": "(all)",
+                            "warning": f"the {split} split is empty (areas: {counts}); build "
+                            f"from more scenes or with another split policy to evaluate on it",
+                        }
+                    )
             if warnings:
                 writer.doc["builder"]["warnings"] = warnings
             out = writer.finish()

@@ -205,7 +205,7 @@ def test_scene_without_crs_has_no_footprints_and_a_warning(tmp_path: Path) -> No
         ) as dst:
             dst.write(pixels)
     doc = load_manifest(masa(tmp_path / "src", tmp_path / "out", split_policy="official")).doc
-    (warning,) = doc["builder"]["warnings"]
+    (warning,) = [w for w in doc["builder"]["warnings"] if w["scene"] != "(all)"]
     assert warning["scene"] == "30000003_15" and "has no CRS" in warning["warning"]
     meta = records(tmp_path / "out/masa-5x5-v3")["30000003_15"]["meta"]
     assert meta["crs"] is None and meta["footprint_lonlat"] is None

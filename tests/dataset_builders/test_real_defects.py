@@ -101,3 +101,20 @@ def test_n5_upper_case_jpg_patches_are_patches(mmgag_copy: Path, tmp_path: Path)
     path, _ = MmgagBuilder(source=str(mmgag_copy), cell_px=32).build(tmp_path, progress=False)
     assert not any("lacks" in r for r in _skipped(path).values())
     assert Path(folder.name).stem in {a["scene"] for a in _areas(path).values()}
+
+
+def test_n4_an_empty_split_is_said_at_build_and_at_run(masa_copy: Path, tmp_path: Path) -> None:
+    """The paper split left test empty (train 8 / val 2 / test 0) without a word, and ``run``
+    then failed with "unknown split 'test'"."""
+    import pytest
+
+    from agl_bench.core.errors import ManifestError
+
+    shutil.rmtree(masa_copy / "test")
+    path, _ = MasaBuilder(source=str(masa_copy), cell_px=20, split_policy="official").build(
+        tmp_path, progress=False
+    )
+    said = [w["warning"] for w in load_manifest(path).doc["builder"]["warnings"]]
+    assert any("the test split is empty" in w for w in said), said
+    with pytest.raises(ManifestError, match=r"has no test split .*--split-policy official"):
+        load_manifest(path).episodes("test")
