@@ -282,6 +282,8 @@ class Decoded:
     image: Any
     crs: str | None = None
     transform: tuple[float, float, float, float, float, float] | None = None
+    #: A GeoTIFF's dtype, bands, the band rule and the stretch (as Masa areas record them).
+    source: dict[str, Any] | None = None
 
 
 def _decode(data: bytes, name: str) -> Decoded:
@@ -291,7 +293,14 @@ def _decode(data: bytes, name: str) -> Decoded:
         from agl_bench.dataset_builders._geo import read_raster
 
         raster = read_raster(data, name)
-        return Decoded(raster.pil(), raster.crs, raster.transform)
+        source = {
+            "dtype": raster.dtype,
+            "bands": raster.band_count,
+            "used_bands": raster.used_bands,
+            "band_rule": raster.band_rule,
+            "rescale": raster.rescale,
+        }
+        return Decoded(raster.pil(), raster.crs, raster.transform, source)
     from PIL import Image, UnidentifiedImageError
 
     try:
@@ -301,6 +310,29 @@ def _decode(data: bytes, name: str) -> Decoded:
         raise SceneError(
             f"{name} cannot be decoded (not an image, or truncated)", str(exc)
         ) from None
+
+
+#: The least intersection over union of a GeoTIFF pair's footprints that builds (a pair that
+#: covers different ground would give goals of another place than the cells observed).
+MIN_PAIR_OVERLAP = 0.9
+
+
+def pair_overlap(pre: Decoded, post: Decoded, size_px: tuple[int, int]) -> float | None:
+    """Intersection over union of the lon/lat footprints of a georeferenced pair (each in its
+    own CRS); None when either image lacks a CRS or a transform."""
+    if pre.transform is None or post.transform is None or pre.crs is None or post.crs is None:
+        return None
+    import shapely
+
+    from agl_bench.dataset_builders._geo import area_footprint_lonlat
+
+    a = area_footprint_lonlat(pre.transform, pre.crs, size_px)
+    b = area_footprint_lonlat(post.transform, post.crs, size_px)
+    if a is None or b is None:
+        return None
+    pa, pb = shapely.from_wkt(a), shapely.from_wkt(b)
+    union = pa.union(pb).area
+    return float(pa.intersection(pb).area / union) if union > 0 else 0.0
 
 
 def derive_pair(job: SceneJob, blobs: dict[str, bytes]) -> SceneResult:
@@ -342,6 +374,20 @@ def derive_pair(job: SceneJob, blobs: dict[str, bytes]) -> SceneResult:
         meta["footprint_lonlat"] = area_footprint_lonlat(transform, pre.crs, (fit.side, fit.side))
         if pre.crs is None:
             warnings.append(f"{job.name('pre')} has no CRS: built without a footprint")
+        meta["source"] = {"pre": pre.source, "post": post.source}
+        overlap = pair_overlap(pre, post, (h, w))
+        if overlap is not None and overlap < MIN_PAIR_OVERLAP:
+            raise SceneError(
+                f"{job.name('pre')} ({pre.crs}) and {job.name('post')} ({post.crs}) cover "
+                f"different ground: their footprints overlap {overlap:.1%} (intersection over "
+                f"union, at least {MIN_PAIR_OVERLAP:.0%} needed), so the pre-disaster goal "
+                f"would not be the post-disaster cell; co-register the pair onto one grid"
+            )
+        if overlap is not None and overlap < 0.999:
+            warnings.append(
+                f"{job.name('pre')} and {job.name('post')} overlap {overlap:.1%} (intersection "
+                f"over union of their footprints): the pair is not exactly co-registered"
+            )
     if parsed:
         phase = "post" if "post" in parsed else "pre"
         cells, outside = cell_counts(parsed[phase], fit, g, cp, damage=phase == "post")

@@ -320,3 +320,38 @@ def test_mmgag_patches_of_another_size_are_skipped(mmgag_copy: Path, tmp_path: P
     assert item["scene"] == "IMG_2001"
     assert "sat_2_7.jpg is 40x40 px, not --cell-px 32 square" in item["reason"]
     assert set(m.areas("test")) == {"mmgag-IMG_1704", "mmgag-IMG_2002"}
+
+
+def test_xbd_geotiff_areas_record_their_bands_and_pairs_must_cover_one_place(
+    tmp_path: Path,
+) -> None:
+    """A GeoTIFF pair's area records each image's dtype, bands, band rule and stretch (as Masa
+    areas do; they recorded none); a pair whose footprints barely overlap (pre in UTM, post in
+    lon/lat a few hundred metres off) is a skip naming both and the overlap; one slightly off
+    builds with a warning."""
+    rng = np.random.default_rng(8)
+    utm = Affine(0.3, 0, 363000.0, 0, -0.3, 4104000.0)  # Joplin, EPSG:26915
+    src = tmp_path / "src" / "test" / "images"
+
+    def pair(number: int, post_crs: str, post_t: Affine) -> None:
+        for phase, crs, t in (("pre", "EPSG:26915", utm), ("post", post_crs, post_t)):
+            pixels = rng.integers(20, 230, size=(3, 128, 128)).astype(np.uint8)
+            _xbd_tif(src / f"joplin-tornado_{number:08d}_{phase}_disaster.tif", pixels, crs, t)
+
+    pair(1, "EPSG:26915", utm)  # co-registered
+    pair(2, "EPSG:4326", Affine(3e-6, 0, -94.5, 0, -3e-6, 37.08))  # elsewhere
+    pair(3, "EPSG:26915", Affine(0.3, 0, 363000.0 + 1.5, 0, -0.3, 4104000.0))  # 5 px off
+    path, _ = XbdBuilder(source=str(tmp_path / "src"), cell_px=CELL, workers=1).build(
+        tmp_path / "out", progress=False
+    )
+    m = load_manifest(path)
+    test = m.areas("test")
+    source = test["xbd-joplin-tornado_00000001"].meta["source"]
+    assert source["pre"]["dtype"] == "uint8" and source["pre"]["band_rule"] == "rgb tags"
+    assert "rescale" in source["pre"] and source["post"]["bands"] == 3
+    reasons = {s["scene"]: s["reason"] for s in m.doc["builder"]["skipped"]}
+    assert "cover different ground" in reasons["joplin-tornado_00000002"]
+    assert "EPSG:26915" in reasons["joplin-tornado_00000002"]
+    assert "xbd-joplin-tornado_00000003" in test
+    said = [w["warning"] for w in m.doc["builder"]["warnings"] if w["scene"] != "(all)"]
+    assert any("not exactly co-registered" in w for w in said), said
