@@ -66,6 +66,30 @@ class Results(Mapping[str, Any]):
     def __getitem__(self, key: str) -> Any:
         return self.doc[key]
 
+    def to_json(self) -> str:
+        """The results file's text (what :meth:`write` writes; schema ``schema_version``)."""
+        from agl_bench.score.results import results_json
+
+        return results_json(self.doc)
+
+    @classmethod
+    def from_json(cls, text: str | Mapping[str, Any], where: str = "results") -> Results:
+        """Results from a results file's text (or its parsed document), checked as
+        :func:`load_results` checks a file: schema version, top-level keys, blocks."""
+        import json
+
+        from agl_bench.core.errors import ResultsError
+        from agl_bench.score.results import check_results_doc
+
+        if isinstance(text, str):
+            try:
+                doc = json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise ResultsError(f"{where} is not JSON ({exc.msg} at char {exc.pos})") from None
+        else:
+            doc = dict(text)
+        return cls(check_results_doc(doc, where))
+
     def __iter__(self) -> Iterator[str]:
         return iter(self.doc)
 

@@ -295,18 +295,25 @@ def write_results(path: str | os.PathLike[str], doc: ResultsDoc | dict[str, Any]
 def load_results(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Read a results file and check its schema version and top-level keys."""
     doc = read_json(path, "results file", ResultsError, results_limits())
+    return check_results_doc(doc, str(path))
+
+
+def check_results_doc(doc: Any, where: str) -> dict[str, Any]:
+    """``doc`` if it is a results document this agl-bench reads (a JSON object of schema
+    :data:`RESULTS_SCHEMA_VERSION` with every top-level key and well-formed blocks), else a
+    :class:`ResultsError` naming ``where``, the key and the fix."""
     if not isinstance(doc, dict):
-        raise ResultsError(f"{path} must hold a JSON object (an agl-bench results file)")
+        raise ResultsError(f"{where} must hold a JSON object (an agl-bench results file)")
     version = doc.get("schema_version")
     if version != RESULTS_SCHEMA_VERSION:
         raise ResultsError(
-            f"{path} has schema_version={version!r}; this agl-bench reads results schema "
+            f"{where} has schema_version={version!r}; this agl-bench reads results schema "
             f"{RESULTS_SCHEMA_VERSION}. Re-run `agl-bench run` with this version to regenerate it"
         )
     missing = [k for k in REQUIRED if k not in doc]
     if missing:
-        raise ResultsError(f"{path} lacks the keys {missing}; it is not a complete results file")
-    check_results_blocks(doc, str(path))
+        raise ResultsError(f"{where} lacks the keys {missing}; it is not a complete results file")
+    check_results_blocks(doc, where)
     return doc
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from agl_bench.data.manifest import Manifest
 from agl_bench.run.runner import run_agent
 from agl_bench.score.results import load_results, rescore, results_hash, results_json, write_results
@@ -89,3 +91,26 @@ def test_a_killed_writers_temporary_file_goes_with_the_next_write(tmp_path: Path
         live.wait(10)
     atomic_write_bytes(target, b"<html>again</html>")
     assert temp_files_of(target) == []
+
+
+def test_results_round_trip_through_json_and_bad_text_is_refused(
+    manifest_path: Path, tmp_path: Path
+) -> None:
+    """``Results.to_json`` is the file's text; ``Results.from_json`` reads it back with the
+    file's checks (schema version, keys), naming what it was given."""
+    import agl_bench
+    from agl_bench.app.api import Results
+    from agl_bench.core.errors import ResultsError
+
+    results = agl_bench.evaluate("random", manifest=str(manifest_path), trials=1)
+    again = Results.from_json(results.to_json())
+    assert again.doc == results.doc and again.sr == results.sr
+    written = results.write(tmp_path / "r.json")
+    assert written.read_text(encoding="utf-8") == results.to_json()
+    old = {**results.doc, "schema_version": 0}
+    with pytest.raises(ResultsError, match="pasted has schema_version=0"):
+        Results.from_json(old, where="pasted")
+    with pytest.raises(ResultsError, match="pasted is not JSON"):
+        Results.from_json("{not json", where="pasted")
+    with pytest.raises(ResultsError, match=r"lacks the keys \['episodes'\]"):
+        Results.from_json({k: v for k, v in results.doc.items() if k != "episodes"})
