@@ -11,6 +11,8 @@ import sys
 import textwrap
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "agl_bench"
 
@@ -219,3 +221,53 @@ def test_the_tests_mirror_the_package() -> None:
     assert folders - package == {"adversarial"}, folders - package
     loose = sorted(p.name for p in (ROOT / "tests").glob("test_*.py"))
     assert loose == ["test_layout.py"], loose
+
+
+@pytest.mark.slow
+def test_the_wheel_holds_every_shipped_file(tmp_path: Path) -> None:
+    """A wheel (not only an editable install) carries every checkpoint, weight and schema the
+    package ships: the search track's checkpoints (``checkpoints/search/<agent>/``) were left out
+    by the old one-level patterns. And it holds one top-level package."""
+    import zipfile
+
+    pytest.importorskip("setuptools")
+    listed = subprocess.run(
+        ["git", "ls-files"], capture_output=True, text=True, cwd=ROOT
+    ).stdout.split()
+    if not listed:
+        pytest.skip("not a git checkout: nothing to compare the wheel with")
+    # A copy of the tracked files: a build folder left in the checkout would hide a pattern
+    # that misses files (setuptools reuses build/lib).
+    src = tmp_path / "src"
+    for rel in listed:
+        if (ROOT / rel).is_file():
+            (src / rel).parent.mkdir(parents=True, exist_ok=True)
+            (src / rel).write_bytes((ROOT / rel).read_bytes())
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "-q",
+            "--no-deps",
+            "--no-build-isolation",
+            "-w",
+            str(tmp_path),
+            str(src),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    (wheel,) = tmp_path.glob("agl_bench-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    shipped = [
+        p
+        for p in listed
+        if p.startswith("agl_bench/") and p.endswith((".json", ".safetensors", ".py", "py.typed"))
+    ]
+    missing = [p for p in shipped if p not in names]
+    assert not missing, missing[:10]
+    tops = {n.split("/", 1)[0] for n in names if not n.split("/", 1)[0].endswith(".dist-info")}
+    assert tops == {"agl_bench"}, tops
