@@ -77,8 +77,9 @@ _DATASET_ORDER = ("masa", "mm-gag", "xbd-pre", "xbd-disaster")
 
 
 @dataclass(frozen=True)
-class Track:
-    """What makes two entries comparable.
+class Setting:
+    """What makes two entries comparable: one board table each (called ``Track`` before; the
+    protocol's track is :class:`agl_bench.core.tracks.Track`, one field of it here).
 
     Attributes:
         dataset: The manifest id for verified entries, the dataset name for reported ones.
@@ -103,7 +104,7 @@ class Track:
     version: int = 1
 
     @classmethod
-    def of(cls, entry: dict[str, Any]) -> Track:
+    def of(cls, entry: dict[str, Any]) -> Setting:
         t = entry["track"]
         protocol = t.get("protocol_track") or {}
         return cls(
@@ -231,7 +232,7 @@ def _blind(
     return per_c, round(float(ref.mean), 6), bool(ref.exact)
 
 
-def _pooled_reference(track: Track) -> dict[str, Any]:
+def _pooled_reference(track: Setting) -> dict[str, Any]:
     """The references of a pooled (search) track: per C, per bin of C and pooled, for the
     random walk and the blind optimum under that track's distribution."""
     from agl_bench.core.protocol import Grid
@@ -274,7 +275,7 @@ def _evaluated(entries: Sequence[dict[str, Any]], key: str) -> float | None:
     return values.pop() if len(values) == 1 else None
 
 
-def track_reference(track: Track, entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
+def track_reference(track: Setting, entries: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """A track's references, computed here from its protocol track, grid, budget and
     distances: the exact random-walk SR per C and its mean, and the exact blind optimum (or its
     proven lower bound); for a pooled (search) track per bin of C and pooled instead of the
@@ -326,8 +327,8 @@ def ranked(entries: Iterable[dict[str, Any]], with_rank: bool = True) -> list[di
 def rank_of(entries: Sequence[dict[str, Any]], entry_id: str) -> tuple[int | None, int]:
     """``(rank, entries in its section and track)`` of one entry of a board."""
     target = next(e for e in entries if e["id"] == entry_id)
-    track, section = Track.of(target), section_of(target)
-    peers = [e for e in entries if section_of(e) == section and Track.of(e) == track]
+    track, section = Setting.of(target), section_of(target)
+    peers = [e for e in entries if section_of(e) == section and Setting.of(e) == track]
     rows = ranked(peers, with_rank=section != "privileged")
     return next(r["rank"] for r in rows if r["id"] == entry_id), len(rows)
 
@@ -362,11 +363,11 @@ def build_view(
     sections = []
     for kind, title, description in SECTIONS:
         mine = [e for e in entries if section_of(e) == kind]
-        tracks = sorted({Track.of(e) for e in mine}, key=Track.sort_key)
+        tracks = sorted({Setting.of(e) for e in mine}, key=Setting.sort_key)
         rows = []
         for track in tracks:
             ordered = ranked(
-                (e for e in mine if Track.of(e) == track), with_rank=kind != "privileged"
+                (e for e in mine if Setting.of(e) == track), with_rank=kind != "privileged"
             )
             rows.append(
                 {
