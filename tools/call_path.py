@@ -75,7 +75,7 @@ def trace(manifest_dir: str, every: bool = False) -> list[tuple[str, str, tuple[
     return path
 
 
-def counts(path: list[tuple[str, str, tuple[str, ...]]], every: bool = False) -> dict[str, Any]:
+def counts(path: list[tuple[str, str, tuple[str, ...]]]) -> dict[str, Any]:
     """``modules`` entered; ``visits``: calls into another module than their recorded caller's;
     ``returns``: visits to a module entered before that is not on the stack any more (the path
     went back to a module it had left, rather than on down)."""
@@ -83,7 +83,7 @@ def counts(path: list[tuple[str, str, tuple[str, ...]]], every: bool = False) ->
     seen: set[str] = set()
     returns = 0
     for module, _function, callers in path:
-        if callers and callers[-1] == module and not (every and visits and visits[-1] != module):
+        if callers and callers[-1] == module:
             continue
         visits.append(module)
         if module in seen and module not in callers:
@@ -109,7 +109,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         folder, _ = builder(n_train=0, n_val=0, n_test=4, cell_px=16).build(tmp, progress=False)
-        out = counts(trace(str(folder), args.all), args.all)
+        out = counts(trace(str(folder), args.all))
     if args.json:
         print(json.dumps(out, indent=1))
         return

@@ -393,11 +393,7 @@ class LearnedAgent(Agent):
         config: CheckpointConfig | None = None,
         encoder: Any = None,
     ) -> None:
-        #: No checkpoint given: the shipped one of the run's track is used (see ``setup``).
-        self.default_checkpoint = checkpoint is None and model is None
-        self.loaded_track = "paper"
-        self._encoder = encoder
-        self.featuriser: Any = None
+        self._start_state(encoder, default_checkpoint=checkpoint is None and model is None)
         if model is not None:
             if config is None:
                 raise CheckpointError("an in-memory model needs its CheckpointConfig")
@@ -405,6 +401,15 @@ class LearnedAgent(Agent):
         else:
             folder = shipped_checkpoint(self.shipped or self.name)
             self.load(Path(checkpoint) if checkpoint is not None else folder)
+
+    def _start_state(self, encoder: Any, default_checkpoint: bool) -> None:
+        """The state every learned agent starts with, weights or not (a model-less ablation
+        calls this alone)."""
+        #: No checkpoint given: the shipped one of the run's track is used (see ``setup``).
+        self.default_checkpoint = default_checkpoint
+        self.loaded_track = "paper"
+        self._encoder = encoder
+        self.featuriser: Any = None
 
     @property
     def where(self) -> str:

@@ -223,7 +223,10 @@ def mask_encoding(band: np.ndarray) -> tuple[np.ndarray, str]:
     (building = 1), ``0/1, ignore V`` when it holds 0, 1 and one more value V (an ignore border:
     not a building; before, such a map was read as 0/255 and only V counted), else ``0/255``
     (building = above 127)."""
-    values = np.unique(band)
+    if band.dtype.kind in "ub" and band.dtype.itemsize <= 2:  # one pass, no sort of every pixel
+        values = np.flatnonzero(np.bincount(band.ravel().astype(np.intp, copy=False)))
+    else:
+        values = np.unique(band)
     if band.size and values.max() == 1:
         return np.asarray(band == 1), "0/1"
     if 1 in values and len(values) == 3 and 0 in values:

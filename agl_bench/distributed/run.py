@@ -17,7 +17,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from datetime import datetime, timezone
-from typing import TYPE_CHECKING, Any, Unpack
+from typing import TYPE_CHECKING, Any
 
 from agl_bench.core.errors import AglError
 from agl_bench.data.manifest import Manifest
@@ -33,6 +33,8 @@ from agl_bench.distributed.cluster import (
 from agl_bench.distributed.embed import torch_threads
 
 if TYPE_CHECKING:
+    from typing import Unpack  # Python 3.11; annotations only
+
     from agl_bench.run.spec import RunSettings
 
 #: An agent to run: a registry name, or a zero-argument factory (picklable) that builds one.
@@ -111,11 +113,10 @@ class ShardRunner:
             mine = [e for e in spec.episodes(self.manifest) if e.area_id in keep]
             run = run_spec(self.agent, self.manifest, spec, episodes=mine)
             block = agent_block(self.agent, self.agent_kwargs, self.registry_name)
-        assert run.settings is not None
         return {
             "records": run.records,
             "spec": run.settings.to_json(),
-            "vectors": run.vectors or {},
+            "vectors": run.vectors,
             "agent": block,
         }
 

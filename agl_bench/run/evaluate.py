@@ -37,7 +37,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Unpack
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from tqdm import tqdm
@@ -60,6 +60,9 @@ from agl_bench.data.manifest import Manifest
 from agl_bench.run.env import AGLEnv
 from agl_bench.run.spec import RunSettings, RunSpec
 from agl_bench.score.results import EpisodeRecord
+
+if TYPE_CHECKING:
+    from typing import Unpack  # Python 3.11; annotations only (the package runs on 3.10)
 
 Record = EpisodeRecord
 
@@ -373,18 +376,33 @@ class Run:
     """Everything an evaluation produced, before scoring."""
 
     records: list[Record]
-    trials: int
-    seeds: list[int]
-    mode: str
+    #: What the agent was told (:class:`TaskSpec`).
     spec: TaskSpec
-    #: The run's salt (secret until the run is over; pass it again to repeat the run exactly).
-    salt: str = PUBLIC_SALT
-    #: How the batched view's vectors were computed, per encoder id (``cache`` / ``observed``).
-    vectors: dict[str, str] | None = None
     #: The run's settings, settled for the agent (:meth:`RunSpec.for_agent`).
-    settings: RunSpec | None = None
+    settings: RunSpec
     #: The run's episodes, in the order its records follow (within each trial).
-    episodes: list[Episode] | None = None
+    episodes: list[Episode]
+    #: How the batched view's vectors were computed, per encoder id (``cache`` / ``observed``).
+    vectors: dict[str, str]
+
+    @property
+    def trials(self) -> int:
+        assert self.settings.trials is not None
+        return self.settings.trials
+
+    @property
+    def seeds(self) -> list[int]:
+        return self.settings.seeds
+
+    @property
+    def mode(self) -> str:
+        """``batched`` or ``gym``."""
+        return self.settings.mode
+
+    @property
+    def salt(self) -> str:
+        """The run's salt (secret until the run is over; pass it again to repeat it exactly)."""
+        return self.settings.salt
 
 
 def evaluate(
@@ -464,8 +482,8 @@ def run_spec(
     spec = spec.for_agent(agent)
     if episodes is None:
         episodes = manifest.select(spec.split, spec.distances)[0]
-    given = list(episodes)  # the run's episodes in the order given (records come back in it)
-    if not episodes:
+    listed = list(episodes)  # the order given: records come back in it
+    if not listed:
         raise ProtocolError(f"no episodes to run in split {spec.split!r}")
     assert spec.trials is not None and spec.batch_size is not None
     split, budget, modality, wanted = spec.split, spec.budget, spec.modality, spec.distances
@@ -487,7 +505,6 @@ def run_spec(
     seeds = spec.seeds
     # The run meets its episodes in a salt-keyed order; records go back to manifest order below.
     order = run_order(episodes, salt) if shuffle else list(range(len(episodes)))
-    listed = list(episodes)
     episodes = [listed[i] for i in order]
     keys = np.array([episode_key(e.episode_id, salt) for e in episodes], dtype=np.uint64)
     vectors = Vectors(encoders)
@@ -528,7 +545,7 @@ def run_spec(
     rank = np.empty(n, dtype=np.int64)
     rank[np.asarray(order, dtype=np.int64)] = np.arange(n)
     records = [records[t * n + int(rank[i])] for t in range(n_trials) for i in range(n)]
-    return Run(records, n_trials, seeds, mode, task, salt, dict(vectors.used), spec, given)
+    return Run(records, task, spec, listed, dict(vectors.used))
 
 
 class AgentCodeError(AglError):

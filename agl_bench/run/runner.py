@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from datetime import datetime, timezone
-from typing import Any, Unpack
+from typing import TYPE_CHECKING, Any
 
 from agl_bench.agent_api.registry import make_agent
 from agl_bench.core.errors import AglError
@@ -21,6 +21,9 @@ from agl_bench.score.results import (
     provenance,
 )
 from agl_bench.score.scoring import score
+
+if TYPE_CHECKING:
+    from typing import Unpack  # Python 3.11; annotations only (the package runs on 3.10)
 
 
 def run_agent(
@@ -100,7 +103,6 @@ def _run(
     t0 = time.perf_counter()
     run = run_spec(agent, manifest, spec, progress=progress)
     duration = time.perf_counter() - t0
-    assert run.settings is not None and run.episodes is not None
     return results_document(
         manifest,
         run.settings,
@@ -109,7 +111,7 @@ def _run(
         # name, privileged, stochastic, config, and what a re-run needs: origin, package, kwargs,
         # checkpoint_sha256 (see agl_bench.run.agent_record).
         agent_block(agent, agent_kwargs, registry_name),
-        {"vectors": run.vectors or {}, "isolation": isolation},
+        {"vectors": run.vectors, "isolation": isolation},
         started,
         duration,
     )

@@ -14,13 +14,18 @@ from __future__ import annotations
 import secrets
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
-from typing import Any, TypedDict, Unpack
+from typing import TYPE_CHECKING, Any, TypedDict
+
+import numpy as np
 
 from agl_bench.agent_api.base import supports_batch
 from agl_bench.core.errors import AglError, ProtocolError, unknown
 from agl_bench.core.protocol import check_budget, check_modality
 from agl_bench.core.specs import Episode
 from agl_bench.data.manifest import Manifest
+
+if TYPE_CHECKING:
+    from typing import Unpack  # Python 3.11; annotations only (the package runs on 3.10)
 
 __all__ = ["MODES", "RunSettings", "RunSpec", "check_salt", "new_salt", "select_episodes"]
 
@@ -84,6 +89,15 @@ DEFAULTS: RunSettings = {
     "salt": None,
     "batch_size": None,
 }
+
+
+def _whole(name: str, value: Any, low: int) -> int:
+    """``value`` as an int if it is a whole number >= ``low`` (numpy's too), else a
+    ProtocolError naming the setting (a string or a fraction used to end in a traceback)."""
+    whole = isinstance(value, int | np.integer) and not isinstance(value, bool)
+    if not whole or int(value) < low:
+        raise ProtocolError(f"{name} must be >= {low} (a whole number), got {name}={value!r}")
+    return int(value)
 
 
 @dataclass(frozen=True)
@@ -151,22 +165,23 @@ class RunSpec:
             wanted = tuple(int(d) for d in distances)
         else:
             wanted = tuple(sorted({e.distance for e in episodes}))
-        if trials is not None and (isinstance(trials, bool) or int(trials) < 1):
-            raise ProtocolError(f"trials must be >= 1, got trials={trials}")
+        if trials is not None:
+            trials = _whole("trials", trials, 1)
+        seed = _whole("seed", seed, 0)
         if mode not in MODES:
             raise ProtocolError(f"mode must be auto, batched or gym, got mode={mode!r}")
-        if batch_size is not None and int(batch_size) < 1:
-            raise ProtocolError(f"batch_size must be >= 1, got batch_size={batch_size}")
+        if batch_size is not None:
+            batch_size = _whole("batch_size", batch_size, 1)
         return cls(
             split=split,
             budget=int(budget),
             distances=wanted,
             modality=modality,
-            trials=None if trials is None else int(trials),
-            seed=int(seed),
+            trials=trials,
+            seed=seed,
             mode=mode,
             salt=new_salt() if salt is None else check_salt(salt),
-            batch_size=None if batch_size is None else int(batch_size),
+            batch_size=batch_size,
         )
 
     def for_agent(self, agent: Any) -> RunSpec:

@@ -89,3 +89,20 @@ def test_a_misspelt_setting_is_refused_with_the_closest(manifest: Manifest) -> N
         run_agent("random", manifest, budjet=5)  # type: ignore[call-arg]
     with pytest.raises(NotFoundError, match="'trails'"):
         evaluate(make_agent("random"), manifest, trails=2)  # type: ignore[call-arg]
+
+
+@pytest.mark.parametrize(
+    ("given", "match"),
+    [
+        ({"trials": "five"}, "trials must be"),
+        ({"seed": "x"}, "seed must be"),
+        ({"trials": 2.5}, "trials must be"),
+        ({"batch_size": True}, "batch_size must be"),
+    ],
+)
+def test_a_setting_of_the_wrong_kind_is_a_message(
+    manifest: Manifest, given: dict, match: str
+) -> None:
+    """A string or a fraction for a count ended in int()'s traceback."""
+    with pytest.raises(ProtocolError, match=match):
+        RunSpec.resolve(manifest, **given)

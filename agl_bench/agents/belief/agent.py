@@ -110,10 +110,7 @@ class BeliefAgent(LearnedAgent):
         else:
             # Loads nothing, so results record no checkpoint for it.
             self.loads_checkpoint = False
-            self.default_checkpoint = False
-            self.loaded_track = "paper"
-            self._encoder = encoder
-            self.featuriser = None
+            self._start_state(encoder, default_checkpoint=False)
         self._beam = beam
         self._temperature = temperature
         self.record = bool(record)
