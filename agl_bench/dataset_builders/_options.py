@@ -29,8 +29,11 @@ def option(
     group: str = "",
     metavar: str | None = None,
     default_factory: Any = _MISSING,
+    shown: str | None = None,
 ) -> Any:
-    """A dataclass field that is also a command-line flag (see the module doc)."""
+    """A dataclass field that is also a command-line flag (see the module doc); ``shown`` is the
+    default as ``--help`` says it, for a field whose default is resolved later (``0``: the
+    track's)."""
     meta = {
         "help": help,
         "record": record,
@@ -38,6 +41,7 @@ def option(
         "choices": choices,
         "group": group,
         "metavar": metavar,
+        "shown": shown,
     }
     if default_factory is not _MISSING:
         return dataclasses.field(default_factory=default_factory, metadata=meta)
@@ -65,6 +69,8 @@ def _kind(hint: Any) -> type:
 
 
 def _default_text(f: dataclasses.Field[Any]) -> str:
+    if f.metadata.get("shown"):
+        return f" (default {f.metadata['shown']})"
     if f.default is _MISSING or f.default is None or f.default is False:
         return ""
     return f" (default {f.default})"

@@ -38,17 +38,17 @@ from typing import Any, ClassVar, Protocol, runtime_checkable
 
 from agl_bench._version import __version__
 from agl_bench.core.errors import AglError
-from agl_bench.core.protocol import Grid, default_distances
+from agl_bench.core.protocol import Grid
 from agl_bench.core.specs import Area, Episode
-from agl_bench.core.tracks import PAPER
+from agl_bench.core.tracks import PAPER, TRACKS, UNIFORM_PAIRS, Track
 from agl_bench.data.episodes import (
     BALANCED,
     DEFAULT_K,
     DEFAULT_PROTOCOL_SEED,
     DESIGNS,
     INDEPENDENT,
-    draw_area_episodes,
     draw_balanced_split,
+    draw_track_episodes,
 )
 from agl_bench.data.manifest import ManifestWriter
 from agl_bench.dataset_builders._common import Scene, SceneResult, Skip
@@ -71,6 +71,9 @@ from agl_bench.dataset_builders._run import (
 
 SPLIT_ORDER = ("train", "val", "test")
 SPLIT_FRACTIONS = (0.70, 0.15, 0.15)
+#: Episodes per area of a real build on the search track: 25, as many as the paper track's
+#: K = 5 at each of its five distances, so both tracks rest on the same number per area.
+SEARCH_K_REAL = 25
 
 
 @runtime_checkable
@@ -193,10 +196,20 @@ class SceneBuilder:
     a subclass adds its own with :func:`option` and overrides the file-knowledge hooks."""
 
     source: str = option(help="dataset folder", record=False)
-    grid: int = option(5, help="cells per side", scene=True)
-    cell_px: int = option(300, help="cell size in px", scene=True)
+    track: str = option(
+        PAPER.name,
+        help="the protocol whose episodes the manifest holds: paper (K pairs per area and C "
+        "of the paper's distance set) or search (8 x 8, B = 14, K = 25 ordered pairs per area "
+        "uniform among all pairs of distinct cells; docs/protocol.md, docs/datasets.md)",
+        choices=tuple(TRACKS),
+        group="manifest",
+    )
+    grid: int = option(0, help="cells per side", scene=True, shown="the track's: 5, search 8")
+    cell_px: int = option(
+        0, help="cell size in px", scene=True, shown="300, search: the dataset's (docs/datasets.md)"
+    )
     protocol_seed: int = option(DEFAULT_PROTOCOL_SEED, help="episode seed", group="manifest")
-    k: int = option(DEFAULT_K, help=None)
+    k: int = option(0, help=None)  # 0: the track's (paper K = 5 per C, search 25 per area)
     design: str = option(
         BALANCED,
         help="val/test episodes: every pair at each C equally often over the split (balanced, "
@@ -235,6 +248,33 @@ class SceneBuilder:
     examples: ClassVar[tuple[str, ...]] = ()
     unit: ClassVar[str] = "scene"
     modalities: ClassVar[tuple[str, ...]] = ("aerial",)
+    #: Cell size in px when ``--cell-px`` is not given: the paper track's, and the search
+    #: track's (the largest that cuts the track's grid from the dataset's scenes; 0: none).
+    paper_cell_px: ClassVar[int] = 300
+    search_cell_px: ClassVar[int] = 0
+    #: The splits the dataset's split policy fills (an evaluation-only dataset: test).
+    split_names: ClassVar[tuple[str, ...]] = SPLIT_ORDER
+
+    def __post_init__(self) -> None:
+        # Defaults that depend on the track, resolved once; an unknown track is check()'s.
+        track = TRACKS.get(self.track, PAPER)
+        search = track.episodes == UNIFORM_PAIRS
+        if self.grid == 0:
+            object.__setattr__(self, "grid", track.grid.rows)
+        if self.cell_px == 0:
+            cell = self.search_cell_px if search else self.paper_cell_px
+            object.__setattr__(self, "cell_px", cell or self.paper_cell_px)
+        if self.k == 0:
+            object.__setattr__(self, "k", SEARCH_K_REAL if search else DEFAULT_K)
+
+    @property
+    def protocol(self) -> Track:
+        """The track whose episodes this build writes."""
+        return TRACKS[self.track]
+
+    def manifest_modalities(self) -> tuple[str, ...]:
+        """The goal modalities the manifest's episodes serve (default: the dataset's)."""
+        return self.modalities
 
     @staticmethod
     def derive(job: SceneJob, blobs: dict[str, bytes]) -> SceneResult:
@@ -268,6 +308,8 @@ class SceneBuilder:
         out = recorded(self)
         if self.design == INDEPENDENT:  # manifests from before designs keep their hash
             out.pop("design", None)
+        if self.track == PAPER.name:  # paper builds keep the hash they had before tracks
+            out.pop("track", None)
         return out
 
     def policies(self) -> dict[str, Any]:
@@ -307,9 +349,15 @@ class SceneBuilder:
 
     def episodes(self, grid: Grid, area: Area, scene: Scene) -> list[Episode]:
         """The fixed evaluation episodes of an area (not called for train)."""
-        distances = default_distances(grid.rows)
-        drawn = draw_area_episodes(
-            grid, area.area_id, area.split, distances, self.k, self.protocol_seed
+        track = self.protocol
+        drawn = draw_track_episodes(
+            track,
+            grid,
+            area.area_id,
+            area.split,
+            track.distances_for(grid),
+            self.k,
+            self.protocol_seed,
         )
         return self.decorate(area, scene, drawn)
 
@@ -322,11 +370,11 @@ class SceneBuilder:
     ) -> list[Episode]:
         """A split's episodes from the balanced design, decorated per area."""
         drawn = draw_balanced_split(
-            PAPER,
+            self.protocol,
             grid,
             [a.area_id for a in areas],
             split,
-            default_distances(grid.rows),
+            self.protocol.distances_for(grid),
             self.k,
             self.protocol_seed,
         )
@@ -345,10 +393,10 @@ class SceneBuilder:
             dataset=self.dataset,
             version=self.version,
             grid=grid,
-            distances=default_distances(grid.rows),
+            distances=self.protocol.distances_for(grid),
             k=self.k,
             seed=self.protocol_seed,
-            modalities=self.modalities,
+            modalities=self.manifest_modalities(),
             builder={
                 "name": self.name,
                 "params": self.params(),
@@ -356,6 +404,7 @@ class SceneBuilder:
                 "agl_bench": __version__,
             },
             design=self.design,
+            track=self.protocol,
         )
 
     def build(self, root: str | os.PathLike[str], progress: bool = True) -> tuple[Path, bool]:
@@ -431,7 +480,7 @@ class SceneBuilder:
                     writer.add_split(split, areas[split], evaluation)
             writer.doc["builder"]["skipped"] = [s.record() for s in skipped]
             held = {s: len(areas[s]) for s in SPLIT_ORDER}
-            for split in SPLIT_ORDER:
+            for split in self.split_names:
                 if not areas[split]:  # said, never silent: `run --split` would find nothing
                     counts = ", ".join(f"{s} {n}" for s, n in held.items())
                     warnings.append(

@@ -257,6 +257,9 @@ class MasaBuilder(SceneBuilder):
     """
 
     source: str = option(help="Masa folder (official or mirror layout)", record=False)
+    cell_px: int = option(
+        0, help="cell size in px", scene=True, shown="300; search track 187, 8 x 187 of 1500 px"
+    )
     size_policy: str = option(
         "crop",
         help="scenes of another size: centred crop, or resize then crop",
@@ -281,6 +284,7 @@ class MasaBuilder(SceneBuilder):
     version: int = option(3, help="manifest version", group="manifest")
 
     name: ClassVar[str] = "masa"
+    search_cell_px: ClassVar[int] = 187  # 8 x 187 = 1496 px of a 1500 px scene
     summary: ClassVar[str] = "Massachusetts Buildings GeoTIFF scenes (needs --source)"
     licence: ClassVar[str] = (
         "No licence beyond the imagery's publication with the thesis cited below: use it for "
@@ -298,6 +302,7 @@ class MasaBuilder(SceneBuilder):
         "agl-bench download masa --to ~/data/masa",
         "agl-bench build masa --source ~/data/masa",
         "agl-bench build masa --source ~/data/masa --split-policy official --workers 4",
+        "agl-bench build masa --source ~/data/masa --track search   # masa-search-8x8-v3",
         "agl-bench build masa --source ~/data/archive --grid 10 --cell-px 150 --version 4",
     )
     derive = staticmethod(derive_scene)

@@ -33,6 +33,7 @@ from typing import Any, ClassVar
 
 from agl_bench.core.errors import AglError, DatasetFormatError, DatasetNotFoundError
 from agl_bench.core.specs import Area, Episode
+from agl_bench.core.tracks import UNIFORM_PAIRS
 from agl_bench.data.io import sha256_file
 from agl_bench.data.manifest import ManifestWriter
 from agl_bench.dataset_builders._common import (
@@ -281,13 +282,14 @@ class MmgagBuilder(SceneBuilder):
     """
 
     source: str = option(help=f"release folder or hub id ({HUB_ID})", record=False)
-    grid: int = option(5, help="agent's grid", scene=True)
+    grid: int = option(0, help="agent's grid", scene=True, shown="5; search track 8")
     cell_px: int = option(256, help="patch size in px (the release's: 256)", scene=True)
     revision: str | None = option(None, help="hub revision (with a hub id)", record=False)
 
     name: ClassVar[str] = "mmgag"
     summary: ClassVar[str] = "MM-GAG photos, captions and 11x11 patches (--source DIR|HUB_ID)"
     unit: ClassVar[str] = "photo"
+    split_names: ClassVar[tuple[str, ...]] = ("test",)
     modalities: ClassVar[tuple[str, ...]] = ("aerial", "ground", "text")
     licence: ClassVar[str] = (
         "As stated on the dataset card of the release (Hugging Face dataset Gomaa-Geo/MM-GAG); "
@@ -300,14 +302,43 @@ class MmgagBuilder(SceneBuilder):
     examples: ClassVar[tuple[str, ...]] = (
         "agl-bench build mmgag --source ~/data/MM-GAG",
         f"agl-bench build mmgag --source {HUB_ID}        # downloads through huggingface_hub",
-        "agl-bench run --agent random --manifest mmgag-5x5-v1 --modality text",
+        "agl-bench run --agent random --manifest mmgag-5x5-v2 --modality text",
+        "agl-bench build mmgag --source ~/data/MM-GAG --track search  # aerial goals only",
     )
     derive = staticmethod(derive_photo)
 
+    @property
+    def searching(self) -> bool:
+        return self.protocol.episodes == UNIFORM_PAIRS
+
+    def manifest_modalities(self) -> tuple[str, ...]:
+        # Ground and text goals exist only at the photo's cell: on the search track the goal
+        # is uniform over the window, so only aerial goals (any patch) can serve it.
+        return ("aerial",) if self.searching else self.modalities
+
+    def fixed_window(self) -> tuple[int, int]:
+        """The search track's one window per area: the grid centred on the 11 x 11 patches
+        (top-left ``(11 - grid) // 2`` in each axis; ``(1, 1)`` for 8 x 8, holding the photo's
+        patch (5, 5))."""
+        top = (PATCH_GRID - self.grid) // 2
+        return top, top
+
     def policies(self) -> dict[str, Any]:
+        if self.searching:
+            top = self.fixed_window()[0]
+            window = (
+                f"search track: one {self.grid}x{self.grid} window per area, patches "
+                f"{top}..{top + self.grid - 1} in each axis of the {PATCH_GRID}x{PATCH_GRID} "
+                "grid; goals uniform over it, aerial only (ground and text goals exist only at "
+                "the photo's patch, docs/datasets.md)"
+            )
+        else:
+            window = (
+                "per episode, the window that puts the centre patch (5, 5) on the goal cell "
+                "(PROTOCOL.md)"
+            )
         return {
-            "window": "per episode, the window that puts the centre patch (5, 5) on the "
-            "goal cell (PROTOCOL.md)",
+            "window": window,
             "images": "patches and photos stored as released (no re-encoding); patches must be "
             f"{self.cell_px} px square",
             "split": "evaluation only: every photo is a test area",
@@ -317,6 +348,13 @@ class MmgagBuilder(SceneBuilder):
     def check(self) -> None:
         super().check()
         centre = PATCH_GRID // 2
+        if self.searching:
+            if self.grid > PATCH_GRID:
+                raise AglError(
+                    f"--grid {self.grid} is larger than the {PATCH_GRID}x{PATCH_GRID} patch "
+                    f"grid; use --grid {PATCH_GRID} or smaller"
+                )
+            return
         if not (self.grid - 1 <= centre and self.grid <= PATCH_GRID - centre):
             raise AglError(
                 f"--grid {self.grid} does not fit the {PATCH_GRID}x{PATCH_GRID} patch grid with "
@@ -362,6 +400,9 @@ class MmgagBuilder(SceneBuilder):
         )
 
     def decorate(self, area: Area, scene: Scene, episodes: list[Episode]) -> list[Episode]:
+        if self.searching:
+            window = self.fixed_window()
+            return [dataclasses.replace(ep, window=window) for ep in episodes]
         centre = PATCH_GRID // 2
         ground = f"ground/{area.area_id}{Path(scene.files['ground']).suffix.lower()}"
         return [

@@ -420,6 +420,9 @@ class XbdBuilder(SceneBuilder):
     """
 
     source: str = option(help="xBD folder (train/tier3/test/hold)", record=False)
+    cell_px: int = option(
+        0, help="cell size in px", scene=True, shown="300; search track 128, 8 x 128 = 1024 px"
+    )
     disasters: tuple[str, ...] | None = option(
         None, help="comma-separated disasters (default: all)", metavar="NAMES"
     )
@@ -443,6 +446,7 @@ class XbdBuilder(SceneBuilder):
     name: ClassVar[str] = "xbd"
     summary: ClassVar[str] = "xBD pre/post-disaster pairs with damage labels (needs --source)"
     unit: ClassVar[str] = "pair"
+    search_cell_px: ClassVar[int] = 128  # 8 x 128 = the 1024 px images, no resampling
     licence: ClassVar[str] = "CC BY-NC-SA 4.0 under the xView2 terms (Maxar Open Data imagery)"
     licence_id: ClassVar[str] = "cc-by-nc-sa-4.0"
     citation: ClassVar[str] = """@inproceedings{gupta2019creating,
@@ -458,6 +462,7 @@ class XbdBuilder(SceneBuilder):
         "agl-bench build xbd --source ~/data/xBD                 # xbd_disaster: observe post",
         "agl-bench build xbd --source ~/data/xBD --observe pre   # xbd_pre, same episodes",
         "agl-bench build xbd --source ~/data/xBD --disasters hurricane-matthew,joplin-tornado",
+        "agl-bench build xbd --source ~/data/xBD --track search  # xbd_disaster-search-8x8-v2",
         "agl-bench build xbd --source ~/data/xBD --size-policy crop --cell-px 204 --version 2",
     )
     derive = staticmethod(derive_pair)
