@@ -162,7 +162,8 @@ def _config_problem(doc: dict[str, Any]) -> str | None:
 
 
 def check_local_encoder(config: CheckpointConfig, where: str) -> None:
-    """Refuse a checkpoint whose encoder would be fetched: it must be ``default``, an encoder
+    """Refuse a checkpoint whose encoder would be fetched: it must be ``default`` (with its
+    shipped weights, or a weights file that exists here: ``default:FILE``), an encoder
     file that exists here, or an open_clip model read from local files (``MODEL@FILE`` or
     ``local-dir:FOLDER``; a ``satellite`` tower that exists here).
 
@@ -173,7 +174,8 @@ def check_local_encoder(config: CheckpointConfig, where: str) -> None:
 
     spec = config.encoder
     name, arg, options = parse_spec(spec)
-    local = name == "default" and not arg
+    weights = arg or options.get("weights")
+    local = name == "default" and (not weights or Path(weights).expanduser().is_file())
     if spec.endswith(".json"):
         local = Path(spec).expanduser().is_file()
     elif name == "openclip":

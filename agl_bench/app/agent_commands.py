@@ -222,7 +222,12 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     p.add_argument("--out", help="checkpoint folder (default checkpoints/AGENT)")
     p.add_argument("--encoder", default="default", help="encoder spec (default: default)")
-    p.add_argument("--budget", type=int, default=None, help="step budget B (default 2 x grid)")
+    p.add_argument(
+        "--budget",
+        type=int,
+        default=None,
+        help="step budget B (default: the track's, 2 x grid on the paper track, 14 on search)",
+    )
     p.add_argument(
         "--eval-every",
         type=int,

@@ -95,9 +95,10 @@ def cmd_train_default(args: argparse.Namespace) -> int:
 
 def _train_default(args: argparse.Namespace) -> int:
     from agl_bench.data.datasets import resolve_manifest
-    from agl_bench.encoders.train import train_default
+    from agl_bench.encoders.train import default_target, train_default
 
     manifest = resolve_manifest(args.manifest, quiet=args.quiet)
+    target = args.target or default_target(manifest)
     summary = train_default(
         manifest,
         args.out,
@@ -109,7 +110,16 @@ def _train_default(args: argparse.Namespace) -> int:
         device=args.device,
         progress=not args.quiet,
         log=(lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr)),
+        target=target,
     )
+    if target == "aerial":
+        print(
+            f"wrote {args.out}\n  trained on {summary['train_pairs']} (observed cell, goal cell) "
+            f"pairs of {manifest.id} in {summary['seconds']} s\n  best {summary['val_split']} "
+            f"goal->cell top-1 within an area: {summary['best_val_top1']:.3f} (chance "
+            f"{summary['val_chance']:.3f}); text goals are refused by this encoder"
+        )
+        return 0
     print(
         f"wrote {args.out}\n  trained on {summary['train_pairs']} (cell, text) pairs of "
         f"{manifest.id} in {summary['seconds']} s\n  best {summary['val_split']} text->cell "
@@ -221,8 +231,13 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
     d = kinds.add_parser(
         "default",
         help="the embedded synthetic-world encoder (CNN + all-MiniLM-L6-v2 projection)",
-        description="Train the default encoder on (cell patch, cell text) pairs of a train split.",
-        epilog="example:\n  agl-bench train-encoder default --out default.safetensors",
+        description="Train the default encoder on (cell patch, cell text) pairs of a train split, "
+        "or, on a manifest without cell texts (Masa, xBD), its image tower on (observed cell, goal "
+        "cell) pairs (--target aerial).",
+        epilog="examples:\n  agl-bench train-encoder default --out default.safetensors\n"
+        "  agl-bench train-encoder default --manifest masa-search-8x8-v3 --out masa.safetensors"
+        "\n  agl-bench train --agent belief --manifest masa-search-8x8-v3 "
+        "--encoder 'default:masa.safetensors'",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     d.add_argument("--manifest", metavar="PATH|ID", help="manifest (default: the synthetic world)")
@@ -233,6 +248,13 @@ def add_subcommands(sub: Any, make_parser: ParserFactory) -> None:
     d.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     d.add_argument("--max-areas", type=int, default=120, help="train areas used (default 120)")
     d.add_argument("--device", default=None, help="cpu or cuda (default: cuda if present)")
+    d.add_argument(
+        "--target",
+        choices=("text", "aerial"),
+        default=None,
+        help="what cells are matched to: their texts, or their goal view (aerial; default: text "
+        "when the manifest has texts, else aerial)",
+    )
     d.add_argument("--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=cmd_train_default)
 

@@ -305,6 +305,13 @@ class DefaultEncoder(Encoder):
         return self.encode_aerial(photos)
 
     def encode_text(self, texts: Sequence[str]) -> np.ndarray:
+        if self.info.get("target") == "aerial":
+            raise EncoderError(
+                f"{self.weights.name} was trained on aerial pairs only (train-encoder default "
+                f"--target aerial, on {self.info.get('manifest_id')}); its text projection is "
+                f"untrained, so it cannot encode text goals: use an encoder trained with texts "
+                f"(the shipped default) for --modality text"
+            )
         texts = list(texts)
 
         def run(chunk: Sequence[str]) -> Any:

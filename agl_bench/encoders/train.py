@@ -1,7 +1,10 @@
 """InfoNCE training of the encoders' learned towers.
 
 * :func:`train_default`: the embedded default encoder (CNN image tower + projection over frozen
-  all-MiniLM-L6-v2) on (cell patch, cell text) pairs of a synthetic train split.
+  all-MiniLM-L6-v2) on (cell patch, cell text) pairs of a synthetic train split; on a manifest
+  without cell texts (Masa, xBD), ``target="aerial"``: the image tower alone, on (observed cell,
+  goal cell) pairs of the same cell, each view photometrically augmented on its own (Masa: the
+  same patch twice; xBD: post- against pre-disaster).
 * :func:`train_satellite`: a satellite tower with the architecture of a CLIP image tower,
   initialised from it, trained so that aerial patches land on the frozen CLIP embedding of their
   co-located ground photo (the paper's CLIP-MMFE objective), or of their cell text where a
@@ -142,6 +145,56 @@ def cell_pairs(
     return CellPairs(ids, np.stack(cells), texts)
 
 
+#: What the default encoder's image tower is trained to match: cell texts, or the goal view of
+#: the same cell (``aerial``; for manifests without texts).
+TARGETS = ("text", "aerial")
+
+
+def default_target(manifest: Manifest) -> str:
+    """``text`` when the manifest has cell texts, else ``aerial``."""
+    return "text" if "text" in manifest.modalities else "aerial"
+
+
+@dataclass(frozen=True)
+class ViewPairs:
+    """Observed and goal views of the same cells of one split, area by area."""
+
+    area_ids: list[str]
+    observe: np.ndarray  # (n_areas, n_cells, h, w, 3) uint8
+    goal: np.ndarray  # the same cells as goals are cut (xBD: pre-disaster; else the same)
+
+
+def view_pairs(
+    manifest: Manifest, split: str, progress: bool = False, max_areas: int | None = None
+) -> ViewPairs:
+    """(observed cell, goal cell) pairs of a split; areas must share one cell size."""
+    store = AreaStore(manifest, cache_size=4)
+    areas = list(manifest.areas(split))[:max_areas]
+    if not areas:
+        raise EncoderError(f"manifest {manifest.id} has no {split!r} areas to train on")
+    obs, goal = [], []
+    for area_id in tqdm(areas, desc=f"read {split}", disable=not progress):
+        o, g = store.cells(area_id), store.cells(area_id, "goal")
+        obs.append(o.reshape(-1, *o.shape[2:]))
+        goal.append(g.reshape(-1, *g.shape[2:]))
+    shapes = {a.shape for a in obs}
+    if len(shapes) != 1:
+        raise EncoderError(
+            f"the {split} areas of {manifest.id} have cells of several sizes ({sorted(shapes)}); "
+            f"train on a manifest built with one --grid and --cell-px"
+        )
+    return ViewPairs(areas, np.stack(obs), np.stack(goal))
+
+
+def _photometric(x: Any, generator: Any = None) -> Any:
+    """The default encoder's augmentation: a gain, a colour bias and pixel noise per image."""
+    n, dev = len(x), x.device
+    gain = torch.rand(n, 1, 1, 1, generator=generator, device=dev) * 0.3 + 0.85
+    bias = torch.rand(n, 3, 1, 1, generator=generator, device=dev) * 0.3 - 0.15
+    noise = torch.randn(x.shape, generator=generator, device=dev)
+    return x * gain + bias + 0.05 * noise
+
+
 # -- retrieval metrics ---------------------------------------------------------------------------
 def within_area_top1(query: np.ndarray, keys: np.ndarray) -> float:
     """Top-1 rate of ``(n_areas, n_cells, d)`` queries retrieving their own cell among the keys
@@ -165,16 +218,27 @@ def train_default(
     device: str | None = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    target: str | None = None,
 ) -> dict[str, Any]:
     """Train the default encoder on ``manifest``'s train split and write safetensors to ``out``.
 
-    The checkpoint kept is the one with the best text-to-cell top-1 on the val split. Returns
-    the training summary written into the file's metadata.
+    ``target`` (default: :func:`default_target`): ``text``, the image tower and the text
+    projection on (cell, cell text) pairs, kept at the best text-to-cell top-1 on val; or
+    ``aerial``, the image tower alone on (observed cell, goal cell) pairs, kept at the best
+    goal-to-cell top-1 on val (goals augmented with a fixed seed, so that identical views are
+    not trivially matched); its text projection stays untrained and the encoder refuses text.
+    Returns the training summary written into the file's metadata.
     """
+    target = default_target(manifest) if target is None else target
+    if target not in TARGETS:
+        raise EncoderError(f"target must be one of {TARGETS}, got target={target!r}")
+    if target == "aerial":
+        return _train_default_aerial(
+            manifest, Path(out), epochs, areas_per_batch, lr, seed, max_areas, device, progress
+        )
     from agl_bench.encoders._torch import images_to_tensor
     from agl_bench.encoders.default import (
         DEFAULT_ARCH,
-        FORMAT,
         MEAN,
         STD,
         DefaultModel,
@@ -182,7 +246,7 @@ def train_default(
         text_model_sha256,
     )
 
-    st = require("safetensors.torch")
+    require("safetensors.torch")  # missing: say so before training, not after
     if epochs < 1 or areas_per_batch < 2:
         raise EncoderError(
             f"need epochs >= 1 and areas_per_batch >= 2, got epochs={epochs}, "
@@ -275,12 +339,119 @@ def train_default(
         "command": f"agl-bench train-encoder default --manifest {manifest.id} --epochs {epochs} "
         f"--seed {seed} --max-areas {max_areas} --out OUT",
     }
+    _save_default(Path(out), best_state, summary)
+    return summary
+
+
+def _save_default(out: Path, state: dict[str, Any], summary: dict[str, Any]) -> None:
+    """Write a default-encoder safetensors file atomically (temp file, then rename)."""
+    from agl_bench.encoders.default import DEFAULT_ARCH, FORMAT
+
+    st = require("safetensors.torch")
     meta = {"format": FORMAT, "arch": json.dumps(DEFAULT_ARCH), "info": json.dumps(summary)}
-    out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp")
-    st.save_file({k: v.contiguous() for k, v in best_state.items()}, str(tmp), metadata=meta)
+    st.save_file({k: v.contiguous() for k, v in state.items()}, str(tmp), metadata=meta)
     tmp.replace(out)
+
+
+def _train_default_aerial(
+    manifest: Manifest,
+    out: Path,
+    epochs: int,
+    areas_per_batch: int,
+    lr: float,
+    seed: int,
+    max_areas: int | None,
+    device: str | None,
+    progress: bool,
+) -> dict[str, Any]:
+    """The ``aerial`` target of :func:`train_default`."""
+    from agl_bench.encoders._torch import images_to_tensor
+    from agl_bench.encoders.default import DEFAULT_ARCH, MEAN, STD, DefaultModel
+
+    if epochs < 1 or areas_per_batch < 1:
+        raise EncoderError(
+            f"need epochs >= 1 and areas_per_batch >= 1, got epochs={epochs}, "
+            f"areas_per_batch={areas_per_batch}"
+        )
+    dev = pick_device(device)
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    train = view_pairs(manifest, "train", progress, max_areas)
+    val_split = "val" if "val" in manifest.splits else "test"
+    val = view_pairs(manifest, val_split, progress)
+    n_areas, n_cells = train.observe.shape[:2]
+    size = DEFAULT_ARCH["image_size"]
+    model = DefaultModel(DEFAULT_ARCH).to(dev)
+    params = [*model.aerial.parameters(), model.logit_scale]
+    opt = torch.optim.AdamW(params, lr=lr, weight_decay=0.05)
+    steps_per_epoch = max(1, -(-n_areas // areas_per_batch))
+    sched = torch.optim.lr_scheduler.OneCycleLR(
+        opt, max_lr=lr, total_steps=epochs * steps_per_epoch, pct_start=0.1
+    )
+
+    def tensor(images: np.ndarray) -> Any:
+        flat = images.reshape(-1, *images.shape[2:])
+        return images_to_tensor(flat, (size, size), MEAN, STD, dev, torch.float32)
+
+    def evaluate_val() -> float:
+        model.eval()
+        fixed = torch.Generator(device=dev).manual_seed(seed + 1)
+        with torch.inference_mode():
+            keys, queries = [], []
+            for a in range(len(val.area_ids)):
+                keys.append(F.normalize(model.aerial(tensor(val.observe[a : a + 1])), dim=-1))
+                goal = _photometric(tensor(val.goal[a : a + 1]), fixed)
+                queries.append(F.normalize(model.aerial(goal), dim=-1))
+            k, q = torch.stack(keys).cpu().numpy(), torch.stack(queries).cpu().numpy()
+        model.train()
+        return within_area_top1(q, k)
+
+    best, history = -1.0, []
+    best_state: dict[str, Any] = {}
+    bar = tqdm(range(epochs), desc="train default encoder (aerial)", disable=not progress)
+    for epoch in bar:
+        order = rng.permutation(n_areas)
+        losses = []
+        for s in range(steps_per_epoch):
+            pick = np.sort(order[s * areas_per_batch : (s + 1) * areas_per_batch])
+            x_obs = _photometric(tensor(train.observe[pick]))
+            x_goal = _photometric(tensor(train.goal[pick]))
+            loss = info_nce(model.aerial(x_obs), model.aerial(x_goal), model.logit_scale)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            losses.append(float(loss.detach()))
+        top1 = evaluate_val()
+        history.append({"epoch": epoch + 1, "loss": float(np.mean(losses)), "val_top1": top1})
+        bar.set_postfix(loss=f"{np.mean(losses):.3f}", val_top1=f"{top1:.3f}")
+        if not best_state or top1 > best:
+            best = top1
+            best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+    summary = {
+        "target": "aerial",
+        "manifest_id": manifest.id,
+        "manifest_sha256": manifest.sha256,
+        "epochs": epochs,
+        "areas_per_batch": areas_per_batch,
+        "lr": lr,
+        "seed": seed,
+        "max_areas": max_areas,
+        "train_pairs": int(n_areas * n_cells),
+        "best_val_top1": best,
+        "val_chance": 1.0 / n_cells,
+        "val_split": val_split,
+        "seconds": round(time.perf_counter() - t0, 1),
+        "history": history,
+        "note": "image tower trained on (observed cell, goal cell) pairs; the text projection "
+        "is untrained, so this encoder refuses text goals",
+        "command": f"agl-bench train-encoder default --manifest {manifest.id} --target aerial "
+        f"--epochs {epochs} --seed {seed} --max-areas {max_areas} --out OUT",
+    }
+    _save_default(out, best_state, summary)
     return summary
 
 
