@@ -5,7 +5,9 @@ each step its own ``agl-bench`` process, as a user runs them."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +15,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
+XBD_FIXTURE = ROOT / "tests" / "dataset_builders" / "data" / "xbd" / "data.py"
+
+
+def xbd_fixture(out: Path) -> Path:
+    spec = importlib.util.spec_from_file_location("agl_fixture_xbd_pipe", XBD_FIXTURE)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return Path(module.generate(out))
 
 
 @pytest.mark.slow
@@ -46,9 +57,38 @@ def test_real_dataset_to_leaderboard(tmp_path: Path) -> None:
         assert config["encoder"] == f"default:{encoder}"
         assert config["manifest_id"] == "masa-search-8x8-v3"
     board = json.loads((out / "leaderboard.json").read_text())
-    ours = {
-        e["name"]: e for e in board["entries"] if e["track"]["manifest_id"] == "masa-search-8x8-v3"
+    ours = {  # the reported rows carry no manifest id
+        e["name"]: e
+        for e in board["entries"]
+        if e["track"].get("manifest_id") == "masa-search-8x8-v3"
     }
     assert set(ours) == set(agents)
     assert ours["belief"]["tier"] == ours["gomaa"]["tier"] == "reproduced"
     assert ours["ppo"]["tier"] == "self-reported"
+
+    # The cross-dataset table: trained on Masa, tested on Masa and on xBD, beside the shipped
+    # checkpoints and the references (scripts/real_tables.py), in the same data home.
+    env = {**os.environ, "AGL_BENCH_HOME": str(out / "home")}
+    source = xbd_fixture(tmp_path / "xbd")
+    cli = Path(sys.executable).with_name("agl-bench")
+    build = [str(cli), "build", "xbd", "--source", str(source), "--track", "search"]
+    subprocess.run([*build, "--cell-px", "12", "--quiet"], env=env, check=True, timeout=300)
+    tables = tmp_path / "tables"
+    argv = [sys.executable, str(ROOT / "scripts" / "real_tables.py"), "--out", str(tables)]
+    argv += ["--manifests", "masa-search-8x8-v3,xbd_disaster-search-8x8-v2"]
+    argv += ["--agents", "random,blind,belief", "--trained", f"masa={out / 'checkpoints'}"]
+    done = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600, check=False)
+    assert done.returncode == 0, done.stderr[-4000:]
+    doc = json.loads((tables / "real_tables.json").read_text())
+    columns = ["masa-search-8x8-v3 (aerial)", "xbd_disaster-search-8x8-v2 (aerial)"]
+    assert doc["columns"] == columns
+    assert doc["rows"] == ["random", "blind", "belief (shipped)", "belief (masa)"]
+    for row in doc["rows"]:
+        for col in columns:
+            cell = doc["cells"][row][col]
+            assert 0.0 <= cell["sr_ci_low"] <= cell["sr"] <= cell["sr_ci_high"] <= 1.0
+    for col in columns:
+        assert doc["references"][col]["blind_sr_pooled"] == pytest.approx(14 / 63, abs=1e-6)
+    text = (tables / "real_tables.md").read_text()
+    assert "belief (masa)" in text and "## xbd_disaster-search-8x8-v2 (aerial)" in text
+    assert len(list((tables / "results").glob("*.json"))) == 8
