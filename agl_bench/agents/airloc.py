@@ -31,6 +31,7 @@ Reproduce the shipped checkpoint with::
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import numpy as np
@@ -44,7 +45,9 @@ from agl_bench.agents.training import (
     VectorWorld,
     base_config,
     make_encoder_for,
+    random_state,
     restore,
+    restore_random,
 )
 
 DEFAULTS: dict[str, Any] = {
@@ -186,10 +189,14 @@ def train(job: TrainJob) -> dict[str, Any]:
         pre = pretrain_embedder(net, world, val, opts, job.seed)
         job.options.setdefault("pretext", pre)  # recorded in the config
         job.log(f"[airloc] direction pretext task: {pre}")
+    if saved and isinstance(saved.get("pretext"), str):
+        job.options.setdefault("pretext", json.loads(saved["pretext"]))
+    pretext = json.dumps(job.options.get("pretext"))
     every = job.eval_every or max(1, job.steps // 10)
     gamma, ent_coef = float(opts["gamma"]), float(opts["ent_coef"])
     next_eval = (step // every + 1) * every
     gen = torch.Generator().manual_seed(job.seed + step)
+    restore_random(saved, job.out, world, gen=gen)
     net.train()
     while step < job.steps:
         world.reset(np.ones(n, dtype=bool))
@@ -239,7 +246,15 @@ def train(job: TrainJob) -> dict[str, Any]:
             step, {"train/loss": float(loss.item()), "train/reward": float(rew.sum(0).mean())}
         )
         if step >= next_eval or step >= job.steps:
-            selector.checkpoint(step, net, {"optimizer": optim.state_dict()})
+            selector.checkpoint(
+                step,
+                net,
+                lambda: {
+                    "optimizer": optim.state_dict(),
+                    "pretext": pretext,
+                    **random_state(world, gen=gen),
+                },
+            )
             net.train()
             next_eval = (step // every + 1) * every
     return selector.finish(step)

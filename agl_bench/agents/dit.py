@@ -46,7 +46,9 @@ from agl_bench.agents.training import (
     VectorWorld,
     base_config,
     make_encoder_for,
+    random_state,
     restore,
+    restore_random,
     val_sr,
 )
 
@@ -201,6 +203,7 @@ def train(job: TrainJob) -> dict[str, Any]:
         net.parameters(), lr=float(opts["learning_rate"]), weight_decay=float(opts["weight_decay"])
     )
     restore(saved, net, optim, job.out)
+    restore_random(saved, job.out, world, rng=rng)
     every = job.eval_every or max(1, job.steps // 10)
     scale = float(opts["return_scale"])
     b = job.budget
@@ -228,7 +231,9 @@ def train(job: TrainJob) -> dict[str, Any]:
         step += 1
         selector.advance(step, {"train/loss": float(loss.item())})
         if step % every == 0 or step >= job.steps:
-            selector.checkpoint(step, net, {"optimizer": optim.state_dict()})
+            selector.checkpoint(
+                step, net, lambda: {"optimizer": optim.state_dict(), **random_state(world, rng=rng)}
+            )
             net.train()
     record = selector.finish(step)
     return choose_target_return(job, encoder, record, opts["target_returns"])

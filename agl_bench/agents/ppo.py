@@ -190,11 +190,17 @@ def learn_selecting_on_val(
     selector: Any,
     module: Any,
     after_chunk: Any = None,
+    world: Any = None,
+    saved: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Train ``model`` in chunks of ``every`` steps up to ``job.steps``; after each chunk the
-    selector evaluates ``module`` on val and keeps the best (and the resumable last) state."""
+    selector evaluates ``module`` on val and keeps the best (and the resumable last) state, with
+    the random state of the run and of its training ``world``, so that a run resumed from
+    ``saved`` goes on as the uninterrupted one."""
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
+
+    from agl_bench.agents.training import random_state, restore_random
 
     class Progress(BaseCallback):
         """Moves the run's progress bar after every rollout."""
@@ -209,13 +215,18 @@ def learn_selecting_on_val(
     model.set_logger(selector.monitor.logger)
     step = start
     torch.manual_seed(job.seed + start)
+    restore_random(saved, job.out, world, sb3=model)
+
+    def resumable() -> dict[str, Any]:
+        return {"optimizer": model.policy.optimizer.state_dict(), **random_state(world, sb3=model)}
+
     while step < job.steps:
         chunk = min(every, job.steps - step)
         model.learn(
             max(chunk, 1), reset_num_timesteps=False, progress_bar=False, callback=Progress()
         )
         step = int(model.num_timesteps)
-        selector.checkpoint(step, module, {"optimizer": model.policy.optimizer.state_dict()})
+        selector.checkpoint(step, module, resumable)
         if after_chunk is not None:
             after_chunk()
     return dict(selector.finish(step))
@@ -246,4 +257,6 @@ def train(job: TrainJob) -> dict[str, Any]:
         restore(saved, model.policy, model.policy.optimizer, job.out)
         model.num_timesteps = start
     every = job.eval_every or max(rollout, (job.steps // 10) // rollout * rollout)
-    return learn_selecting_on_val(model, job, start, every, selector, model.policy)
+    return learn_selecting_on_val(
+        model, job, start, every, selector, model.policy, world=world, saved=saved
+    )

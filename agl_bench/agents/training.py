@@ -26,6 +26,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -409,6 +410,13 @@ class Selector:
                 f"({progress.get('identity')}); pass another --out, or --no-resume to overwrite"
             )
         self._check_progress(progress)
+        saved_step = state.get("step", progress["step"])
+        if saved_step != progress["step"]:
+            raise TrainingError(
+                f"{self.job.out}/last/state.pt (step {saved_step!r:.20}) and progress.json (step "
+                f"{progress['step']}) are from different checkpoints (the run was stopped while "
+                f"saving); pass --no-resume to train afresh, or another --out"
+            )
         self.best = float(progress["best"])
         self.best_step = int(progress["best_step"])
         self.history = list(progress["history"])
@@ -485,8 +493,17 @@ class Selector:
     def elapsed(self) -> float:
         return self.seconds + time.perf_counter() - self.t0
 
-    def checkpoint(self, step: int, model: Any, extra_state: dict[str, Any]) -> float:
-        """Score ``model`` on val, keep it when best, save the resumable state; returns val SR."""
+    def checkpoint(
+        self,
+        step: int,
+        model: Any,
+        extra_state: dict[str, Any] | Callable[[], dict[str, Any]],
+    ) -> float:
+        """Score ``model`` on val, keep it when best, save the resumable state; returns val SR.
+
+        ``extra_state`` is what the trainer needs to resume besides the weights (its optimiser,
+        :func:`random_state`), or a function returning it, called after validation so that the
+        random state saved is the one the uninterrupted run continues from."""
         was_training = getattr(model, "training", False)
         model.eval()
         agent = self.make_agent(self.config(step))
@@ -512,7 +529,8 @@ class Selector:
             "history": self.history,
             "seconds": self.elapsed(),
         }
-        save_last(self.job.out, {"model": state, **extra_state}, progress)
+        extra = extra_state() if callable(extra_state) else extra_state
+        save_last(self.job.out, {"model": state, **extra, "step": step}, progress)
         self.monitor.advance(step)
         self.monitor.validated(step, scores, self.best, self.best_step)
         self.monitor.write_csv(self.history)
@@ -555,6 +573,175 @@ def restore(saved: dict[str, Any] | None, net: Any, optim: Any, where: Any = "")
         raise TrainingError(
             f"{place} does not fit this network ({type(exc).__name__}: {first}); {fix}"
         ) from None
+
+
+#: Arrays of a training world that never change in a run (the split's vectors): not saved.
+_WORLD_CONSTANTS = ("cells", "goal_cells")
+
+
+def _world_arrays(world: Any) -> dict[str, np.ndarray]:
+    return {
+        k: v
+        for k, v in vars(world).items()
+        if isinstance(v, np.ndarray) and k not in _WORLD_CONSTANTS
+    }
+
+
+def _generator_state(g: Any) -> Any:
+    import torch
+
+    if isinstance(g, torch.Generator):
+        return g.get_state()
+    return json.dumps(g.bit_generator.state)
+
+
+def random_state(world: Any = None, sb3: Any = None, **generators: Any) -> dict[str, Any]:
+    """Everything random a resumed run needs to go on exactly as the uninterrupted one would:
+    torch's, numpy's and Python's global generators (stable-baselines3 draws its actions from
+    torch's and its minibatches from numpy's), the trainer's own ``generators`` (numpy
+    ``Generator`` or ``torch.Generator``, by name), the training ``world``'s episodes in flight
+    and its generator, and an SB3 model's last observation. Saved by :meth:`Selector.checkpoint`
+    beside the weights (``{"random": ...}``); :func:`restore_random` puts it back."""
+    import random
+
+    import torch
+
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    version, internal, gauss_next = random.getstate()
+    out: dict[str, Any] = {
+        "torch": torch.get_rng_state(),
+        "numpy": json.dumps([kind, np.asarray(keys).tolist(), pos, has_gauss, cached]),
+        "python": json.dumps([version, list(internal), gauss_next]),
+        "generators": {name: _generator_state(g) for name, g in generators.items()},
+    }
+    if world is not None:
+        out["world"] = {k: torch.from_numpy(v.copy()) for k, v in _world_arrays(world).items()}
+        out["world_rng"] = json.dumps(world.rng.bit_generator.state)
+    if sb3 is not None:
+        out["sb3"] = {
+            "last_obs": torch.from_numpy(np.array(sb3._last_obs)),
+            "episode_starts": torch.from_numpy(np.array(sb3._last_episode_starts)),
+            "n_updates": int(sb3._n_updates),
+            "episode_num": int(sb3._episode_num),
+        }
+    return {"random": out}
+
+
+def restore_random(
+    saved: dict[str, Any] | None, where: Any, world: Any = None, sb3: Any = None, **generators: Any
+) -> None:
+    """Put back what :func:`random_state` saved (nothing for a fresh run). A state saved before
+    random states were (an earlier release) resumes reseeded, with a note that it will differ from
+    an uninterrupted run; a damaged or edited one is a :class:`TrainingError` naming the entry and
+    ``--no-resume``."""
+    import random
+
+    import torch
+
+    if not saved:
+        return
+    place = f"{where}/last/state.pt"
+    block = saved.get("random")
+    if block is None:
+        print(
+            f"note: {place} was saved without the run's random state (an earlier release): the "
+            f"resumed run is reseeded at step {saved.get('step')} and will differ from an "
+            f"uninterrupted one; pass --no-resume for a run that can be reproduced exactly",
+            file=sys.stderr,
+        )
+        return
+
+    def bad(key: str, why: str) -> TrainingError:
+        return TrainingError(
+            f"{place} holds a damaged random state: random.{key} {why}; pass --no-resume to "
+            f"train afresh, or another --out"
+        )
+
+    def entry(container: Any, key: str, label: str) -> Any:
+        if not isinstance(container, dict) or key not in container:
+            raise bad(label, "is missing")
+        return container[key]
+
+    def tensor_like(value: Any, like: Any, label: str) -> Any:
+        if (
+            not isinstance(value, torch.Tensor)
+            or value.dtype != like.dtype
+            or tuple(value.shape) != tuple(like.shape)
+        ):
+            raise bad(label, f"is not a {like.dtype} tensor of shape {tuple(like.shape)}")
+        return value
+
+    def parsed(value: Any, label: str) -> Any:
+        try:
+            return json.loads(value)
+        except (TypeError, ValueError):
+            raise bad(label, "is not the JSON of a generator state") from None
+
+    def apply(label: str, setter: Callable[[], Any]) -> None:
+        try:
+            setter()
+        except (TypeError, ValueError, KeyError, IndexError, RuntimeError, OverflowError):
+            raise bad(label, "does not fit the generator") from None
+
+    state = tensor_like(entry(block, "torch", "torch"), torch.get_rng_state(), "torch")
+    apply("torch", lambda: torch.set_rng_state(state))
+
+    def fields(label: str, n: int) -> list[Any]:
+        value = parsed(entry(block, label, label), label)
+        if not isinstance(value, list) or len(value) != n:
+            raise bad(label, f"is not a list of {n} fields")
+        return value
+
+    kind, keys, pos, has_gauss, cached = fields("numpy", 5)
+    apply(
+        "numpy",
+        lambda: np.random.set_state(
+            (kind, np.asarray(keys, dtype=np.uint32), pos, has_gauss, cached)
+        ),
+    )
+    version, internal, gauss_next = fields("python", 3)
+    apply("python", lambda: random.setstate((version, tuple(internal), gauss_next)))
+    mine = entry(block, "generators", "generators")
+    for name, g in generators.items():
+        value = entry(mine, name, f"generators.{name}")
+        label = f"generators.{name}"
+        if isinstance(g, torch.Generator):
+            apply(label, partial(g.set_state, tensor_like(value, g.get_state(), label)))
+        else:
+            apply(label, partial(setattr, g.bit_generator, "state", parsed(value, label)))
+    if world is not None:
+        arrays = entry(block, "world", "world")
+        current = _world_arrays(world)
+        if not isinstance(arrays, dict):
+            raise bad("world", "is not a mapping of arrays")
+        for key, array in current.items():
+            value = entry(arrays, key, f"world.{key}")
+            value = tensor_like(value, torch.from_numpy(array), f"world.{key}")
+        for key, value in arrays.items():
+            if key in current:
+                setattr(world, key, value.numpy().copy())
+            elif isinstance(key, str) and getattr(world, key, 0) is None:
+                if not isinstance(value, torch.Tensor):
+                    raise bad(f"world.{key}", "is not a tensor")
+                setattr(world, key, value.numpy().copy())  # filled lazily (latents)
+            else:
+                raise bad(f"world.{str(key)[:40]}", "is not part of this training world")
+        doc = parsed(entry(block, "world_rng", "world_rng"), "world_rng")
+        apply("world_rng", lambda: setattr(world.rng.bit_generator, "state", doc))
+    if sb3 is not None:
+        part = entry(block, "sb3", "sb3")
+        n_envs = sb3.env.num_envs
+        dim = sb3.observation_space.shape
+        obs = entry(part, "last_obs", "sb3.last_obs")
+        tensor_like(obs, torch.zeros((n_envs, *dim), dtype=torch.float32), "sb3.last_obs")
+        starts = entry(part, "episode_starts", "sb3.episode_starts")
+        tensor_like(starts, torch.zeros(n_envs, dtype=torch.bool), "sb3.episode_starts")
+        counts = [entry(part, k, f"sb3.{k}") for k in ("n_updates", "episode_num")]
+        if not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in counts):
+            raise bad("sb3", "holds counts that are not whole numbers")
+        sb3._last_obs = obs.numpy().copy()
+        sb3._last_episode_starts = starts.numpy().copy()
+        sb3._n_updates, sb3._episode_num = counts
 
 
 def base_config(job: TrainJob, encoder: Any, model: dict[str, Any]) -> CheckpointConfig:
@@ -638,4 +825,18 @@ def train_agent(job: TrainJob) -> dict[str, Any]:
     check_train_out(job.out, job.agent)
     job.out.mkdir(parents=True, exist_ok=True)
     trainer = TRAINERS.get(job.agent)
+    _seed_globals(job.seed)
     return dict(trainer(job))
+
+
+def _seed_globals(seed: int) -> None:
+    """Seed torch's, numpy's and Python's global generators from the run's seed before the
+    trainer builds its networks, so that their initial weights are a function of ``--seed``, not
+    of what ran before in the process (a notebook training twice got two different runs)."""
+    import random
+
+    import torch
+
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+    random.seed(seed)

@@ -137,7 +137,7 @@ def test_a_resume_state_of_another_network_is_refused(
     wrong = {k: torch.zeros(3, 3) for k in saved["model"]}
     for bad, message in (
         ({**saved, "model": wrong}, "does not fit this network"),
-        ({"step": 5}, "holds no model or optimizer state"),
+        ({"step": steps}, "holds no model or optimizer state"),
     ):
         torch.save(bad, state)
         with pytest.raises(TrainingError, match=message) as info:

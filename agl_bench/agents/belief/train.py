@@ -25,7 +25,9 @@ from agl_bench.agents.training import (
     TrainJob,
     base_config,
     make_encoder_for,
+    random_state,
     restore,
+    restore_random,
     val_sr,
 )
 from agl_bench.core.errors import TrainingError
@@ -92,6 +94,7 @@ def train(job: TrainJob) -> dict[str, Any]:
         net.parameters(), lr=float(opts["learning_rate"]), weight_decay=float(opts["weight_decay"])
     )
     restore(saved, net, optim, job.out)
+    restore_random(saved, job.out, rng=rng)
     every = job.eval_every or max(1, job.steps // 6)
     batch = int(opts["batch"])
     noise = float(opts["goal_noise"])
@@ -118,7 +121,9 @@ def train(job: TrainJob) -> dict[str, Any]:
         step += 1
         selector.advance(step, {"train/loss": float(loss.item())})
         if step % every == 0 or step >= job.steps:
-            selector.checkpoint(step, net, {"optimizer": optim.state_dict()})
+            selector.checkpoint(
+                step, net, lambda: {"optimizer": optim.state_dict(), **random_state(rng=rng)}
+            )
             net.train()
     record = selector.finish(step)
     return choose_temperature(job, encoder, record, temps)

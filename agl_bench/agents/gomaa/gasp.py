@@ -372,7 +372,14 @@ def pretrain(job: Any, encoder: Any, settings: dict[str, Any], device: str) -> d
     import torch
 
     from agl_bench.agents.gomaa.agent import gomaa_network, make_family_agent
-    from agl_bench.agents.training import Selector, VectorWorld, base_config, restore
+    from agl_bench.agents.training import (
+        Selector,
+        VectorWorld,
+        base_config,
+        random_state,
+        restore,
+        restore_random,
+    )
 
     opts = {**PRETRAIN_DEFAULTS, **job.options}
     model_cfg = {"stage": "gasp", "gasp": settings, "planner": None}
@@ -396,7 +403,12 @@ def pretrain(job: Any, encoder: Any, settings: dict[str, Any], device: str) -> d
     batch = int(opts["gasp_batch"])
     every = int(opts["gasp_eval_every"]) or max(1, job.steps // 6)
     loss_fn = torch.nn.BCEWithLogitsLoss(reduction="none" if public else "mean")
-    running = None
+    running = saved.get("running") if saved else None
+    restore_random(saved, job.out, train, rng=rng)
+
+    def resumable() -> dict[str, Any]:  # after validation: what the run goes on from
+        return {"optimizer": optim.state_dict(), "running": running, **random_state(train, rng=rng)}
+
     net.train()
     while step < job.steps:
         walks = sample_walks(
@@ -431,6 +443,6 @@ def pretrain(job: Any, encoder: Any, settings: dict[str, Any], device: str) -> d
         selector.advance(step, {"train/bce": running} if step % 10 == 0 else None)
         if step % every == 0 or step >= job.steps:
             job.log(f"[{job.agent} gasp] step {step}  train BCE {running:.4f}")
-            selector.checkpoint(step, net, {"optimizer": optim.state_dict()})
+            selector.checkpoint(step, net, resumable)
             net.train()
     return selector.finish(step)

@@ -194,4 +194,6 @@ def train_planner(
         restore(saved, net, model.policy.optimizer, job.out)
         model.num_timesteps = start
     every = job.eval_every or max(rollout, (job.steps // 8) // rollout * rollout)
-    return learn_selecting_on_val(model, job, start, every, selector, net, net.gasp.eval)
+    return learn_selecting_on_val(
+        model, job, start, every, selector, net, net.gasp.eval, world=world, saved=saved
+    )
