@@ -23,7 +23,7 @@ from agl_bench.app.cli_support import (
     print_json,
     refuse_overwrite,
 )
-from agl_bench.core.errors import AglError
+from agl_bench.core.errors import AglError, missing_extra
 
 Handler = Callable[[argparse.Namespace], int]
 JSON_HELP = "print one JSON object instead of the table (keys: docs/cli.md)"
@@ -1081,7 +1081,9 @@ def guarded(func: Handler, args: argparse.Namespace, prog: str, debug: bool = Fa
     except Exception as exc:
         if debug:
             raise
-        print(f"{prog}: error: {unexpected_message(exc)}", file=sys.stderr)
+        missing = missing_extra(exc)
+        message = str(missing) if missing is not None else unexpected_message(exc)
+        print(f"{prog}: error: {message}", file=sys.stderr)
         return 1
 
 

@@ -11,7 +11,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
-from agl_bench.core.errors import AglError, unknown
+from agl_bench.core.errors import AglError, missing_extra, unknown
 
 T = TypeVar("T")
 
@@ -83,6 +83,9 @@ class Registry(Generic[T]):
                 for part in attr.split("."):
                     obj = getattr(obj, part)
             except (ImportError, AttributeError) as exc:
+                missing = missing_extra(exc)
+                if missing is not None:
+                    raise missing from exc
                 raise AglError(
                     f"{self.kind} {name!r} ({entry.origin}) points at {entry.target}, which "
                     f"cannot be loaded: {exc}"

@@ -11,7 +11,7 @@ import numpy as np
 
 from agl_bench.core.errors import DependencyError, EncoderError
 
-PIP_ENCODERS = 'pip install "agl-bench[encoders]"'
+PIP_ENCODERS = 'pip install "torch==2.13.0" "agl-bench[agents]"'
 PIP_CLIP = 'pip install "agl-bench[clip]"'
 
 

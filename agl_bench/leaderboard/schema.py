@@ -6,7 +6,7 @@ Two schema files ship beside this module:
 * ``submission.schema.json``: a results file as the leaderboard accepts it (results schema 1,
   every metric finite, every success ratio in ``[0, 1]``).
 
-Validation uses the ``jsonschema`` package (``pip install 'agl-bench[leaderboard]'``). Errors name
+Validation uses the ``jsonschema`` package (a dependency of agl-bench itself). Errors name
 the file and the JSON location of the first problem, e.g. ``metrics.per_distance["4"].sr``.
 """
 
@@ -52,8 +52,8 @@ def validate(doc: Any, schema: dict[str, Any], what: str) -> None:
         from jsonschema.exceptions import best_match
     except ImportError:
         raise DependencyError(
-            "the leaderboard validates files with jsonschema, which is not installed; run "
-            "pip install 'agl-bench[leaderboard]'"
+            "the leaderboard validates files with jsonschema, a dependency of agl-bench that is "
+            "not installed here; run pip install 'jsonschema>=4.18'"
         ) from None
     validator = Draft202012Validator(schema)
     error = best_match(validator.iter_errors(doc))
