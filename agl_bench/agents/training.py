@@ -506,6 +506,8 @@ class Selector:
         random state saved is the one the uninterrupted run continues from."""
         was_training = getattr(model, "training", False)
         model.eval()
+        # the bar stands still while val runs: say so rather than show a stale rate and ETA
+        self.monitor.bar.set_postfix_str(f"validating on val at step {step}...", refresh=True)
         agent = self.make_agent(self.config(step))
         scores = val_sr(agent, self.job.manifest, self.job.budget)
         if was_training:

@@ -264,7 +264,11 @@ def _run_command(args: argparse.Namespace, out: str) -> int:
         isolate = choose(isolate)  # no sandbox here: a message naming both, before any build
         agent = args.agent
     else:
-        agent = make_agent(args.agent, **kwargs)  # unknown names fail here, before any build
+        from agl_bench.app.cli_support import announced
+
+        loading = f"loading agent {args.agent} (its libraries and checkpoint)"
+        with announced(loading, active=not args.quiet):
+            agent = make_agent(args.agent, **kwargs)  # unknown names fail here, before any build
     manifest, budget, distances = _manifest_and_protocol(args)
     from types import SimpleNamespace
 

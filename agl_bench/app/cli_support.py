@@ -194,6 +194,36 @@ class LazySubParsersAction(argparse._SubParsersAction):
 
 
 @contextmanager
+def announced(message: str, active: bool = True, after: float = 1.0) -> Iterator[None]:
+    """Say ``message...`` on stderr if the block is still running after ``after`` seconds (a wait
+    that would otherwise pass in silence: importing torch and reading a checkpoint), and how long
+    it took once it ends. Nothing is printed for a block that ends sooner."""
+    if not active:
+        yield
+        return
+    import threading
+    import time
+
+    start = time.perf_counter()
+    shown = threading.Event()
+
+    def show() -> None:
+        shown.set()
+        print(f"{message}...", file=sys.stderr, flush=True)
+
+    timer = threading.Timer(after, show)
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()
+        if shown.is_set():
+            took = time.perf_counter() - start
+            print(f"{message}: done in {took:.1f} s", file=sys.stderr, flush=True)
+
+
+@contextmanager
 def quiet_libraries(active: bool = True) -> Iterator[None]:
     """Silence the progress bars of the libraries a command loads (``--quiet``), then restore.
 

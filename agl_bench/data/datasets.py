@@ -66,6 +66,18 @@ def default_builder(grid: Grid, track: Track = PAPER, version: int = SYNTHETIC_V
     return builder(grid=grid.rows, track=track.name, version=version)
 
 
+#: How long the first use of a default world takes on 2 shared CPU cores (measured: a fresh data
+#: home, `agl-bench run --agent belief` and `--track search`; README "Quick start"), by track and
+#: grid side.
+FIRST_BUILD_TIME: dict[tuple[str, int], str] = {
+    ("paper", 5): "about 20 s",
+    ("search", 8): (
+        "about 3 min; a learned agent's first run then embeds the test split, about 3.5 min "
+        "more, under a bar of its own"
+    ),
+}
+
+
 def ensure_default_manifest(
     grid: Grid, quiet: bool = False, track: Track = PAPER, version: int = SYNTHETIC_VERSION
 ) -> Path:
@@ -75,9 +87,11 @@ def ensure_default_manifest(
         if not quiet:
             what = "" if track.name == PAPER.name else f" ({track.name} track)"
             flag = "" if track.name == PAPER.name else f" --track {track.name}"
+            took = FIRST_BUILD_TIME.get((track.name, grid.rows))
+            usual = f", {took} on 2 CPU cores" if took and grid.rows == grid.cols else ""
             print(
                 f"Building the default synthetic world for {grid.label()}{what} into {path} "
-                f"(once; `agl-bench build{flag}` does the same)...",
+                f"(once{usual}; `agl-bench build{flag}` does the same)...",
                 file=sys.stderr,
             )
         default_builder(grid, track, version).build(manifests_dir(), progress=not quiet)

@@ -184,9 +184,13 @@ class Vectors:
         root: Embedding cache folder (default: the data home's).
     """
 
-    def __init__(self, trusted: Sequence[Any] = (), root: Any = None) -> None:
+    def __init__(
+        self, trusted: Sequence[Any] = (), root: Any = None, progress: bool = False
+    ) -> None:
         self._trusted = {str(e.encoder_id): e for e in trusted}
         self.root = root
+        #: Show a bar per split and view while the cache embeds (a first run's longest wait).
+        self.progress = progress
         self._caches: dict[str, Any] = {}
         #: encoder_id -> ``cache`` or ``observed``: how the run's vectors were computed.
         self.used: dict[str, str] = {}
@@ -202,7 +206,9 @@ class Vectors:
         if encoder_id not in self.used:
             trusted = self._trusted.get(encoder_id) or _rebuild(encoder, encoder_id)
             if trusted is not None:
-                self._caches[encoder_id] = EmbeddingCache(trusted, root=self.root)
+                self._caches[encoder_id] = EmbeddingCache(
+                    trusted, root=self.root, progress=self.progress
+                )
                 self.used[encoder_id] = "cache"
             else:
                 self.used[encoder_id] = "observed"
@@ -507,7 +513,7 @@ def run_spec(
     order = run_order(episodes, salt) if shuffle else list(range(len(episodes)))
     episodes = [listed[i] for i in order]
     keys = np.array([episode_key(e.episode_id, salt) for e in episodes], dtype=np.uint64)
-    vectors = Vectors(encoders)
+    vectors = Vectors(encoders, progress=progress)
     records: list[Record] = []
     bar = tqdm(total=len(episodes) * n_trials, unit="ep", disable=not progress, desc=agent.name)
     with gc_paused(), agent_code(agent):

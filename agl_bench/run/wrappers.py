@@ -35,7 +35,8 @@ class EmbeddingObservation(gym.ObservationWrapper[dict[str, Any], int, dict[str,
         encoder: An :class:`~agl_bench.encoders.base.Encoder`, or an encoder spec such as
             ``"default"`` (built with :func:`~agl_bench.encoders.base.make_encoder`).
         cache_root: Cache folder (default: ``$AGL_BENCH_HOME/embeddings``).
-        progress: Show a progress bar while the cache is filled.
+        progress: Show a progress bar while the cache is filled (on by default: a first
+            embedding of a split takes minutes on a CPU; nothing shows when it is cached).
     """
 
     def __init__(
@@ -43,7 +44,7 @@ class EmbeddingObservation(gym.ObservationWrapper[dict[str, Any], int, dict[str,
         env: gym.Env[dict[str, Any], int],
         encoder: Any = "default",
         cache_root: str | Path | None = None,
-        progress: bool = False,
+        progress: bool = True,
     ) -> None:
         super().__init__(env)
         from agl_bench.run.env import AGLEnv
