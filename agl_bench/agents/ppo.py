@@ -101,9 +101,15 @@ def vec_env(world: VectorWorld) -> Any:
     from stable_baselines3.common.vec_env import VecEnv
 
     dim = world.features().shape[1]
+    # Each episode's return and length so far (world.ep_return, ep_length): SB3 logs
+    # rollout/ep_rew_mean, ep_len_mean and success_rate from the "episode" and "is_success" infos
+    # of ended episodes. Kept on the world, so that a resumed run's state carries them.
+    world.ep_return[:] = 0.0
+    world.ep_length[:] = 0
 
     class WorldVecEnv(VecEnv):
-        """A stable-baselines3 VecEnv over a :class:`VectorWorld` (auto-reset, action masks)."""
+        """A stable-baselines3 VecEnv over a :class:`VectorWorld` (auto-reset, action masks,
+        Monitor-style episode infos)."""
 
         def __init__(self) -> None:
             obs = spaces.Box(-np.inf, np.inf, (dim,), dtype=np.float32)
@@ -120,11 +126,20 @@ def vec_env(world: VectorWorld) -> Any:
         def step_wait(self) -> Any:
             reward, terminated, truncated = world.step(self._actions)
             done = terminated | truncated
+            world.ep_return += reward
+            world.ep_length += 1
             infos: list[dict[str, Any]] = [{} for _ in range(world.n)]
             if done.any():
                 final = world.features()
                 for i in np.flatnonzero(done):
                     infos[i]["terminal_observation"] = final[i]
+                    infos[i]["episode"] = {
+                        "r": round(float(world.ep_return[i]), 6),
+                        "l": int(world.ep_length[i]),
+                    }
+                    infos[i]["is_success"] = bool(terminated[i])
+                world.ep_return[done] = 0.0
+                world.ep_length[done] = 0
                 world.reset(done)
             return world.features(), reward, done, infos
 

@@ -156,6 +156,10 @@ class VectorWorld:
         self.steps = np.zeros(n, dtype=np.int64)
         self.visited = np.zeros((n, grid.rows * grid.cols), dtype=bool)
         self.goal_vec = np.zeros((n, cells.shape[-1]), dtype=np.float32)
+        #: Return and length of each episode so far, kept by SB3's VecEnv over this world
+        #: (``agents.ppo.vec_env``) for its rollout statistics; part of a resumed run's state.
+        self.ep_return = np.zeros(n, dtype=np.float64)
+        self.ep_length = np.zeros(n, dtype=np.int64)
         self.reset(np.ones(n, dtype=bool))
 
     @classmethod
@@ -625,6 +629,8 @@ def random_state(world: Any = None, sb3: Any = None, **generators: Any) -> dict[
             "episode_starts": torch.from_numpy(np.array(sb3._last_episode_starts)),
             "n_updates": int(sb3._n_updates),
             "episode_num": int(sb3._episode_num),
+            "ep_info": json.dumps(list(sb3.ep_info_buffer or [])),
+            "ep_success": json.dumps([bool(s) for s in (sb3.ep_success_buffer or [])]),
         }
     return {"random": out}
 
@@ -741,9 +747,26 @@ def restore_random(
         counts = [entry(part, k, f"sb3.{k}") for k in ("n_updates", "episode_num")]
         if not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in counts):
             raise bad("sb3", "holds counts that are not whole numbers")
+        from collections import deque
+
+        infos = parsed(entry(part, "ep_info", "sb3.ep_info"), "sb3.ep_info")
+        success = parsed(entry(part, "ep_success", "sb3.ep_success"), "sb3.ep_success")
+        window = int(sb3._stats_window_size)
+        ok = (
+            isinstance(infos, list)
+            and len(infos) <= window
+            and all(isinstance(i, dict) and set(i) == {"r", "l"} for i in infos)
+            and isinstance(success, list)
+            and len(success) <= window
+            and all(isinstance(s, bool) for s in success)
+        )
+        if not ok:
+            raise bad("sb3", "holds episode statistics that are not SB3's")
         sb3._last_obs = obs.numpy().copy()
         sb3._last_episode_starts = starts.numpy().copy()
         sb3._n_updates, sb3._episode_num = counts
+        sb3.ep_info_buffer = deque(infos, maxlen=window)
+        sb3.ep_success_buffer = deque(success, maxlen=window)
 
 
 def base_config(job: TrainJob, encoder: Any, model: dict[str, Any]) -> CheckpointConfig:

@@ -388,7 +388,10 @@ def header_line(doc: Mapping[str, Any]) -> str:
 def trials_line(doc: Mapping[str, Any]) -> str:
     m = doc["metrics"]
     per = ", ".join(f"{t['sr']:.4f}" for t in m["trials"])
-    return f"SR per trial: {per}   mean {m['trial_sr_mean']:.4f} +- {m['trial_sr_std']:.4f} (std)"
+    line = f"SR per trial: {per}   mean {m['trial_sr_mean']:.4f} +- {m['trial_sr_std']:.4f} (std)"
+    if len(m["trials"]) == 1 and not doc.get("agent", {}).get("stochastic", True):
+        line += "   (one trial: the agent is deterministic, so more would repeat it; --trials N)"
+    return line
 
 
 # -- comparisons (``agl-bench show a.json b.json``) and budget sweeps ------------------------------

@@ -40,6 +40,11 @@ def test_ppo_logs_to_tensorboard_and_csv_and_resumes_them(
     scalars = _scalars(out / LOG_FOLDER)
     assert [s for s, _ in scalars["val/sr"]] == [128, 256]  # SB3 trains 64 envs x 32 steps
     assert "train/loss" in scalars and "train/entropy_loss" in scalars  # SB3's own scalars
+    # and its rollout statistics, from the training world's episode infos (README, docs/results)
+    for key in ("rollout/ep_rew_mean", "rollout/ep_len_mean", "rollout/success_rate"):
+        assert key in scalars, sorted(scalars)
+    assert all(1 <= length <= 10 for _, length in scalars["rollout/ep_len_mean"])  # B = 10
+    assert all(0.0 <= rate <= 1.0 for _, rate in scalars["rollout/success_rate"])
     rows = _rows(out)
     assert [int(r["step"]) for r in rows] == [h["step"] for h in record["val_history"]]
     assert float(rows[-1]["val_sr"]) == record["val_history"][-1]["sr"]

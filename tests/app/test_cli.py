@@ -233,3 +233,14 @@ def test_default_ids_build_on_first_use_and_other_ids_do_not(
     # The first release's default id names its successors.
     with pytest.raises(ManifestError, match=r"synthetic-5x5-v3 .*same bytes on every CPU"):
         resolve_manifest("synthetic-5x5-v1", quiet=True)
+
+
+def test_a_deterministic_agent_runs_one_trial_and_says_why(
+    capsys: pytest.CaptureFixture[str], manifest_path: Path, tmp_path: Path
+) -> None:
+    argv = ["run", "--manifest", str(manifest_path), "--quiet"]
+    code, out, _ = run(capsys, *argv, "--agent", "blind", "--out", str(tmp_path / "b.json"))
+    assert code == 0 and "one trial: the agent is deterministic" in out
+    assert json.loads((tmp_path / "b.json").read_text())["protocol"]["trials"] == 1
+    code, out, _ = run(capsys, *argv, "--agent", "random", "--out", str(tmp_path / "r.json"))
+    assert code == 0 and "the agent is deterministic" not in out  # stochastic: 5 trials
