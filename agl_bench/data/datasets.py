@@ -165,6 +165,17 @@ def resolve_manifest(
         if match:
             default_grid = Grid.square(int(match.group("n")))
             default_track = TRACKS[match.group("track") or PAPER.name]
+            known = reference_hashes()
+            if known and spec not in known:
+                # A typo (synthetic-7x7-v3 for synthetic-5x5-v3) must not build a new world.
+                n = match.group("n")
+                flag = "" if default_track.name == PAPER.name else f" --track {default_track.name}"
+                raise ManifestError(
+                    f"unknown manifest id {spec!r}: the default worlds built on first use by id "
+                    f"are {', '.join(sorted(known))}; a world of another grid is built by "
+                    f"`agl-bench build synthetic --grid {n}{flag}` first (then --manifest "
+                    f"{spec}), or run with --grid {n}{flag} in place of --manifest"
+                )
             path = ensure_default_manifest(
                 default_grid, quiet=quiet, track=default_track, version=int(match.group("v"))
             )

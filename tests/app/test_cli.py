@@ -244,3 +244,16 @@ def test_a_deterministic_agent_runs_one_trial_and_says_why(
     assert json.loads((tmp_path / "b.json").read_text())["protocol"]["trials"] == 1
     code, out, _ = run(capsys, *argv, "--agent", "random", "--out", str(tmp_path / "r.json"))
     assert code == 0 and "the agent is deterministic" not in out  # stochastic: 5 trials
+
+
+def test_a_default_id_of_another_grid_is_not_built_on_a_typo(
+    capsys: pytest.CaptureFixture[str], _data_home: Path
+) -> None:
+    """``--manifest synthetic-7x7-v3`` (a typo for 5x5) used to build a 7x7 world and run on it;
+    only the default worlds the release knows are built by id, the others are named."""
+    code, _, err = run(capsys, "run", "--agent", "random", "--manifest", "synthetic-7x7-v3")
+    assert code == 1
+    assert "unknown manifest id 'synthetic-7x7-v3'" in err and "synthetic-5x5-v3" in err
+    assert "agl-bench build synthetic --grid 7" in err
+    assert not (_data_home / "manifests" / "synthetic-7x7-v3").exists()
+    assert not Path("results.json").exists()
