@@ -1031,6 +1031,40 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def entry() -> None:
+    """The ``agl-bench`` console script: :func:`main`, then a quick exit (:func:`leave`)."""
+    leave(main())
+
+
+def leave(status: int) -> None:
+    """Exit with ``status`` without the interpreter's teardown: every ``atexit`` handler runs
+    (temporary folders, logging, multiprocessing and Ray shut down as usual) and the output is
+    flushed, then the process ends. The teardown it skips, unloading torch, transformers and the
+    modules a learned agent imported, is most of the time between `run --agent gomaa` writing its
+    results and the shell's prompt (``python benchmarks/bench_exit.py``). A thread still working
+    (not a daemon) gets the ordinary exit, which waits for it, and so does every command with
+    ``AGL_BENCH_FULL_EXIT=1`` in the environment (a profiler that reports at interpreter exit)."""
+    import atexit
+    import os
+    import threading
+
+    busy = [
+        t
+        for t in threading.enumerate()
+        if t is not threading.main_thread() and not t.daemon and t.is_alive()
+    ]
+    run_exitfuncs = getattr(atexit, "_run_exitfuncs", None)
+    if busy or run_exitfuncs is None or os.environ.get("AGL_BENCH_FULL_EXIT") == "1":
+        sys.exit(status)
+    run_exitfuncs()
+    from contextlib import suppress
+
+    for stream in (sys.stdout, sys.stderr):
+        with suppress(OSError, ValueError):  # a reader that left, or a closed stream
+            stream.flush()
+    os._exit(status)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -1126,4 +1160,4 @@ def unexpected_message(exc: BaseException) -> str:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
