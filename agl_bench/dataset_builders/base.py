@@ -186,8 +186,22 @@ class Discovery:
 
 
 def default_workers() -> int:
-    """One worker per core, at most 4 (the CLI's default ``--workers``)."""
+    """One worker per core, at most 4."""
     return max(1, min(4, os.cpu_count() or 1))
+
+
+#: Fewer scenes than this build in this process alone by default: a pool's start-up (a spawned
+#: interpreter importing rasterio per worker) is not repaid. Measured with
+#: ``benchmarks/bench_build.py`` on 2 cores, ``--workers 2`` against 1: 0.72x to 0.84x at 20
+#: scenes, 0.97x to 1.01x at 40, 1.07x to 1.16x at 80 (docs/datasets.md).
+POOL_MIN_SCENES = 64
+
+
+def auto_workers(scenes: int) -> int:
+    """The default ``--workers`` for a build of ``scenes`` scenes: 1 below
+    :data:`POOL_MIN_SCENES`, else :func:`default_workers`, so that the default is never slower
+    than one worker where it was measured."""
+    return 1 if scenes < POOL_MIN_SCENES else default_workers()
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -222,8 +236,9 @@ class SceneBuilder:
     #: with ``--design independent --version 1``).
     version: int = option(2, help="manifest version", group="manifest")
     workers: int = option(
-        default_factory=default_workers,
-        help="processes decoding scenes (default: one per core, at most 4)",
+        0,
+        help="processes decoding scenes",
+        shown=f"one per core, at most 4, for {POOL_MIN_SCENES} scenes or more; else 1",
         record=False,
         group="build",
     )
@@ -322,7 +337,7 @@ class SceneBuilder:
             raise AglError(f"--grid must be >= 2, got grid={self.grid}")
         if self.cell_px < 8:
             raise AglError(f"--cell-px must be >= 8, got cell_px={self.cell_px}")
-        if self.workers < 1:
+        if self.workers < 0:  # 0: chosen by the build's size (auto_workers)
             raise AglError(f"--workers must be >= 1, got workers={self.workers}")
         for f in _options(type(self)):  # every option declared with choices, in one place
             choices = f.metadata["choices"]
@@ -454,7 +469,8 @@ class SceneBuilder:
         with writer:
             for name in sorted(found.sources):
                 writer.add_source(name, found.sources[name])
-            results = stream_results(run_job, jobs, self.workers)
+            workers = self.workers or auto_workers(len(jobs))
+            results = stream_results(run_job, jobs, workers)
             bar = tqdm(
                 results, total=len(jobs), desc=self.dataset, unit=self.unit, disable=not progress
             )

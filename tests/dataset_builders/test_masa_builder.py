@@ -311,3 +311,25 @@ def test_real_png_building_map() -> None:
 
     mask, encoding = read_mask(shared("masa/map_png/22829035_15.png").read_bytes(), "map.png")
     assert mask.shape == (1500, 1500) and 0.0 < mask.mean() < 1.0 and encoding == "0/255"
+
+
+def test_the_default_workers_follow_the_build_size(
+    masa_data: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A small build runs in this process by default (a pool's start-up costs more than it
+    saves below POOL_MIN_SCENES scenes, as benchmarks/bench_build.py measured); ``--workers``
+    given is kept; the manifest is the same either way."""
+    seen: list[int] = []
+    real = base_module.stream_results
+
+    def spy(fn, jobs, workers):  # type: ignore[no-untyped-def]
+        seen.append(workers)
+        return real(fn, jobs, workers)
+
+    monkeypatch.setattr(base_module, "stream_results", spy)
+    default = build(masa_data["official"], tmp_path / "a")
+    given = build(masa_data["official"], tmp_path / "b", workers=2)
+    assert seen == [1, 2]
+    assert load_manifest(default).sha256 == load_manifest(given).sha256
+    assert base_module.auto_workers(base_module.POOL_MIN_SCENES - 1) == 1
+    assert base_module.auto_workers(base_module.POOL_MIN_SCENES) == base_module.default_workers()
