@@ -32,13 +32,14 @@ Reproduce the shipped checkpoint with::
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from agl_bench.agents._features import position_dim
 from agl_bench.agents.checkpoint import CheckpointConfig, LearnedAgent, sample_masked
-from agl_bench.agents.options import checked_options
+from agl_bench.agents.options import TrainOptions
 from agl_bench.agents.training import (
     Selector,
     TrainJob,
@@ -50,17 +51,24 @@ from agl_bench.agents.training import (
     restore_random,
 )
 
-DEFAULTS: dict[str, Any] = {
-    "embed": 128,
-    "hidden": 128,
-    "episodes_per_update": 256,
-    "learning_rate": 5e-4,
-    "gamma": 0.9,
-    "ent_coef": 0.01,
-    "pretrain_steps": 600,
-    "pretrain_batch": 512,
-    "pretrain_lr": 1e-3,
-}
+
+@dataclass(frozen=True)
+class AirLocOptions(TrainOptions):
+    """AiRLoc's options (``--options``): the network, REINFORCE and the direction pretext task."""
+
+    embed: int = 128
+    hidden: int = 128
+    episodes_per_update: int = 256
+    learning_rate: float = 5e-4
+    gamma: float = 0.9
+    ent_coef: float = 0.01
+    pretrain_steps: int = 600
+    pretrain_batch: int = 512
+    pretrain_lr: float = 1e-3
+
+
+#: The same options as a dict (name -> default).
+DEFAULTS: dict[str, Any] = AirLocOptions.defaults()
 
 #: The 8 neighbour directions of the pretext task (row, col offsets), Doersch-style.
 DIRECTIONS = np.array(
@@ -123,14 +131,14 @@ class AirLocAgent(LearnedAgent):
 
 
 def pretrain_embedder(
-    net: Any, world: VectorWorld, val: VectorWorld, opts: dict[str, Any], seed: int
+    net: Any, world: VectorWorld, val: VectorWorld, opts: AirLocOptions, seed: int
 ) -> dict[str, float]:
     """The adjacent-patch direction task on train cells; returns train/val accuracy."""
     import torch
 
     rng = np.random.default_rng([seed, 7])
     params = list(net.embedder.parameters()) + list(net.direction.parameters())
-    optim = torch.optim.Adam(params, lr=float(opts["pretrain_lr"]))
+    optim = torch.optim.Adam(params, lr=opts.pretrain_lr)
 
     def pairs(w: VectorWorld, n: int) -> tuple[Any, Any, Any]:
         rows, cols = w.grid.rows, w.grid.cols
@@ -148,8 +156,8 @@ def pretrain_embedder(
         return net.direction(torch.cat([net.embedder(x), net.embedder(y)], dim=1))
 
     acc = 0.0
-    for _ in range(int(opts["pretrain_steps"])):
-        x, y, k = pairs(world, int(opts["pretrain_batch"]))
+    for _ in range(opts.pretrain_steps):
+        x, y, k = pairs(world, opts.pretrain_batch)
         out = logits(x, y)
         loss = torch.nn.functional.cross_entropy(out, k)
         optim.zero_grad()
@@ -166,20 +174,20 @@ def train(job: TrainJob) -> dict[str, Any]:
     """Pretrain the embedder, then REINFORCE; ``job.steps`` counts environment steps."""
     import torch
 
-    opts = checked_options(job.agent, job.options, DEFAULTS)
+    opts = AirLocOptions.from_options(job.agent, job.options)
     encoder = make_encoder_for(job)
-    model_cfg = {"embed": int(opts["embed"]), "hidden": int(opts["hidden"])}
+    model_cfg = {"embed": opts.embed, "hidden": opts.hidden}
     base = base_config(job, encoder, model_cfg)
     net = network(base)
     selector = Selector(job, base, lambda cfg: AirLocAgent(model=net, config=cfg, encoder=encoder))
     saved = selector.resume()
     step = int(saved["step"]) if saved else 0
     torch.manual_seed(job.seed + step)
-    n = int(opts["episodes_per_update"])
+    n = opts.episodes_per_update
     world = VectorWorld.from_split(
         encoder, job.manifest, "train", job.budget, n, np.random.default_rng([job.seed, step])
     )
-    optim = torch.optim.Adam(net.parameters(), lr=float(opts["learning_rate"]))
+    optim = torch.optim.Adam(net.parameters(), lr=opts.learning_rate)
     if saved:
         restore(saved, net, optim, job.out)
     else:
@@ -193,7 +201,7 @@ def train(job: TrainJob) -> dict[str, Any]:
         job.options.setdefault("pretext", json.loads(saved["pretext"]))
     pretext = json.dumps(job.options.get("pretext"))
     every = job.eval_every or max(1, job.steps // 10)
-    gamma, ent_coef = float(opts["gamma"]), float(opts["ent_coef"])
+    gamma, ent_coef = opts.gamma, opts.ent_coef
     next_eval = (step // every + 1) * every
     gen = torch.Generator().manual_seed(job.seed + step)
     restore_random(saved, job.out, world, gen=gen)

@@ -26,7 +26,7 @@ Reproduce the shipped checkpoint with::
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -39,7 +39,7 @@ from agl_bench.agents.checkpoint import (
     sample_masked,
     save_weights,
 )
-from agl_bench.agents.options import checked_options
+from agl_bench.agents.options import TrainOptions
 from agl_bench.agents.training import (
     Selector,
     TrainJob,
@@ -52,17 +52,25 @@ from agl_bench.agents.training import (
     val_sr,
 )
 
-DEFAULTS: dict[str, Any] = {
-    "hidden": 64,
-    "layers": 3,
-    "heads": 1,
-    "batch": 128,
-    "learning_rate": 1e-3,
-    "weight_decay": 1e-4,
-    "dropout": 0.1,
-    "return_scale": 10.0,
-    "target_returns": None,  # candidates of R0 tried on val (None: 3, 5, .., rows + cols - 1)
-}
+
+@dataclass(frozen=True)
+class DiTOptions(TrainOptions):
+    """The Decision Transformer's options (``--options``)."""
+
+    hidden: int = 64
+    layers: int = 3
+    heads: int = 1
+    batch: int = 128
+    learning_rate: float = 1e-3
+    weight_decay: float = 1e-4
+    dropout: float = 0.1
+    return_scale: float = 10.0
+    #: Candidates of R0 tried on val (None: 3, 5, .., rows + cols - 1).
+    target_returns: list[float] | None = None
+
+
+#: The same options as a dict (name -> default).
+DEFAULTS: dict[str, Any] = DiTOptions.defaults()
 
 
 def network(config: CheckpointConfig) -> Any:
@@ -183,10 +191,10 @@ def train(job: TrainJob) -> dict[str, Any]:
     """Supervised training on shortest paths; ``job.steps`` counts gradient steps."""
     import torch
 
-    opts = checked_options(job.agent, job.options, DEFAULTS)
+    opts = DiTOptions.from_options(job.agent, job.options)
     encoder = make_encoder_for(job)
     keys = ("hidden", "layers", "heads", "dropout", "return_scale")
-    base = base_config(job, encoder, {k: opts[k] for k in keys})
+    base = base_config(job, encoder, {k: getattr(opts, k) for k in keys})
     net = network(base)
     selector = Selector(
         job, base, lambda cfg: DecisionTransformerAgent(model=net, config=cfg, encoder=encoder)
@@ -195,17 +203,17 @@ def train(job: TrainJob) -> dict[str, Any]:
     step = int(saved["step"]) if saved else 0
     torch.manual_seed(job.seed + step)
     rng = np.random.default_rng([job.seed, step, 1])
-    n = int(opts["batch"])
+    n = opts.batch
     world = VectorWorld.from_split(
         encoder, job.manifest, "train", job.budget, n, np.random.default_rng([job.seed, step])
     )
     optim = torch.optim.AdamW(
-        net.parameters(), lr=float(opts["learning_rate"]), weight_decay=float(opts["weight_decay"])
+        net.parameters(), lr=opts.learning_rate, weight_decay=opts.weight_decay
     )
     restore(saved, net, optim, job.out)
     restore_random(saved, job.out, world, rng=rng)
     every = job.eval_every or max(1, job.steps // 10)
-    scale = float(opts["return_scale"])
+    scale = opts.return_scale
     b = job.budget
     net.train()
     while step < job.steps:
@@ -236,7 +244,7 @@ def train(job: TrainJob) -> dict[str, Any]:
             )
             net.train()
     record = selector.finish(step)
-    return choose_target_return(job, encoder, record, opts["target_returns"])
+    return choose_target_return(job, encoder, record, opts.target_returns)
 
 
 def choose_target_return(

@@ -1,8 +1,9 @@
 """Training options, checked before anything trains: ``agl-bench train --options JSON``.
 
-Every built-in trainer declares its options as a dict of defaults (``ppo.DEFAULTS`` and the
-others); :func:`checked_options` merges what the user gave over them and refuses, with the key,
-the value and the fix:
+Every built-in trainer declares its options as a frozen dataclass of typed fields with defaults
+(:class:`TrainOptions`: ``ppo.PPOOptions`` and the others; ``ppo.DEFAULTS`` is the same as a
+dict). :meth:`TrainOptions.from_options` merges what the user gave over the defaults through
+:func:`checked_options`, which refuses, with the key, the value and the fix:
 
 * a key the trainer does not know (``"learning_rat"``: "did you mean 'learning_rate'?"), where
   ``{**DEFAULTS, **options}`` used to ignore it silently and train with the default;
@@ -17,9 +18,10 @@ Plug-in trainers (``TRAINERS.add``) check their own options; they may call this 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Mapping
-from typing import Any
+from typing import Any, TypeVar
 
 from agl_bench.core.errors import TrainingError, closest
 from agl_bench.core.limits import TRAIN_OPTION_BOUNDS
@@ -137,6 +139,48 @@ def checked_options(
         else:
             out[key] = value
     return out
+
+
+_Options = TypeVar("_Options", bound="TrainOptions")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainOptions:
+    """A trainer's options: subclass it with one typed field per option and its default, e.g.
+    ``learning_rate: float = 3e-4``. A value's kind is its default's (a float default takes
+    any finite number, an int one a whole number, a list one a list of the same kind of
+    number); numbers are bounded by :data:`BOUNDS`. ``device`` (:data:`COMMON`) is taken by
+    every trainer and read from :attr:`device`."""
+
+    #: ``cpu``, ``cuda`` or ``cuda:N`` (``--device``).
+    device: str = "cpu"
+
+    @classmethod
+    def defaults(cls) -> dict[str, Any]:
+        """Each option's default, by name (``device`` left out: it is common to all)."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(cls):
+            if f.name in COMMON:
+                continue
+            if f.default is not dataclasses.MISSING:
+                out[f.name] = f.default
+            elif f.default_factory is not dataclasses.MISSING:
+                out[f.name] = f.default_factory()
+        return out
+
+    @classmethod
+    def from_options(
+        cls: type[_Options], agent: str, given: Mapping[str, Any], free: Iterable[str] = ()
+    ) -> _Options:
+        """The options of a run: ``given`` (``--options``, ``--device``) checked by
+        :func:`checked_options` and merged over the defaults; keys in ``free`` are accepted
+        and left to the trainer (they are no fields)."""
+        merged = checked_options(agent, given, cls.defaults(), free)
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in merged.items() if k in names})
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
 
 
 #: Where each built-in trainer's option defaults live (``module:attribute``).

@@ -22,13 +22,14 @@ Reproduce the shipped checkpoint with::
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from agl_bench.agents._features import feature_dim
 from agl_bench.agents.checkpoint import CheckpointConfig, LearnedAgent, sample_masked
-from agl_bench.agents.options import checked_options
+from agl_bench.agents.options import TrainOptions
 from agl_bench.agents.training import (
     Selector,
     TrainJob,
@@ -38,19 +39,26 @@ from agl_bench.agents.training import (
     restore,
 )
 
-DEFAULTS: dict[str, Any] = {
-    "hidden": [256, 256, 256],
-    "n_envs": 64,
-    "n_steps": 32,
-    "batch_size": 256,
-    "n_epochs": 4,
-    "learning_rate": 3e-4,
-    "gamma": 0.99,
-    "gae_lambda": 0.95,
-    "clip_range": 0.2,
-    "ent_coef": 0.01,
-    "vf_coef": 0.5,
-}
+
+@dataclass(frozen=True)
+class PPOOptions(TrainOptions):
+    """MaskablePPO's options (``--options``): the policy's hidden widths and SB3's settings."""
+
+    hidden: list[int] = field(default_factory=lambda: [256, 256, 256])
+    n_envs: int = 64
+    n_steps: int = 32
+    batch_size: int = 256
+    n_epochs: int = 4
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.01
+    vf_coef: float = 0.5
+
+
+#: The same options as a dict (name -> default).
+DEFAULTS: dict[str, Any] = PPOOptions.defaults()
 
 
 def _spaces(config: CheckpointConfig) -> tuple[Any, Any]:
@@ -173,7 +181,7 @@ def vec_env(world: VectorWorld) -> Any:
 
 
 def maskable_ppo(
-    world: Any, opts: dict[str, Any], policy_kwargs: dict[str, Any], seed: int, device: str
+    world: Any, opts: PPOOptions, policy_kwargs: dict[str, Any], seed: int, device: str
 ) -> Any:
     """sb3-contrib's MaskablePPO on a training world, with the settings in ``opts``."""
     from sb3_contrib import MaskablePPO
@@ -181,15 +189,15 @@ def maskable_ppo(
     return MaskablePPO(
         "MlpPolicy",
         vec_env(world),
-        learning_rate=float(opts["learning_rate"]),
-        n_steps=int(opts["n_steps"]),
-        batch_size=int(opts["batch_size"]),
-        n_epochs=int(opts["n_epochs"]),
-        gamma=float(opts["gamma"]),
-        gae_lambda=float(opts["gae_lambda"]),
-        clip_range=float(opts["clip_range"]),
-        ent_coef=float(opts["ent_coef"]),
-        vf_coef=float(opts["vf_coef"]),
+        learning_rate=opts.learning_rate,
+        n_steps=opts.n_steps,
+        batch_size=opts.batch_size,
+        n_epochs=opts.n_epochs,
+        gamma=opts.gamma,
+        gae_lambda=opts.gae_lambda,
+        clip_range=opts.clip_range,
+        ent_coef=opts.ent_coef,
+        vf_coef=opts.vf_coef,
         policy_kwargs=policy_kwargs,
         seed=seed,
         device=device,
@@ -250,9 +258,9 @@ def learn_selecting_on_val(
 def train(job: TrainJob) -> dict[str, Any]:
     """Train MaskablePPO; see the module docs. ``job.steps`` counts environment steps."""
 
-    opts = checked_options(job.agent, job.options, DEFAULTS)
+    opts = PPOOptions.from_options(job.agent, job.options)
     encoder = make_encoder_for(job)
-    base = base_config(job, encoder, {"hidden": list(opts["hidden"])})
+    base = base_config(job, encoder, {"hidden": list(opts.hidden)})
     selector = Selector(
         job, base, lambda cfg: PPOAgent(model=model.policy, config=cfg, encoder=encoder)
     )
@@ -263,10 +271,10 @@ def train(job: TrainJob) -> dict[str, Any]:
         job.manifest,
         "train",
         job.budget,
-        int(opts["n_envs"]),
+        opts.n_envs,
         np.random.default_rng([job.seed, start]),
     )
-    rollout = int(opts["n_envs"]) * int(opts["n_steps"])
+    rollout = opts.n_envs * opts.n_steps
     model = maskable_ppo(world, opts, _policy_kwargs(base), job.seed + start, "cpu")
     if saved:
         restore(saved, model.policy, model.policy.optimizer, job.out)

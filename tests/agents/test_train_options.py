@@ -94,3 +94,32 @@ def test_the_cli_refuses_before_writing_anything(
     err = capsys.readouterr().err
     assert message in err and "unexpected" not in err
     assert not out.exists()  # nothing written, nothing to clean up
+
+
+def test_each_trainer_declares_its_options_as_one_typed_dataclass() -> None:
+    """The options are frozen dataclasses; a run's are the defaults updated by what was given,
+    checked, with attribute access; the module's DEFAULTS dict is the same declaration."""
+    import dataclasses
+
+    from agl_bench.agents import airloc, dit, ppo
+    from agl_bench.agents.belief import train as belief_train
+    from agl_bench.agents.gomaa.options import GomaaOptions
+    from agl_bench.agents.options import TrainOptions
+
+    for module, cls in (
+        (ppo, ppo.PPOOptions),
+        (airloc, airloc.AirLocOptions),
+        (dit, dit.DiTOptions),
+        (belief_train, belief_train.BeliefOptions),
+    ):
+        assert issubclass(cls, TrainOptions) and cls.defaults() == module.DEFAULTS
+    opts = ppo.PPOOptions.from_options("ppo", {"n_envs": 8.0, "hidden": [32, 32]})
+    assert opts.n_envs == 8 and isinstance(opts.n_envs, int) and opts.hidden == [32, 32]
+    assert opts.learning_rate == ppo.PPOOptions().learning_rate and opts.device == "cpu"
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        opts.n_envs = 9  # type: ignore[misc]
+    with pytest.raises(TrainingError, match="Did you mean 'n_envs'"):
+        ppo.PPOOptions.from_options("ppo", {"n_env": 8})
+    gomaa = GomaaOptions.from_options("gomaa", {"gasp_steps": 10, "n_envs": 4}, free=("stage",))
+    assert (gomaa.gasp_steps, gomaa.n_envs, gomaa.backbone) == (10, 4, "gpt2")
+    assert set(ppo.PPOOptions.defaults()) < set(GomaaOptions.defaults())  # the planner's are PPO's

@@ -12,7 +12,7 @@ weights are kept; at the end the temperature ``lambda`` is chosen on val among
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -20,6 +20,7 @@ import numpy as np
 from agl_bench.agents.belief.agent import DEFAULT_BEAM, BeliefAgent
 from agl_bench.agents.belief.model import likelihood_network, offset_table
 from agl_bench.agents.checkpoint import load_weights, save_weights
+from agl_bench.agents.options import TrainOptions
 from agl_bench.agents.training import (
     Selector,
     TrainJob,
@@ -32,16 +33,23 @@ from agl_bench.agents.training import (
 )
 from agl_bench.core.errors import TrainingError
 
-DEFAULTS: dict[str, Any] = {
-    "hidden": [512, 512],
-    "batch": 2048,
-    "learning_rate": 1e-3,
-    "weight_decay": 1e-4,
-    "beam": DEFAULT_BEAM,
-    "temperatures": [0.25, 0.5, 0.75, 1.0],
-    "selection_temperature": 0.5,
-    "goal_noise": 0.0,
-}
+
+@dataclass(frozen=True)
+class BeliefOptions(TrainOptions):
+    """The belief agent's likelihood training options (``--options``)."""
+
+    hidden: list[int] = field(default_factory=lambda: [512, 512])
+    batch: int = 2048
+    learning_rate: float = 1e-3
+    weight_decay: float = 1e-4
+    beam: int = DEFAULT_BEAM
+    temperatures: list[float] = field(default_factory=lambda: [0.25, 0.5, 0.75, 1.0])
+    selection_temperature: float = 0.5
+    goal_noise: float = 0.0
+
+
+#: The same options as a dict (name -> default).
+DEFAULTS: dict[str, Any] = BeliefOptions.defaults()
 #: Default training length (gradient steps; what the shipped checkpoints used).
 DEFAULT_STEPS = 3000
 
@@ -65,19 +73,17 @@ def train(job: TrainJob) -> dict[str, Any]:
     """Train the likelihood; ``job.steps`` counts gradient steps."""
     import torch
 
-    from agl_bench.agents.options import checked_options
-
-    opts = checked_options(job.agent, job.options, DEFAULTS)
-    temps = [float(t) for t in opts["temperatures"]]
+    opts = BeliefOptions.from_options(job.agent, job.options)
+    temps = [float(t) for t in opts.temperatures]
     if not temps or not all(0.0 < t <= 100.0 for t in temps):
         raise TrainingError(f"temperatures must be numbers in (0, 100], got {temps}")
     encoder = make_encoder_for(job)
     grid = job.manifest.grid
     model = {
         "grid": [grid.rows, grid.cols],
-        "hidden": [int(h) for h in opts["hidden"]],
-        "beam": int(opts["beam"]),
-        "temperature": float(opts["selection_temperature"]),
+        "hidden": [int(h) for h in opts.hidden],
+        "beam": opts.beam,
+        "temperature": opts.selection_temperature,
         "features": "patch, goal, product, |difference|",
     }
     base = base_config(job, encoder, model)
@@ -91,13 +97,13 @@ def train(job: TrainJob) -> dict[str, Any]:
     off = torch.from_numpy(offset_table(grid))
     n_cells = grid.n_cells
     optim = torch.optim.AdamW(
-        net.parameters(), lr=float(opts["learning_rate"]), weight_decay=float(opts["weight_decay"])
+        net.parameters(), lr=opts.learning_rate, weight_decay=opts.weight_decay
     )
     restore(saved, net, optim, job.out)
     restore_random(saved, job.out, rng=rng)
     every = job.eval_every or max(1, job.steps // 6)
-    batch = int(opts["batch"])
-    noise = float(opts["goal_noise"])
+    batch = opts.batch
+    noise = opts.goal_noise
     if not 0.0 <= noise <= 10.0:
         raise TrainingError(f"goal_noise must be in [0, 10], got {noise}")
     cells_t, goals_t = torch.from_numpy(cells), torch.from_numpy(goals)

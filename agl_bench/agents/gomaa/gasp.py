@@ -345,16 +345,6 @@ class Context:
             self.cache.batch_select_indices(index)
 
 
-#: GASP pretraining defaults (the paper: Adam 1e-4, batch 1, 300 epochs on an A100; a CPU run
-#: needs larger batches and a larger step size to learn in minutes).
-PRETRAIN_DEFAULTS: dict[str, Any] = {
-    "gasp_steps": 3000,
-    "gasp_batch": 64,
-    "gasp_lr": 5e-4,
-    "gasp_eval_every": 0,
-}
-
-
 def gasp_settings(opts: dict[str, Any], mask_goal: bool) -> dict[str, Any]:
     """The ``gasp`` part of a checkpoint's model config."""
     return {
@@ -372,6 +362,7 @@ def pretrain(job: Any, encoder: Any, settings: dict[str, Any], device: str) -> d
     import torch
 
     from agl_bench.agents.gomaa.agent import gomaa_network, make_family_agent
+    from agl_bench.agents.gomaa.options import FREE, GomaaOptions
     from agl_bench.agents.training import (
         Selector,
         VectorWorld,
@@ -381,7 +372,7 @@ def pretrain(job: Any, encoder: Any, settings: dict[str, Any], device: str) -> d
         restore_random,
     )
 
-    opts = {**PRETRAIN_DEFAULTS, **job.options}
+    opts = GomaaOptions.from_options(job.agent, job.options, free=FREE)
     model_cfg = {"stage": "gasp", "gasp": settings, "planner": None}
     base = base_config(job, encoder, model_cfg)
     net = gomaa_network(base, load_pretrained=True).to(device)
@@ -391,17 +382,17 @@ def pretrain(job: Any, encoder: Any, settings: dict[str, Any], device: str) -> d
     saved = selector.resume()
     step = int(saved["step"]) if saved else 0
     params = [p for p in net.parameters() if p.requires_grad]
-    optim = torch.optim.Adam(params, lr=float(opts["gasp_lr"]))
+    optim = torch.optim.Adam(params, lr=opts.gasp_lr)
     restore(saved, net, optim, job.out)
     torch.manual_seed(job.seed + step)
     rng = np.random.default_rng([job.seed, step, 11])
     train = VectorWorld.from_split(encoder, job.manifest, "train", job.budget, 1, rng)
     grid = job.manifest.grid
     # "public": the public code's walks, 1..B moves with stay-in-place moves (docs/gomaa.md).
-    public = str(opts.get("gasp_walks", "valid-fixed")) == "public"
+    public = opts.gasp_walks == "public"
     length = job.budget if public else job.budget - 1
-    batch = int(opts["gasp_batch"])
-    every = int(opts["gasp_eval_every"]) or max(1, job.steps // 6)
+    batch = opts.gasp_batch
+    every = opts.gasp_eval_every or max(1, job.steps // 6)
     loss_fn = torch.nn.BCEWithLogitsLoss(reduction="none" if public else "mean")
     running = saved.get("running") if saved else None
     restore_random(saved, job.out, train, rng=rng)

@@ -25,14 +25,9 @@ from typing import Any
 import numpy as np
 
 from agl_bench.agents.gomaa.gasp import position_features
-from agl_bench.agents.ppo import DEFAULTS as PPO_DEFAULTS
 from agl_bench.agents.training import VectorWorld
 from agl_bench.core.protocol import Grid, sparse_rewards
 from agl_bench.data.episodes import TaskSampler
-
-#: The planner trains with the PPO baseline's settings (the paper's alpha 0.5, beta 0.01, clip 0.2,
-#: gamma 0.99, 4 epochs per rollout), so the two differ only in what they observe.
-PLANNER_DEFAULTS: dict[str, Any] = dict(PPO_DEFAULTS)
 
 
 class LatentWorld(VectorWorld):
@@ -130,16 +125,17 @@ def train_planner(
     import torch
 
     from agl_bench.agents.gomaa.agent import VARIANTS, gomaa_network, make_family_agent
+    from agl_bench.agents.gomaa.options import FREE, GomaaOptions
     from agl_bench.agents.ppo import learn_selecting_on_val, maskable_ppo
     from agl_bench.agents.training import Selector, base_config, restore
 
-    opts = {**PLANNER_DEFAULTS, **job.options}
+    opts = GomaaOptions.from_options(job.agent, job.options, free=FREE)
     variant = VARIANTS[job.agent]
     model_cfg = {
         "stage": "planner",
         "gasp": gasp_config.model["gasp"],
         "planner": {
-            "hidden": [int(h) for h in opts["hidden"]],
+            "hidden": [int(h) for h in opts.hidden],
             "context": variant["context"],
             "reward": variant["reward"],
         },
@@ -166,7 +162,7 @@ def train_planner(
         train.goal_cells,
         job.manifest.grid,
         job.budget,
-        int(opts["n_envs"]),
+        opts.n_envs,
         np.random.default_rng([job.seed, start]),
         gasp=gasp,
         context=str(variant["context"]),
@@ -174,11 +170,11 @@ def train_planner(
         device=device,
         sampler=train.sampler,  # the manifest's track's training tasks
     )
-    if str(opts.get("episode_lengths", "budget")) == "random":
+    if opts.episode_lengths == "random":
         # The public code's planner episodes: a random length in [C, B] (docs/gomaa.md).
         world.random_lengths = True
         world.reset(np.ones(world.n, dtype=bool))
-    rollout = int(opts["n_envs"]) * int(opts["n_steps"])
+    rollout = opts.n_envs * opts.n_steps
     policy_kwargs = {
         "net_arch": {
             "pi": model_cfg["planner"]["hidden"],

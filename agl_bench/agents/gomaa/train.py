@@ -16,8 +16,8 @@ nothing: it runs ``gomaa``'s checkpoint with the goal hidden.
 
 Other options: ``backbone`` (a transformers ``model_type``, default ``gpt2``),
 ``backbone_config`` (sizes), ``pretrained`` (a name or folder of pretrained backbone weights),
-``device`` (``cpu`` or ``cuda``), the GASP settings of :data:`.gasp.PRETRAIN_DEFAULTS` and the
-planner settings of :data:`.planner.PLANNER_DEFAULTS`.
+``device`` (``cpu`` or ``cuda``), and the GASP, planner and backbone settings of
+:class:`.options.GomaaOptions`.
 """
 
 from __future__ import annotations
@@ -26,36 +26,19 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+from agl_bench.agents.gomaa.options import EPISODE_LENGTHS, GASP_WALKS, STAGES
 from agl_bench.core.errors import TrainingError
-
-STAGES = ("all", "gasp", "planner")
-
-
-#: The walks GASP pretrains on (``gasp_walks``): valid moves of B - 1 steps (the default), or the
-#: public code's 1..B moves with stay-in-place moves (docs/gomaa.md).
-GASP_WALKS = ("valid-fixed", "public")
-#: The planner's training episodes (``episode_lengths``): always B steps (the default), or a
-#: random length in [C, B] as the public code draws them.
-EPISODE_LENGTHS = ("budget", "random")
 
 
 def gomaa_options(agent: str, given: dict[str, Any]) -> dict[str, Any]:
     """``given`` checked against every option a GOMAA-Geo agent takes (the GASP and planner
-    settings, the backbone, the stage): a misspelt key or a value of the wrong kind is an error
-    before anything trains. Returns only what was given (the stages fill in their defaults)."""
-    from agl_bench.agents.gomaa.gasp import PRETRAIN_DEFAULTS
-    from agl_bench.agents.gomaa.planner import PLANNER_DEFAULTS
+    settings, the backbone, the stage: :class:`~.options.GomaaOptions`): a misspelt key or a
+    value of the wrong kind is an error before anything trains. Returns only what was given (the
+    stages fill in their defaults)."""
+    from agl_bench.agents.gomaa.options import FREE, GomaaOptions
     from agl_bench.agents.options import checked_options
 
-    defaults = {
-        **PRETRAIN_DEFAULTS,
-        **PLANNER_DEFAULTS,
-        "backbone": "gpt2",
-        "backbone_config": {},
-        "gasp_walks": GASP_WALKS[0],
-        "episode_lengths": EPISODE_LENGTHS[0],
-    }
-    free = ("stage", "gasp_from", "pretrained")
+    defaults, free = GomaaOptions.checked_defaults(), FREE
     checked = checked_options(agent, given, defaults, free)
     for key in ("gasp_from", "pretrained"):
         value = given.get(key)
@@ -71,7 +54,8 @@ def train(job: Any) -> dict[str, Any]:
     """Run the stages asked for; returns the last stage's training record."""
     from agl_bench.agents.checkpoint import check_encoder, load_weights
     from agl_bench.agents.gomaa.agent import VARIANTS
-    from agl_bench.agents.gomaa.gasp import PRETRAIN_DEFAULTS, gasp_settings, pretrain
+    from agl_bench.agents.gomaa.gasp import gasp_settings, pretrain
+    from agl_bench.agents.gomaa.options import GomaaOptions
     from agl_bench.agents.gomaa.planner import train_planner
     from agl_bench.agents.training import make_encoder_for
 
@@ -93,7 +77,7 @@ def train(job: Any) -> dict[str, Any]:
     gasp_dir = Path(gasp_from) if gasp_from else (out if not variant["planner"] else out / "gasp")
     record: dict[str, Any] = {}
     if stage in ("all", "gasp") and not gasp_from:
-        gasp_steps = int(opts.get("gasp_steps", PRETRAIN_DEFAULTS["gasp_steps"]))
+        gasp_steps = int(opts.get("gasp_steps", GomaaOptions.gasp_steps))
         gasp_job = dataclasses.replace(job, out=gasp_dir, steps=gasp_steps)
         gasp_dir.mkdir(parents=True, exist_ok=True)
         record = pretrain(gasp_job, encoder, gasp_settings(opts, variant["mask_goal"]), device)
