@@ -12,9 +12,12 @@ from agl_bench.app.cli_support import announced
 
 
 def test_a_slow_block_is_announced_while_it_runs(capsys: pytest.CaptureFixture[str]) -> None:
+    during = ""
     with announced("loading agent x", after=0.1):
-        time.sleep(0.6)
-        during = capsys.readouterr().err  # the line is there before the work ends
+        deadline = time.monotonic() + 30  # a loaded machine may start the timer late
+        while "..." not in during and time.monotonic() < deadline:
+            time.sleep(0.05)
+            during += capsys.readouterr().err  # the line is there before the work ends
     assert during == "loading agent x...\n"
     assert capsys.readouterr().err.startswith("loading agent x: done in ")
 
