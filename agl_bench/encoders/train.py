@@ -270,11 +270,6 @@ def train_default(
     size = DEFAULT_ARCH["image_size"]
 
     model = DefaultModel(DEFAULT_ARCH).to(dev)
-    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=0.05)
-    steps_per_epoch = max(1, n_areas // areas_per_batch)
-    sched = torch.optim.lr_scheduler.OneCycleLR(
-        opt, max_lr=lr, total_steps=epochs * steps_per_epoch, pct_start=0.1
-    )
 
     def evaluate_val() -> float:
         model.eval()
@@ -288,37 +283,34 @@ def train_default(
         model.train()
         return within_area_top1(q, k)
 
-    best, history = -1.0, []
-    best_state: dict[str, Any] = {}
-    bar = tqdm(range(epochs), desc="train default encoder", disable=not progress)
-    for epoch in bar:
-        order = rng.permutation(n_areas)
-        losses = []
-        for s in range(steps_per_epoch):
-            pick = order[s * areas_per_batch : (s + 1) * areas_per_batch]
-            imgs = train.cells[pick].reshape(-1, *train.cells.shape[2:])
-            x = images_to_tensor(imgs, (size, size), MEAN, STD, dev, torch.float32)
-            gain = torch.empty(len(x), 1, 1, 1, device=dev).uniform_(0.85, 1.15)
-            bias = torch.empty(len(x), 3, 1, 1, device=dev).uniform_(-0.15, 0.15)
-            x = x * gain + bias + 0.05 * torch.randn_like(x)
-            idx = [
-                variants[a][c][int(rng.integers(len(variants[a][c])))]
-                for a in pick
-                for c in range(n_cells)
-            ]
-            t = text_emb[torch.as_tensor(idx, device=dev)]
-            loss = info_nce(model.aerial(x), model.text(t), model.logit_scale)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            sched.step()
-            losses.append(float(loss.detach()))
-        top1 = evaluate_val()
-        history.append({"epoch": epoch + 1, "loss": float(np.mean(losses)), "val_top1": top1})
-        bar.set_postfix(loss=f"{np.mean(losses):.3f}", val_top1=f"{top1:.3f}")
-        if not best_state or top1 > best:
-            best = top1
-            best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+    def batch_loss(pick: np.ndarray) -> Any:
+        imgs = train.cells[pick].reshape(-1, *train.cells.shape[2:])
+        x = images_to_tensor(imgs, (size, size), MEAN, STD, dev, torch.float32)
+        gain = torch.empty(len(x), 1, 1, 1, device=dev).uniform_(0.85, 1.15)
+        bias = torch.empty(len(x), 3, 1, 1, device=dev).uniform_(-0.15, 0.15)
+        x = x * gain + bias + 0.05 * torch.randn_like(x)
+        idx = [
+            variants[a][c][int(rng.integers(len(variants[a][c])))]
+            for a in pick
+            for c in range(n_cells)
+        ]
+        t = text_emb[torch.as_tensor(idx, device=dev)]
+        return info_nce(model.aerial(x), model.text(t), model.logit_scale)
+
+    best, best_state, history = _fit(
+        model,
+        list(model.parameters()),
+        lr,
+        epochs,
+        max(1, n_areas // areas_per_batch),
+        n_areas,
+        areas_per_batch,
+        rng,
+        batch_loss,
+        evaluate_val,
+        "train default encoder",
+        progress,
+    )
     summary = {
         "manifest_id": manifest.id,
         "manifest_sha256": manifest.sha256,
@@ -341,6 +333,50 @@ def train_default(
     }
     _save_default(Path(out), best_state, summary)
     return summary
+
+
+def _fit(
+    model: Any,
+    params: list[Any],
+    lr: float,
+    epochs: int,
+    steps_per_epoch: int,
+    n_areas: int,
+    areas_per_batch: int,
+    rng: np.random.Generator,
+    batch_loss: Callable[[np.ndarray], Any],
+    evaluate_val: Callable[[], float],
+    desc: str,
+    progress: bool,
+) -> tuple[float, dict[str, Any], list[dict[str, Any]]]:
+    """The default encoder's training loop, both targets: AdamW with a one-cycle schedule,
+    ``steps_per_epoch`` batches of ``areas_per_batch`` areas in a fresh order each epoch
+    (``batch_loss`` of the picked areas), val after each epoch, the best weights kept.
+    Returns ``(best val top-1, best state, history)``."""
+    opt = torch.optim.AdamW(params, lr=lr, weight_decay=0.05)
+    sched = torch.optim.lr_scheduler.OneCycleLR(
+        opt, max_lr=lr, total_steps=epochs * steps_per_epoch, pct_start=0.1
+    )
+    best, history = -1.0, []
+    best_state: dict[str, Any] = {}
+    bar = tqdm(range(epochs), desc=desc, disable=not progress)
+    for epoch in bar:
+        order = rng.permutation(n_areas)
+        losses = []
+        for s in range(steps_per_epoch):
+            loss = batch_loss(order[s * areas_per_batch : (s + 1) * areas_per_batch])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            losses.append(float(loss.detach()))
+        top1 = evaluate_val()
+        history.append({"epoch": epoch + 1, "loss": float(np.mean(losses)), "val_top1": top1})
+        bar.set_postfix(loss=f"{np.mean(losses):.3f}", val_top1=f"{top1:.3f}")
+        if not best_state or top1 > best:
+            best = top1
+            best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+    return best, best_state, history
 
 
 def _save_default(out: Path, state: dict[str, Any], summary: dict[str, Any]) -> None:
@@ -370,6 +406,8 @@ def _train_default_aerial(
     from agl_bench.encoders._torch import images_to_tensor
     from agl_bench.encoders.default import DEFAULT_ARCH, MEAN, STD, DefaultModel
 
+    require("safetensors.torch")  # missing: say so before training, not after
+
     if epochs < 1 or areas_per_batch < 1:
         raise EncoderError(
             f"need epochs >= 1 and areas_per_batch >= 1, got epochs={epochs}, "
@@ -385,12 +423,6 @@ def _train_default_aerial(
     n_areas, n_cells = train.observe.shape[:2]
     size = DEFAULT_ARCH["image_size"]
     model = DefaultModel(DEFAULT_ARCH).to(dev)
-    params = [*model.aerial.parameters(), model.logit_scale]
-    opt = torch.optim.AdamW(params, lr=lr, weight_decay=0.05)
-    steps_per_epoch = max(1, -(-n_areas // areas_per_batch))
-    sched = torch.optim.lr_scheduler.OneCycleLR(
-        opt, max_lr=lr, total_steps=epochs * steps_per_epoch, pct_start=0.1
-    )
 
     def tensor(images: np.ndarray) -> Any:
         flat = images.reshape(-1, *images.shape[2:])
@@ -409,28 +441,26 @@ def _train_default_aerial(
         model.train()
         return within_area_top1(q, k)
 
-    best, history = -1.0, []
-    best_state: dict[str, Any] = {}
-    bar = tqdm(range(epochs), desc="train default encoder (aerial)", disable=not progress)
-    for epoch in bar:
-        order = rng.permutation(n_areas)
-        losses = []
-        for s in range(steps_per_epoch):
-            pick = np.sort(order[s * areas_per_batch : (s + 1) * areas_per_batch])
-            x_obs = _photometric(tensor(train.observe[pick]))
-            x_goal = _photometric(tensor(train.goal[pick]))
-            loss = info_nce(model.aerial(x_obs), model.aerial(x_goal), model.logit_scale)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            sched.step()
-            losses.append(float(loss.detach()))
-        top1 = evaluate_val()
-        history.append({"epoch": epoch + 1, "loss": float(np.mean(losses)), "val_top1": top1})
-        bar.set_postfix(loss=f"{np.mean(losses):.3f}", val_top1=f"{top1:.3f}")
-        if not best_state or top1 > best:
-            best = top1
-            best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+    def batch_loss(pick: np.ndarray) -> Any:
+        pick = np.sort(pick)
+        x_obs = _photometric(tensor(train.observe[pick]))
+        x_goal = _photometric(tensor(train.goal[pick]))
+        return info_nce(model.aerial(x_obs), model.aerial(x_goal), model.logit_scale)
+
+    best, best_state, history = _fit(
+        model,
+        [*model.aerial.parameters(), model.logit_scale],
+        lr,
+        epochs,
+        max(1, -(-n_areas // areas_per_batch)),
+        n_areas,
+        areas_per_batch,
+        rng,
+        batch_loss,
+        evaluate_val,
+        "train default encoder (aerial)",
+        progress,
+    )
     summary = {
         "target": "aerial",
         "manifest_id": manifest.id,
