@@ -722,9 +722,8 @@ def restore_random(
         current = _world_arrays(world)
         if not isinstance(arrays, dict):
             raise bad("world", "is not a mapping of arrays")
-        for key, array in current.items():
-            value = entry(arrays, key, f"world.{key}")
-            value = tensor_like(value, torch.from_numpy(array), f"world.{key}")
+        for key, array in current.items():  # every array there, of this world's shape
+            tensor_like(entry(arrays, key, f"world.{key}"), torch.from_numpy(array), f"world.{key}")
         for key, value in arrays.items():
             if key in current:
                 setattr(world, key, value.numpy().copy())

@@ -9,9 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from agl_bench.core.errors import DependencyError, EncoderError
+from agl_bench.core.errors import EXTRA_INSTALL, DependencyError, EncoderError
 
-PIP_ENCODERS = 'pip install "torch==2.13.0" "agl-bench[agents]"'
+PIP_ENCODERS = EXTRA_INSTALL["agents"]  # the one pip line of the agents extra
 PIP_CLIP = 'pip install "agl-bench[clip]"'
 
 

@@ -56,6 +56,19 @@ TINY_OPTIONS: dict[str, dict[str, Any]] = {
     "ppo": {"hidden": [32, 32], "n_envs": 8, "n_steps": 16, "batch_size": 64, "n_epochs": 2},
     "airloc": {"embed": 16, "hidden": 16, "episodes_per_update": 16, "pretrain_steps": 20},
     "dit": {"hidden": 16, "layers": 1, "batch": 16, "target_returns": [9]},
+    "belief": {"hidden": [16], "batch": 64, "temperatures": [0.5, 1.0]},
+    # A tiny GPT-2 and planner: a full two-stage run takes a few seconds on the tiny manifest.
+    "gomaa": {
+        "backbone_config": {"n_embd": 16, "n_layer": 1, "n_head": 2},
+        "gasp_steps": 20,
+        "gasp_batch": 16,
+        "gasp_eval_every": 20,
+        "hidden": [16, 16, 16],
+        "n_envs": 8,
+        "n_steps": 16,
+        "batch_size": 64,
+        "n_epochs": 2,
+    },
 }
 
 
@@ -67,6 +80,7 @@ def train_tiny(
     steps: int,
     eval_every: int = 0,
     resume: bool = True,
+    options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     from agl_bench.agents.training import TrainJob, train_agent
 
@@ -80,6 +94,6 @@ def train_tiny(
         eval_every=eval_every,
         resume=resume,
         progress=False,
-        options=dict(TINY_OPTIONS[agent]),
+        options=dict(TINY_OPTIONS[agent] if options is None else options),
     )
     return train_agent(job)

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from agent_helpers import TinyEncoder
+from agent_helpers import TINY_OPTIONS, TinyEncoder
 
 from agl_bench.agents import make_agent
 from agl_bench.agents.gomaa.gasp import distance_reducing, position_features, sample_walks
@@ -20,18 +20,7 @@ from agl_bench.data.manifest import Manifest
 from agl_bench.run.check import check_agent
 from agl_bench.run.evaluate import evaluate
 
-#: A tiny GPT-2 and planner: a full two-stage run takes a few seconds on the tiny manifest.
-TINY: dict[str, Any] = {
-    "backbone_config": {"n_embd": 16, "n_layer": 1, "n_head": 2},
-    "gasp_steps": 20,
-    "gasp_batch": 16,
-    "gasp_eval_every": 20,
-    "hidden": [16, 16, 16],
-    "n_envs": 8,
-    "n_steps": 16,
-    "batch_size": 64,
-    "n_epochs": 2,
-}
+TINY: dict[str, Any] = TINY_OPTIONS["gomaa"]
 PLANNER_STEPS = 128
 
 

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from agent_helpers import TinyEncoder
+from agent_helpers import TINY_OPTIONS, TinyEncoder
 
 from agl_bench.agents import make_agent
 from agl_bench.agents.belief.model import (
@@ -31,7 +31,7 @@ from agl_bench.run.check import all_pair_episodes, check_agent
 from agl_bench.run.evaluate import evaluate
 from agl_bench.score.reference import blind_reference, neighbours
 
-TINY = {"hidden": [16], "batch": 64, "temperatures": [0.5, 1.0]}
+TINY = TINY_OPTIONS["belief"]
 
 
 # -- the planner -----------------------------------------------------------------------------------

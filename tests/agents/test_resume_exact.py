@@ -14,29 +14,18 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from agent_helpers import TINY_OPTIONS, TinyEncoder
+from agent_helpers import TINY_OPTIONS, TinyEncoder, train_tiny
 
-from agl_bench.agents.training import Selector, TrainJob, train_agent
+from agl_bench.agents.training import Selector
 from agl_bench.data.manifest import Manifest
 
-GOMAA_TINY: dict[str, Any] = {
-    "backbone_config": {"n_embd": 16, "n_layer": 1, "n_head": 2},
-    "gasp_steps": 20,
-    "gasp_batch": 16,
-    "gasp_eval_every": 10,
-    "hidden": [16, 16],
-    "n_envs": 8,
-    "n_steps": 16,
-    "batch_size": 64,
-    "n_epochs": 2,
-}
 #: agent -> (steps, eval_every, options): at least three checkpoints, so the kill falls mid-run.
 RUNS: dict[str, tuple[int, int, dict[str, Any]]] = {
     "ppo": (512, 128, TINY_OPTIONS["ppo"]),
     "airloc": (480, 120, TINY_OPTIONS["airloc"]),
     "dit": (30, 10, TINY_OPTIONS["dit"]),
-    "belief": (30, 10, {"hidden": [16], "batch": 64, "temperatures": [0.5, 1.0]}),
-    "gomaa": (384, 128, GOMAA_TINY),
+    "belief": (30, 10, TINY_OPTIONS["belief"]),
+    "gomaa": (384, 128, {**TINY_OPTIONS["gomaa"], "gasp_eval_every": 10}),  # GASP saves twice
 }
 
 
@@ -46,19 +35,7 @@ class Killed(Exception):
 
 def _train(agent: str, manifest: Manifest, out: Path) -> dict[str, Any]:
     steps, every, options = RUNS[agent]
-    job = TrainJob(
-        agent=agent,
-        manifest=manifest,
-        out=out,
-        steps=steps,
-        seed=0,
-        encoder=TinyEncoder(),  # type: ignore[arg-type]
-        eval_every=every,
-        progress=False,
-        options=dict(options),
-        budget=10,
-    )
-    return train_agent(job)
+    return train_tiny(agent, manifest, TinyEncoder(), out, steps, every, options=options)
 
 
 def _killed_after(agent: str, manifest: Manifest, out: Path, n: int) -> None:

@@ -5,9 +5,9 @@ each step its own ``agl-bench`` process, as a user runs them."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
+import runpy
 import subprocess
 import sys
 from pathlib import Path
@@ -15,15 +15,12 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-XBD_FIXTURE = ROOT / "tests" / "dataset_builders" / "data" / "xbd" / "data.py"
 
 
 def xbd_fixture(out: Path) -> Path:
-    spec = importlib.util.spec_from_file_location("agl_fixture_xbd_pipe", XBD_FIXTURE)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return Path(module.generate(out))
+    """The xBD fixture in its official layout, made as the pipeline script makes its own."""
+    script = runpy.run_path(str(ROOT / "scripts" / "real_pipeline.py"))  # main() not run
+    return Path(script["generate_fixture"]("xbd", out))
 
 
 @pytest.mark.slow

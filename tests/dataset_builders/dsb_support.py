@@ -30,6 +30,16 @@ def shared(rel: str) -> Path:
     return path
 
 
+def shared_xbd(folder: Path, names: tuple[str, ...]) -> Path:
+    """The real xBD samples ``names`` copied into ``folder/test/images`` (the official layout);
+    returns ``folder``. Skips, saying why, when a sample is missing."""
+    images = folder / "test" / "images"
+    images.mkdir(parents=True)
+    for name in names:
+        (images / name).write_bytes(shared(f"xbd/{name}").read_bytes())
+    return folder
+
+
 def no_partial(root: Path) -> None:
     """Nothing half-written is left in a manifest root after a failed build."""
     leftovers = [p.name for p in root.glob(".*.partial")] if root.exists() else []

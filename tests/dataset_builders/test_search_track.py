@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
-from dsb_support import no_partial, shared
+from dsb_support import no_partial, shared, shared_xbd
 
 from agl_bench.app.cli import main
 from agl_bench.core.errors import AglError
@@ -139,13 +139,8 @@ def test_real_samples_on_the_search_track(tmp_path: Path) -> None:
         "hurricane-matthew_00000351_pre_disaster.png",
         "hurricane-matthew_00000351_post_disaster.png",
     )
-    images = tmp_path / "xbd/test/images"
-    images.mkdir(parents=True)
-    for name in names:
-        (images / name).write_bytes(shared(f"xbd/{name}").read_bytes())
-    path, _ = XbdBuilder(source=str(tmp_path / "xbd"), track="search").build(
-        tmp_path / "out", progress=False
-    )
+    source = shared_xbd(tmp_path / "xbd", names)
+    path, _ = XbdBuilder(source=str(source), track="search").build(tmp_path / "out", progress=False)
     m = load_manifest(path)
     check_search_manifest(m)
     (area,) = m.areas("test").values()

@@ -8,7 +8,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-from dsb_support import no_partial, shared
+from dsb_support import no_partial, shared, shared_xbd
 
 from agl_bench.app.cli import main
 from agl_bench.core.errors import DatasetNotFoundError, NotFoundError
@@ -157,11 +157,7 @@ def test_real_pair_and_unpaired_image(tmp_path: Path) -> None:
         "hurricane-matthew_00000351_post_disaster.png",
         "santa-rosa-wildfire_00000007_post_disaster.png",
     )
-    images = tmp_path / "src/test/images"
-    images.mkdir(parents=True)
-    for name in names:
-        (images / name).write_bytes(shared(f"xbd/{name}").read_bytes())
-    m = load_manifest(build(tmp_path / "src", tmp_path / "out", cell_px=300))
+    m = load_manifest(build(shared_xbd(tmp_path / "src", names), tmp_path / "out", cell_px=300))
     (area,) = m.areas("test").values()
     assert area.cell_px == (300, 300) and area.meta["fit"]["resized_px"] == [1500, 1500]
     assert area.meta["labels"] is None  # the sample pair ships without labels
